@@ -2,6 +2,7 @@
 //!
 //! - [`env`]: the [`MultiAgentEnv`] trait (SMAC semantics, caller-owned buffers) and its types.
 //! - [`registry`]: builds an environment from a map name ([`make`]); unknown names are errors.
+//! - [`skirmish`]: the SMAX-faithful StarCraft-style skirmish simulator and its maps.
 //! - [`toy`]: tiny cooperative games for learning tests (the QMIX two-step game).
 //! - [`conformance`]: the generic API-conformance and determinism checks every env must pass.
 //!
@@ -16,6 +17,7 @@ pub mod conformance;
 pub mod env;
 pub mod error;
 pub mod registry;
+pub mod skirmish;
 pub mod toy;
 
 pub use env::{EnvInfo, MultiAgentEnv, Step, StepInfo};

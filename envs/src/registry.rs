@@ -2,11 +2,14 @@
 
 use crate::env::MultiAgentEnv;
 use crate::error::EnvError;
+use crate::skirmish::{Scenario, SkirmishEnv, EXTENSION_MAPS, SMAX_MAPS};
 use crate::toy::TwoStepGame;
 
 /// Every name [`make`] accepts.
 pub fn map_names() -> Vec<&'static str> {
     let mut names = vec!["two_step"];
+    names.extend(SMAX_MAPS);
+    names.extend(EXTENSION_MAPS);
     names.sort_unstable();
     names
 }
@@ -15,10 +18,13 @@ pub fn map_names() -> Vec<&'static str> {
 pub fn make(name: &str) -> Result<Box<dyn MultiAgentEnv>, EnvError> {
     match name {
         "two_step" => Ok(Box::new(TwoStepGame::new())),
-        _ => Err(EnvError::UnknownMap {
-            name: name.to_string(),
-            known: map_names(),
-        }),
+        _ => match Scenario::by_name(name) {
+            Some(scenario) => Ok(Box::new(SkirmishEnv::new(scenario))),
+            None => Err(EnvError::UnknownMap {
+                name: name.to_string(),
+                known: map_names(),
+            }),
+        },
     }
 }
 
