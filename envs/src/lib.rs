@@ -3,6 +3,8 @@
 //! - [`env`]: the [`MultiAgentEnv`] trait (SMAC semantics, caller-owned buffers) and its types.
 //! - [`registry`]: builds an environment from a map name ([`make`]); unknown names are errors.
 //! - [`skirmish`]: the SMAX-faithful StarCraft-style skirmish simulator and its maps.
+//! - [`rollout`]: scripted-policy rollouts and their summary (the `rollout` example).
+//! - [`replay`]: ASCII and SVG replays of an episode (the `replay` example).
 //! - [`toy`]: tiny cooperative games for learning tests (the QMIX two-step game).
 //! - [`conformance`]: the generic API-conformance and determinism checks every env must pass.
 //!
@@ -17,6 +19,8 @@ pub mod conformance;
 pub mod env;
 pub mod error;
 pub mod registry;
+pub mod replay;
+pub mod rollout;
 pub mod skirmish;
 pub mod toy;
 

@@ -255,3 +255,38 @@ impl MultiAgentEnv for SkirmishEnv {
         self.scenario.name
     }
 }
+
+impl crate::replay::Render for SkirmishEnv {
+    fn arena(&self) -> crate::replay::Arena {
+        let blocked = match &self.world.terrain {
+            None => vec![],
+            Some(t) => (0..t.height())
+                .flat_map(|y| (0..t.width()).map(move |x| (x, y)))
+                .filter(|&(x, y)| t.is_blocked_cell(x, y))
+                .collect(),
+        };
+        crate::replay::Arena {
+            width: self.world.width,
+            height: self.world.height,
+            blocked,
+        }
+    }
+
+    fn frame(&self) -> crate::replay::Frame {
+        let w = &self.world;
+        crate::replay::Frame {
+            step: self.steps,
+            reward: 0.0,
+            sprites: (0..w.n_units())
+                .map(|u| crate::replay::Sprite {
+                    x: w.pos[u][0],
+                    y: w.pos[u][1],
+                    radius: w.stats[u].radius,
+                    team: (w.team_of(u) == Team::Enemy) as u8,
+                    health: w.health[u] / w.stats[u].max_health,
+                    label: w.types[u].short(),
+                })
+                .collect(),
+        }
+    }
+}
