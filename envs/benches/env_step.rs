@@ -67,6 +67,8 @@ fn env_steps(c: &mut Criterion) {
         "MMM2",
         "corridor",
         "27m_vs_30m",
+        "academy_3_vs_1_with_keeper",
+        "academy_counterattack_hard",
     ] {
         let mut driver = Driver::new(map);
         driver.env.reset(0);

@@ -31,12 +31,23 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import jax
 import jax.numpy as jnp
 
-import jaxmarl
-from jaxmarl.environments.smax import map_name_to_scenario
-from jaxmarl.environments.smax.heuristic_enemy import (
-    create_heuristic_policy,
-    get_heuristic_policy_initial_state,
-)
+# jaxmarl prints "Importing submoduled environments..." to stdout on import (and some
+# import on the way rebinds sys.stdout, so contextlib.redirect_stdout is not enough):
+# send fd 1 to stderr while importing so that stdout carries only the JSON lines.
+sys.stdout.flush()
+_saved_stdout_fd = os.dup(1)
+os.dup2(2, 1)
+try:
+    import jaxmarl
+    from jaxmarl.environments.smax import map_name_to_scenario
+    from jaxmarl.environments.smax.heuristic_enemy import (
+        create_heuristic_policy,
+        get_heuristic_policy_initial_state,
+    )
+finally:
+    sys.stdout.flush()
+    os.dup2(_saved_stdout_fd, 1)
+    os.close(_saved_stdout_fd)
 
 # One episode never exceeds max_steps + 1 = 101 env steps in SMAX (done is computed
 # from the step counter *before* it is incremented).
@@ -205,14 +216,27 @@ def main():
     p.add_argument("--episodes", type=int, default=1024)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dims", action="store_true")
+    p.add_argument("--se", action="store_true",
+                   help="also print standard errors (and loss/draw rates) as JSON to stderr")
     a = p.parse_args()
     if a.dims:
         print_dims()
         return
     for m in a.map.split(","):
         for pol in a.policy.split(","):
-            res, _ = run(m, pol, a.episodes, a.seed)
+            res, out = run(m, pol, a.episodes, a.seed)
             print(json.dumps(res), flush=True)
+            if a.se:
+                import numpy as np
+                n = a.episodes
+                se = lambda x: float(np.std(np.asarray(x, dtype=np.float64), ddof=1) / np.sqrt(n))
+                timeout = out["finished"] & out["neither_wiped"]
+                print(json.dumps({"map": m, "policy": pol, "se_win_rate": se(out["win"]),
+                                  "se_mean_return": se(out["ret"]), "se_mean_len": se(out["length"]),
+                                  "se_timeout_frac": se(timeout),
+                                  # all allies dead at the end (losses and draws)
+                                  "allies_wiped_rate": float(out["loss"].mean())}),
+                      file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-//! Records one episode of a skirmish map and writes it as an SVG strip of frames or prints it
+//! Records one episode of a skirmish or football map and writes it as an SVG strip of frames or prints it
 //! as ASCII frames.
 //!
 //! ```text
@@ -8,7 +8,7 @@
 
 use clap::{Parser, ValueEnum};
 use envs::replay::{render_ascii, render_svg};
-use envs::rollout::{record_skirmish_episode, ScriptedPolicy};
+use envs::rollout::{record_episode, ScriptedPolicy};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum Format {
@@ -47,7 +47,7 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let (arena, frames) = match record_skirmish_episode(&args.map, args.policy, args.seed) {
+    let (arena, frames) = match record_episode(&args.map, args.policy, args.seed) {
         Ok(recorded) => recorded,
         Err(e) => {
             eprintln!("error: {e}");

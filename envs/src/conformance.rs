@@ -137,8 +137,13 @@ pub fn check_determinism(
         return Err("same env seed and actions gave different episodes".into());
     }
     if expect_randomness {
-        let c = random_episode(env, 12, 3)?;
-        if a.obs.first() == c.obs.first() && a.rewards == c.rewards {
+        // Some episodes never touch the env's randomness (a football episode that ends before
+        // any shot or tackle), so look for a difference among a few seeds.
+        let mut differs = false;
+        for seed in 12..18 {
+            differs |= random_episode(env, seed, 3)? != a;
+        }
+        if !differs {
             return Err("different env seeds gave identical episodes".into());
         }
     }

@@ -5,6 +5,7 @@
 //! - [`skirmish`]: the SMAX-faithful StarCraft-style skirmish simulator and its maps.
 //! - [`rollout`]: scripted-policy rollouts and their summary (the `rollout` example).
 //! - [`replay`]: ASCII and SVG replays of an episode (the `replay` example).
+//! - [`football`]: a 2D approximation of the GRF academy scenarios in the pymarl protocol.
 //! - [`toy`]: tiny cooperative games for learning tests (the QMIX two-step game).
 //! - [`conformance`]: the generic API-conformance and determinism checks every env must pass.
 //!
@@ -18,6 +19,7 @@
 pub mod conformance;
 pub mod env;
 pub mod error;
+pub mod football;
 pub mod registry;
 pub mod replay;
 pub mod rollout;
@@ -26,4 +28,4 @@ pub mod toy;
 
 pub use env::{EnvInfo, MultiAgentEnv, Step, StepInfo};
 pub use error::EnvError;
-pub use registry::{make, map_names};
+pub use registry::{make, make_with, map_names, EnvOptions};

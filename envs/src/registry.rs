@@ -2,6 +2,7 @@
 
 use crate::env::MultiAgentEnv;
 use crate::error::EnvError;
+use crate::football::{FootballEnv, FootballReward, FootballScenario, FOOTBALL_MAPS};
 use crate::skirmish::{Scenario, SkirmishEnv, EXTENSION_MAPS, SMAX_MAPS};
 use crate::toy::TwoStepGame;
 
@@ -10,12 +11,32 @@ pub fn map_names() -> Vec<&'static str> {
     let mut names = vec!["two_step"];
     names.extend(SMAX_MAPS);
     names.extend(EXTENSION_MAPS);
+    names.extend(FOOTBALL_MAPS);
     names.sort_unstable();
     names
 }
 
-/// Builds the environment registered under `name`.
+/// Options that change how a map is built (the trainer's `env_args`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvOptions {
+    /// Football maps: the reward (`protocol` = +100/−1, or `scoring_checkpoints`).
+    pub football_reward: FootballReward,
+}
+
+/// Builds the environment registered under `name` with default options.
 pub fn make(name: &str) -> Result<Box<dyn MultiAgentEnv>, EnvError> {
+    make_with(name, EnvOptions::default())
+}
+
+/// Builds the environment registered under `name`.
+pub fn make_with(name: &str, options: EnvOptions) -> Result<Box<dyn MultiAgentEnv>, EnvError> {
+    if let Some(scenario) = FootballScenario::by_name(name) {
+        return Ok(Box::new(FootballEnv::with_reward(
+            scenario,
+            options.football_reward,
+        )));
+    }
     match name {
         "two_step" => Ok(Box::new(TwoStepGame::new())),
         _ => match Scenario::by_name(name) {

@@ -6,6 +6,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::env::MultiAgentEnv;
 use crate::error::EnvError;
+use crate::football::scripted::{scripted_actions, FootballScript};
+use crate::football::{FootballEnv, FootballScenario};
 use crate::registry::make;
 use crate::replay::{Frame, Render};
 use crate::skirmish::{HeuristicPolicy, Scenario, SkirmishEnv, Team};
@@ -19,6 +21,10 @@ pub enum ScriptedPolicy {
     Stop,
     /// The enemy's own heuristic driving the allies: a mirror match (skirmish maps).
     Heuristic,
+    /// Everyone sprints at goal, the carrier shoots from the box edge (football maps).
+    RunShoot,
+    /// One pass first, then run and shoot (football maps).
+    PassShoot,
 }
 
 impl std::str::FromStr for ScriptedPolicy {
@@ -28,8 +34,10 @@ impl std::str::FromStr for ScriptedPolicy {
             "random" => Ok(Self::Random),
             "stop" => Ok(Self::Stop),
             "heuristic" => Ok(Self::Heuristic),
+            "run_shoot" => Ok(Self::RunShoot),
+            "pass_shoot" => Ok(Self::PassShoot),
             _ => Err(format!(
-                "unknown policy `{s}`; known: random, stop, heuristic"
+                "unknown policy `{s}`; known: random, stop, heuristic, run_shoot, pass_shoot"
             )),
         }
     }
@@ -42,6 +50,8 @@ impl ScriptedPolicy {
             Self::Random => "random",
             Self::Stop => "stop",
             Self::Heuristic => "heuristic",
+            Self::RunShoot => "run_shoot",
+            Self::PassShoot => "pass_shoot",
         }
     }
 }
@@ -68,6 +78,8 @@ pub struct RolloutSummary {
 /// An environment plus what a scripted policy needs to act in it.
 enum Driver {
     Skirmish(Box<SkirmishEnv>, HeuristicPolicy),
+    /// The env and whether the scripted first pass was made.
+    Football(Box<FootballEnv>, bool),
     Generic(Box<dyn MultiAgentEnv>),
 }
 
@@ -81,20 +93,26 @@ impl Driver {
                     HeuristicPolicy::new(Team::Ally, n),
                 )
             }
-            None => Driver::Generic(make(map)?),
+            None => match FootballScenario::by_name(map) {
+                Some(s) => Driver::Football(Box::new(FootballEnv::new(s)), false),
+                None => Driver::Generic(make(map)?),
+            },
         })
     }
 
     fn env(&mut self) -> &mut dyn MultiAgentEnv {
         match self {
             Driver::Skirmish(env, _) => env.as_mut(),
+            Driver::Football(env, _) => env.as_mut(),
             Driver::Generic(env) => env.as_mut(),
         }
     }
 
     fn reset(&mut self, seed: u64) {
-        if let Driver::Skirmish(_, policy) = self {
-            policy.reset();
+        match self {
+            Driver::Skirmish(_, policy) => policy.reset(),
+            Driver::Football(_, passed) => *passed = false,
+            Driver::Generic(_) => {}
         }
         self.env().reset(seed);
     }
@@ -133,11 +151,22 @@ impl Driver {
                 heuristic.act(env.world(), rng, actions);
                 Ok(())
             }
-            (p, Driver::Generic(env)) => Err(format!(
-                "policy `{}` is not defined for map `{}`",
-                p.name(),
-                env.name()
-            )),
+            (ScriptedPolicy::RunShoot, Driver::Football(env, passed)) => {
+                scripted_actions(env, FootballScript::RunAndShoot, passed, actions);
+                Ok(())
+            }
+            (ScriptedPolicy::PassShoot, Driver::Football(env, passed)) => {
+                scripted_actions(env, FootballScript::PassThenShoot, passed, actions);
+                Ok(())
+            }
+            (p, driver) => {
+                let env = driver.env();
+                Err(format!(
+                    "policy `{}` is not defined for map `{}`",
+                    p.name(),
+                    env.name()
+                ))
+            }
         }
     }
 }
@@ -191,8 +220,9 @@ pub fn rollout(
     })
 }
 
-/// Plays one episode of a skirmish map and returns its frames (the first is the reset state).
-pub fn record_skirmish_episode(
+/// Plays one episode of a skirmish or football map and returns its frames (the first is the
+/// reset state).
+pub fn record_episode(
     map: &str,
     policy: ScriptedPolicy,
     seed: u64,
@@ -205,6 +235,7 @@ pub fn record_skirmish_episode(
     driver.reset(episode_seed(seed, 0));
     let frame_of = |driver: &Driver| match driver {
         Driver::Skirmish(env, _) => Some((env.arena(), env.frame())),
+        Driver::Football(env, _) => Some((env.arena(), env.frame())),
         Driver::Generic(_) => None,
     };
     let (arena, first) =
@@ -253,7 +284,7 @@ mod tests {
 
     #[test]
     fn a_recorded_episode_starts_at_reset_and_ends_at_the_end() {
-        let (arena, frames) = record_skirmish_episode("3m", ScriptedPolicy::Heuristic, 0).unwrap();
+        let (arena, frames) = record_episode("3m", ScriptedPolicy::Heuristic, 0).unwrap();
         assert_eq!(arena.width, 32.0);
         assert_eq!(frames[0].step, 0);
         assert_eq!(frames.last().unwrap().step, frames.len() - 1);
