@@ -225,7 +225,7 @@ def main():
     for m in a.map.split(","):
         for pol in a.policy.split(","):
             res, out = run(m, pol, a.episodes, a.seed)
-            print(json.dumps(res), flush=True)
+            print(json.dumps(res, separators=(",", ":")), flush=True)
             if a.se:
                 import numpy as np
                 n = a.episodes
