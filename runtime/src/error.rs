@@ -1,0 +1,369 @@
+//! Errors of the two phases: loading a weights file ([`LoadError`]) and taking a decision
+//! ([`ActError`]).
+//!
+//! Both are flat, `Copy`, `#[non_exhaustive]` enums whose variant names say what went wrong and
+//! whose fields carry the context (the value found, the value expected). Nothing in this crate
+//! panics on bad input: every fault in a file or in the arguments of a call ends up here.
+
+use core::fmt;
+
+use crate::format::{Shape, TensorId};
+
+/// A weights file that [`Policy::from_bytes`](crate::Policy::from_bytes) refused.
+///
+/// The checks run in this order, so a file with several faults reports the first:
+/// length of the fixed preamble, magic, version, declared total length, checksum, header
+/// decoding, numeric kind, dimensions, tensor table, tensor section size, finite weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LoadError {
+    /// The slice ends before the data the file declares (or before the fixed preamble).
+    Truncated {
+        /// Bytes the file needs.
+        needed: usize,
+        /// Bytes the slice has.
+        available: usize,
+    },
+    /// The slice is longer than the total length the preamble declares.
+    TrailingBytes {
+        /// Bytes the file declares.
+        expected: usize,
+        /// Bytes the slice has.
+        actual: usize,
+    },
+    /// The first four bytes are not [`MAGIC`](crate::format::MAGIC).
+    BadMagic {
+        /// The four bytes found.
+        found: [u8; 4],
+    },
+    /// The format version is not the one this runtime reads.
+    UnsupportedVersion {
+        /// Version in the file.
+        found: u16,
+        /// Version this runtime reads ([`FORMAT_VERSION`](crate::format::FORMAT_VERSION)).
+        supported: u16,
+    },
+    /// The CRC-32 stored in the preamble does not match the file's contents.
+    BadChecksum {
+        /// Checksum stored in the file.
+        stored: u32,
+        /// Checksum computed over the file.
+        computed: u32,
+    },
+    /// The postcard-encoded header could not be decoded (a checksum-valid but ill-formed file,
+    /// e.g. from a buggy exporter).
+    MalformedHeader,
+    /// The numeric kind is not one this build executes (only `F32` for now).
+    UnsupportedNumericKind {
+        /// The raw kind byte found in the header.
+        found: u8,
+    },
+    /// A model dimension is zero or above [`MAX_DIM`](crate::format::MAX_DIM).
+    InvalidDimension {
+        /// Which dimension.
+        dim: Dim,
+        /// Its value in the header.
+        value: u32,
+    },
+    /// The tensor table lists a different tensor at this position than the model needs.
+    UnexpectedTensor {
+        /// Position in the tensor table.
+        index: usize,
+        /// Tensor the model needs there (`None`: the table should have ended).
+        expected: Option<TensorId>,
+        /// Raw id found there (`None`: the table ended early).
+        found: Option<u8>,
+    },
+    /// A tensor's shape does not match the model dimensions in the header.
+    ShapeMismatch {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Shape the dimensions imply.
+        expected: Shape,
+        /// Shape the tensor table declares.
+        actual: Shape,
+    },
+    /// The tensor section's length disagrees with the tensor table.
+    SizeMismatch {
+        /// Total file length the header and tensor table imply.
+        expected: usize,
+        /// Total file length declared in the preamble.
+        actual: usize,
+    },
+    /// A weight is NaN or infinite.
+    NonFiniteWeight {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Element index inside the tensor (row-major).
+        index: usize,
+    },
+}
+
+/// A model dimension named in [`LoadError::InvalidDimension`] and [`ActError`] context.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Dim {
+    /// Observation length `d_o`.
+    Obs,
+    /// Number of actions.
+    Actions,
+    /// Number of agents.
+    Agents,
+    /// GRU hidden width `d_h`.
+    Hidden,
+    /// Intention-embedding width `d_e`.
+    Embed,
+}
+
+/// A call to [`Policy::act`](crate::Policy::act) that was refused; the state is left untouched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ActError {
+    /// `obs.len()` differs from the model's observation length.
+    ObservationLength {
+        /// The model's `d_o`.
+        expected: usize,
+        /// `obs.len()`.
+        actual: usize,
+    },
+    /// An observation entry is NaN or infinite.
+    NonFiniteObservation {
+        /// Index of the first such entry.
+        index: usize,
+    },
+    /// `avail.len()` differs from the number of actions.
+    MaskLength {
+        /// The model's number of actions.
+        expected: usize,
+        /// `avail.len()`.
+        actual: usize,
+    },
+    /// No action is available in the mask.
+    NoAvailableAction,
+    /// `agent_id` is not below the model's number of agents.
+    AgentIdOutOfRange {
+        /// The id passed.
+        agent_id: usize,
+        /// The model's number of agents.
+        n_agents: usize,
+    },
+    /// `last_action` is not below the number of actions.
+    LastActionOutOfRange {
+        /// The action passed.
+        action: usize,
+        /// The model's number of actions.
+        n_actions: usize,
+    },
+    /// The state was made for a different hidden width than this policy's `d_h`.
+    StateMismatch {
+        /// The policy's `d_h`.
+        expected: usize,
+        /// The state's width.
+        actual: usize,
+    },
+    /// The state's compile-time capacity `H` is below a layer width of this policy.
+    StateCapacity {
+        /// Which width (`Hidden` or `Embed`).
+        dim: Dim,
+        /// The width needed.
+        needed: usize,
+        /// The capacity `H`.
+        capacity: usize,
+    },
+    /// The Q-value output buffer is shorter than the number of actions.
+    QBufferTooShort {
+        /// The model's number of actions.
+        needed: usize,
+        /// The buffer's length.
+        actual: usize,
+    },
+    /// Every available action has a NaN Q-value (cannot happen with finite weights and
+    /// observations unless sums overflow).
+    NonFiniteQ,
+}
+
+impl fmt::Display for Dim {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Dim::Obs => "observation length",
+            Dim::Actions => "number of actions",
+            Dim::Agents => "number of agents",
+            Dim::Hidden => "hidden width d_h",
+            Dim::Embed => "embedding width d_e",
+        })
+    }
+}
+
+impl fmt::Display for LoadError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            LoadError::Truncated { needed, available } => {
+                write!(
+                    f,
+                    "truncated weights: need {needed} bytes, have {available}"
+                )
+            }
+            LoadError::TrailingBytes { expected, actual } => {
+                write!(
+                    f,
+                    "trailing bytes: file declares {expected} bytes, slice has {actual}"
+                )
+            }
+            LoadError::BadMagic { found } => write!(f, "bad magic {found:02x?}, expected \"APSW\""),
+            LoadError::UnsupportedVersion { found, supported } => {
+                write!(
+                    f,
+                    "unsupported format version {found} (this runtime reads {supported})"
+                )
+            }
+            LoadError::BadChecksum { stored, computed } => {
+                write!(
+                    f,
+                    "bad checksum: stored {stored:#010x}, computed {computed:#010x}"
+                )
+            }
+            LoadError::MalformedHeader => f.write_str("malformed header"),
+            LoadError::UnsupportedNumericKind { found } => {
+                write!(f, "unsupported numeric kind {found}")
+            }
+            LoadError::InvalidDimension { dim, value } => write!(f, "invalid {dim}: {value}"),
+            LoadError::UnexpectedTensor {
+                index,
+                expected,
+                found,
+            } => write!(
+                f,
+                "tensor table entry {index}: expected {expected:?}, found id {found:?}"
+            ),
+            LoadError::ShapeMismatch {
+                tensor,
+                expected,
+                actual,
+            } => write!(
+                f,
+                "shape mismatch for {tensor:?}: expected {expected}, found {actual}"
+            ),
+            LoadError::SizeMismatch { expected, actual } => write!(
+                f,
+                "size mismatch: tensors imply {expected} bytes, preamble declares {actual}"
+            ),
+            LoadError::NonFiniteWeight { tensor, index } => {
+                write!(f, "non-finite weight in {tensor:?} at element {index}")
+            }
+        }
+    }
+}
+
+impl fmt::Display for ActError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ActError::ObservationLength { expected, actual } => {
+                write!(
+                    f,
+                    "observation has {actual} entries, model expects {expected}"
+                )
+            }
+            ActError::NonFiniteObservation { index } => {
+                write!(f, "observation entry {index} is not finite")
+            }
+            ActError::MaskLength { expected, actual } => {
+                write!(
+                    f,
+                    "action mask has {actual} entries, model has {expected} actions"
+                )
+            }
+            ActError::NoAvailableAction => f.write_str("no action is available"),
+            ActError::AgentIdOutOfRange { agent_id, n_agents } => {
+                write!(
+                    f,
+                    "agent id {agent_id} out of range (model has {n_agents} agents)"
+                )
+            }
+            ActError::LastActionOutOfRange { action, n_actions } => write!(
+                f,
+                "last action {action} out of range (model has {n_actions} actions)"
+            ),
+            ActError::StateMismatch { expected, actual } => {
+                write!(f, "state has hidden width {actual}, policy has {expected}")
+            }
+            ActError::StateCapacity {
+                dim,
+                needed,
+                capacity,
+            } => write!(f, "state capacity {capacity} below {dim} {needed}"),
+            ActError::QBufferTooShort { needed, actual } => {
+                write!(f, "Q buffer has {actual} entries, need {needed}")
+            }
+            ActError::NonFiniteQ => f.write_str("all available Q-values are NaN"),
+        }
+    }
+}
+
+impl core::error::Error for LoadError {}
+impl core::error::Error for ActError {}
+
+/// A model that [`format::write_f32`](crate::format) refused to write (the writer exists with
+/// the `std` feature).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum WriteError {
+    /// The spec fails the same dimension checks as a loaded file.
+    Spec(LoadError),
+    /// The spec's numeric kind is not `F32`.
+    NumericKind,
+    /// The encoder tensors are present when the spec says absent, or the reverse.
+    EncoderPresence {
+        /// Whether the spec has the intention encoder.
+        expected: bool,
+    },
+    /// A tensor has the wrong number of elements.
+    Length {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Elements the spec implies.
+        expected: usize,
+        /// Elements given.
+        actual: usize,
+    },
+    /// A weight is NaN or infinite.
+    NonFinite {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Element index.
+        index: usize,
+    },
+    /// The header does not encode in at most 65535 bytes.
+    HeaderEncoding,
+    /// The file would not fit the 32-bit total-length field.
+    TooLarge,
+}
+
+impl fmt::Display for WriteError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            WriteError::Spec(e) => write!(f, "invalid spec: {e}"),
+            WriteError::NumericKind => f.write_str("only the f32 numeric kind can be written"),
+            WriteError::EncoderPresence { expected } => write!(
+                f,
+                "intention-encoder tensors must be {} when the spec says {}",
+                if expected { "given" } else { "absent" },
+                if expected { "present" } else { "absent" }
+            ),
+            WriteError::Length {
+                tensor,
+                expected,
+                actual,
+            } => write!(
+                f,
+                "{tensor:?} has {actual} elements, the spec implies {expected}"
+            ),
+            WriteError::NonFinite { tensor, index } => {
+                write!(f, "non-finite weight in {tensor:?} at element {index}")
+            }
+            WriteError::HeaderEncoding => f.write_str("header does not encode in 65535 bytes"),
+            WriteError::TooLarge => f.write_str("file would exceed 4 GiB"),
+        }
+    }
+}
+
+impl core::error::Error for WriteError {}

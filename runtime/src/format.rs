@@ -1,0 +1,712 @@
+//! The weights format (version 1): a fixed preamble, a postcard-encoded header with the model
+//! dimensions and a tensor table, and a 16-byte-aligned section of little-endian tensors that is
+//! read in place (from flash) without being copied.
+//!
+//! # Byte layout
+//!
+//! | offset | size | field |
+//! | --- | --- | --- |
+//! | 0 | 4 | magic `b"APSW"` ([`MAGIC`]) |
+//! | 4 | 2 | format version, u16 LE ([`FORMAT_VERSION`]) |
+//! | 6 | 2 | header length `L`, u16 LE |
+//! | 8 | 4 | total file length in bytes, u32 LE |
+//! | 12 | 4 | CRC-32 (ISO-HDLC, as zlib) over bytes `0..12` then `16..total`, u32 LE |
+//! | 16 | `L` | [`Header`], postcard encoding |
+//! | 16 + `L` | 0–15 | zero padding to a multiple of 16 |
+//! | `T = align16(16 + L)` | … | tensors in tensor-table order, each `rows × cols` f32 LE, row-major |
+//!
+//! # Tensors (row-major `[out][in]`, as PyTorch's `nn.Linear.weight` / `nn.GRUCell`)
+//!
+//! The table must list exactly these, in this order (the first four only when the intention
+//! encoder is present); biases have `cols = 1`:
+//!
+//! | id | tensor | shape |
+//! | --- | --- | --- |
+//! | 0 | `f_ξ` weight | `[d_e][d_o]` |
+//! | 1 | `f_ξ` bias | `[d_e]` |
+//! | 2 | `f_φ` weight | `[d_e][d_e]` |
+//! | 3 | `f_φ` bias | `[d_e]` |
+//! | 4 | `fc1` weight | `[d_h][d_x]`, `d_x = d_o (+ n_actions) (+ n_agents) (+ d_e)` |
+//! | 5 | `fc1` bias | `[d_h]` |
+//! | 6 | GRU `W_ih` (rows: r, z, n chunks) | `[3 d_h][d_h]` |
+//! | 7 | GRU `b_ih` | `[3 d_h]` |
+//! | 8 | GRU `W_hh` (rows: r, z, n chunks) | `[3 d_h][d_h]` |
+//! | 9 | GRU `b_hh` | `[3 d_h]` |
+//! | 10 | `fc2` weight | `[n_actions][d_h]` |
+//! | 11 | `fc2` bias | `[n_actions]` |
+//!
+//! burn stores `Linear` weights as `[in][out]`: an exporter transposes them.
+//!
+//! The checks on load are listed on [`LoadError`].
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Dim, LoadError};
+
+/// First four bytes of every weights file.
+pub const MAGIC: [u8; 4] = *b"APSW";
+/// The format version this runtime reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Length of the fixed preamble (magic, version, header length, total length, checksum).
+pub const PREAMBLE_LEN: usize = 16;
+/// Alignment of the tensor section relative to the start of the file.
+pub const TENSOR_ALIGN: usize = 16;
+/// Largest accepted value of any model dimension.
+pub const MAX_DIM: u32 = 4096;
+/// Capacity of the tensor table.
+pub const MAX_TENSORS: usize = 16;
+
+/// Numeric kind of the tensor section. Only `F32` exists now; an int8 kind (per-row scales,
+/// Q-format activations) is planned and will get its own discriminant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum NumericKind {
+    /// IEEE-754 binary32, little endian.
+    F32,
+}
+
+impl NumericKind {
+    /// The byte stored in the header.
+    pub const fn to_u8(self) -> u8 {
+        match self {
+            NumericKind::F32 => 0,
+        }
+    }
+
+    /// The kind for a header byte, if this build knows it.
+    pub const fn from_u8(raw: u8) -> Option<Self> {
+        match raw {
+            0 => Some(NumericKind::F32),
+            _ => None,
+        }
+    }
+}
+
+/// Which optional parts make up the agent input `x = [o, onehot(a_prev), onehot(i), l]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InputFeatures {
+    /// One-hot of the previous action (pymarl `obs_last_action`).
+    pub last_action: bool,
+    /// One-hot of the agent id (pymarl `obs_agent_id`).
+    pub agent_id: bool,
+    /// The intention encoder `l = f_φ(ReLU(f_ξ(o)))` is present and `l` is appended.
+    pub intention_encoder: bool,
+}
+
+/// Dimensions and input features of a model: everything in the header except the tensor table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ModelSpec {
+    /// Numeric kind of the tensors.
+    pub numeric_kind: NumericKind,
+    /// Observation length `d_o`.
+    pub obs_dim: u32,
+    /// Number of actions.
+    pub n_actions: u32,
+    /// Number of agents (size of the agent-id one-hot).
+    pub n_agents: u32,
+    /// GRU hidden width `d_h`.
+    pub d_h: u32,
+    /// Intention-embedding width `d_e` (unused without the intention encoder).
+    pub d_e: u32,
+    /// Input features the trainer used.
+    pub features: InputFeatures,
+}
+
+/// Identity of a tensor in the table (see the module doc for shapes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+#[repr(u8)]
+pub enum TensorId {
+    /// `f_ξ` weight `[d_e][d_o]`.
+    InputEncoderWeight = 0,
+    /// `f_ξ` bias `[d_e]`.
+    InputEncoderBias = 1,
+    /// `f_φ` weight `[d_e][d_e]`.
+    IntentionWeight = 2,
+    /// `f_φ` bias `[d_e]`.
+    IntentionBias = 3,
+    /// `fc1` weight `[d_h][d_x]`.
+    Fc1Weight = 4,
+    /// `fc1` bias `[d_h]`.
+    Fc1Bias = 5,
+    /// GRU input weights `[3 d_h][d_h]`, gate chunks r, z, n.
+    GruWeightIh = 6,
+    /// GRU input biases `[3 d_h]`.
+    GruBiasIh = 7,
+    /// GRU hidden weights `[3 d_h][d_h]`, gate chunks r, z, n.
+    GruWeightHh = 8,
+    /// GRU hidden biases `[3 d_h]`.
+    GruBiasHh = 9,
+    /// `fc2` weight `[n_actions][d_h]`.
+    Fc2Weight = 10,
+    /// `fc2` bias `[n_actions]`.
+    Fc2Bias = 11,
+}
+
+/// Number of distinct tensor ids.
+pub const TENSOR_KINDS: usize = 12;
+
+impl TensorId {
+    /// All ids in table order.
+    pub const ALL: [TensorId; TENSOR_KINDS] = [
+        TensorId::InputEncoderWeight,
+        TensorId::InputEncoderBias,
+        TensorId::IntentionWeight,
+        TensorId::IntentionBias,
+        TensorId::Fc1Weight,
+        TensorId::Fc1Bias,
+        TensorId::GruWeightIh,
+        TensorId::GruBiasIh,
+        TensorId::GruWeightHh,
+        TensorId::GruBiasHh,
+        TensorId::Fc2Weight,
+        TensorId::Fc2Bias,
+    ];
+
+    /// The id for a raw table byte.
+    pub fn from_u8(raw: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(raw)).copied()
+    }
+}
+
+/// Shape of a tensor: `rows × cols` (a bias has `cols = 1`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shape {
+    /// Rows (output features).
+    pub rows: u32,
+    /// Columns (input features).
+    pub cols: u32,
+}
+
+impl Shape {
+    /// Number of elements, without overflow.
+    pub fn len(self) -> u64 {
+        u64::from(self.rows) * u64::from(self.cols)
+    }
+
+    /// Whether the tensor has no elements.
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl core::fmt::Display for Shape {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "[{} x {}]", self.rows, self.cols)
+    }
+}
+
+/// One entry of the tensor table as stored in the header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TensorEntry {
+    /// Raw [`TensorId`].
+    pub id: u8,
+    /// Rows.
+    pub rows: u32,
+    /// Columns.
+    pub cols: u32,
+}
+
+/// The header as encoded with postcard (varint integers, one byte per bool).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    /// Raw [`NumericKind`].
+    pub numeric_kind: u8,
+    /// Observation length `d_o`.
+    pub obs_dim: u32,
+    /// Number of actions.
+    pub n_actions: u32,
+    /// Number of agents.
+    pub n_agents: u32,
+    /// GRU hidden width.
+    pub d_h: u32,
+    /// Intention-embedding width.
+    pub d_e: u32,
+    /// [`InputFeatures::last_action`].
+    pub last_action: bool,
+    /// [`InputFeatures::agent_id`].
+    pub agent_id: bool,
+    /// [`InputFeatures::intention_encoder`].
+    pub intention_encoder: bool,
+    /// The tensors that follow, in order.
+    pub tensors: heapless::Vec<TensorEntry, MAX_TENSORS>,
+}
+
+impl ModelSpec {
+    /// Length `d_x` of the agent input `x`.
+    pub fn input_dim(&self) -> u64 {
+        let f = self.features;
+        u64::from(self.obs_dim)
+            + if f.last_action {
+                u64::from(self.n_actions)
+            } else {
+                0
+            }
+            + if f.agent_id {
+                u64::from(self.n_agents)
+            } else {
+                0
+            }
+            + if f.intention_encoder {
+                u64::from(self.d_e)
+            } else {
+                0
+            }
+    }
+
+    /// The tensor table this spec needs, in order.
+    pub fn tensor_table(&self) -> heapless::Vec<(TensorId, Shape), MAX_TENSORS> {
+        // d_x fits u32 for dims <= MAX_DIM; saturate rather than wrap for unchecked specs.
+        let d_x = u32::try_from(self.input_dim()).unwrap_or(u32::MAX);
+        let three_h = self.d_h.saturating_mul(3);
+        let s = |rows, cols| Shape { rows, cols };
+        let mut table = heapless::Vec::new();
+        let mut entries: [Option<(TensorId, Shape)>; TENSOR_KINDS] = [None; TENSOR_KINDS];
+        if self.features.intention_encoder {
+            entries[0] = Some((TensorId::InputEncoderWeight, s(self.d_e, self.obs_dim)));
+            entries[1] = Some((TensorId::InputEncoderBias, s(self.d_e, 1)));
+            entries[2] = Some((TensorId::IntentionWeight, s(self.d_e, self.d_e)));
+            entries[3] = Some((TensorId::IntentionBias, s(self.d_e, 1)));
+        }
+        entries[4] = Some((TensorId::Fc1Weight, s(self.d_h, d_x)));
+        entries[5] = Some((TensorId::Fc1Bias, s(self.d_h, 1)));
+        entries[6] = Some((TensorId::GruWeightIh, s(three_h, self.d_h)));
+        entries[7] = Some((TensorId::GruBiasIh, s(three_h, 1)));
+        entries[8] = Some((TensorId::GruWeightHh, s(three_h, self.d_h)));
+        entries[9] = Some((TensorId::GruBiasHh, s(three_h, 1)));
+        entries[10] = Some((TensorId::Fc2Weight, s(self.n_actions, self.d_h)));
+        entries[11] = Some((TensorId::Fc2Bias, s(self.n_actions, 1)));
+        for entry in entries.into_iter().flatten() {
+            // TENSOR_KINDS <= MAX_TENSORS, so this never runs out of room.
+            let _ = table.push(entry);
+        }
+        table
+    }
+
+    /// Number of parameters (weights and biases).
+    pub fn parameter_count(&self) -> u64 {
+        self.tensor_table().iter().map(|(_, s)| s.len()).sum()
+    }
+
+    /// Multiply-accumulates per agent decision: every weight matrix once, except that the
+    /// one-hot parts of `fc1` are a column gather (no MACs).
+    pub fn macs_per_decision(&self) -> u64 {
+        let (o, a, h, e) = (
+            u64::from(self.obs_dim),
+            u64::from(self.n_actions),
+            u64::from(self.d_h),
+            u64::from(self.d_e),
+        );
+        let (encoder, l_cols) = if self.features.intention_encoder {
+            (e * o + e * e, e)
+        } else {
+            (0, 0)
+        };
+        encoder + h * (o + l_cols) + 2 * 3 * h * h + a * h
+    }
+
+    /// Checks every dimension (non-zero, at most [`MAX_DIM`]).
+    pub fn validate(&self) -> Result<(), LoadError> {
+        let dims = [
+            (Dim::Obs, self.obs_dim, true),
+            (Dim::Actions, self.n_actions, true),
+            (Dim::Agents, self.n_agents, true),
+            (Dim::Hidden, self.d_h, true),
+            (Dim::Embed, self.d_e, self.features.intention_encoder),
+        ];
+        for (dim, value, must_be_positive) in dims {
+            if value > MAX_DIM || (must_be_positive && value == 0) {
+                return Err(LoadError::InvalidDimension { dim, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// The header for this spec and its tensor table.
+    pub fn header(&self) -> Header {
+        Header {
+            numeric_kind: self.numeric_kind.to_u8(),
+            obs_dim: self.obs_dim,
+            n_actions: self.n_actions,
+            n_agents: self.n_agents,
+            d_h: self.d_h,
+            d_e: self.d_e,
+            last_action: self.features.last_action,
+            agent_id: self.features.agent_id,
+            intention_encoder: self.features.intention_encoder,
+            tensors: self
+                .tensor_table()
+                .iter()
+                .map(|&(id, s)| TensorEntry {
+                    id: id as u8,
+                    rows: s.rows,
+                    cols: s.cols,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// CRC-32/ISO-HDLC (the zlib/PNG CRC) with a 16-entry nibble table (64 bytes of flash).
+#[derive(Debug, Clone, Copy)]
+pub struct Crc32(u32);
+
+const CRC_POLY: u32 = 0xEDB8_8320;
+const CRC_NIBBLE_TABLE: [u32; 16] = {
+    let mut table = [0u32; 16];
+    let mut i = 0;
+    while i < 16 {
+        let mut c = i as u32;
+        let mut k = 0;
+        while k < 4 {
+            c = if c & 1 != 0 {
+                (c >> 1) ^ CRC_POLY
+            } else {
+                c >> 1
+            };
+            k += 1;
+        }
+        table[i] = c;
+        i += 1;
+    }
+    table
+};
+
+impl Default for Crc32 {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Crc32 {
+    /// A fresh checksum.
+    pub const fn new() -> Self {
+        Crc32(0xFFFF_FFFF)
+    }
+
+    /// Feeds bytes.
+    pub fn update(&mut self, bytes: &[u8]) {
+        let mut c = self.0;
+        for &b in bytes {
+            c ^= u32::from(b);
+            // `& 15` keeps both indices in range of the 16-entry table.
+            c = (c >> 4) ^ CRC_NIBBLE_TABLE[(c & 15) as usize];
+            c = (c >> 4) ^ CRC_NIBBLE_TABLE[(c & 15) as usize];
+        }
+        self.0 = c;
+    }
+
+    /// The checksum of everything fed so far.
+    pub const fn finish(self) -> u32 {
+        !self.0
+    }
+}
+
+/// The checksum a file of these bytes must store (bytes `0..12` and `16..`; the slice is the
+/// whole file).
+fn file_checksum(file: &[u8]) -> u32 {
+    let mut crc = Crc32::new();
+    crc.update(file.get(..12).unwrap_or(&[]));
+    crc.update(file.get(PREAMBLE_LEN..).unwrap_or(&[]));
+    crc.finish()
+}
+
+fn read_u16(bytes: &[u8], at: usize) -> Option<u16> {
+    let b = bytes.get(at..at.checked_add(2)?)?;
+    Some(u16::from_le_bytes([b[0], b[1]]))
+}
+
+fn read_u32(bytes: &[u8], at: usize) -> Option<u32> {
+    let b = bytes.get(at..at.checked_add(4)?)?;
+    Some(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+}
+
+const fn align_up(n: usize, align: usize) -> Option<usize> {
+    match n.checked_add(align - 1) {
+        Some(v) => Some(v / align * align),
+        None => None,
+    }
+}
+
+/// A validated file: the spec and one little-endian f32 byte slice per tensor id (empty for
+/// the tensors the spec does not have), all borrowed from the input.
+#[derive(Debug, Clone, Copy)]
+pub struct ParsedFile<'a> {
+    /// Dimensions and features from the header.
+    pub spec: ModelSpec,
+    /// Tensor bytes indexed by `TensorId as usize`.
+    pub tensors: [&'a [u8]; TENSOR_KINDS],
+}
+
+/// Validates a whole weights file and splits it into tensors, copying nothing.
+///
+/// # Errors
+/// The first failed check, in the order listed on [`LoadError`].
+pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
+    let available = bytes.len();
+    let truncated = |needed| LoadError::Truncated { needed, available };
+    let preamble = bytes.get(..PREAMBLE_LEN).ok_or(truncated(PREAMBLE_LEN))?;
+
+    let mut found = [0u8; 4];
+    found.copy_from_slice(preamble.get(..4).ok_or(truncated(PREAMBLE_LEN))?);
+    if found != MAGIC {
+        return Err(LoadError::BadMagic { found });
+    }
+    let version = read_u16(preamble, 4).ok_or(truncated(PREAMBLE_LEN))?;
+    if version != FORMAT_VERSION {
+        return Err(LoadError::UnsupportedVersion {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    let header_len = usize::from(read_u16(preamble, 6).ok_or(truncated(PREAMBLE_LEN))?);
+    let total = read_u32(preamble, 8).ok_or(truncated(PREAMBLE_LEN))?;
+    let total = usize::try_from(total).unwrap_or(usize::MAX);
+    if available < total {
+        return Err(truncated(total));
+    }
+    if available > total {
+        return Err(LoadError::TrailingBytes {
+            expected: total,
+            actual: available,
+        });
+    }
+    let stored = read_u32(preamble, 12).ok_or(truncated(PREAMBLE_LEN))?;
+    let computed = file_checksum(bytes);
+    if stored != computed {
+        return Err(LoadError::BadChecksum { stored, computed });
+    }
+
+    let header_end = PREAMBLE_LEN + header_len;
+    let header_bytes = bytes
+        .get(PREAMBLE_LEN..header_end)
+        .ok_or(LoadError::MalformedHeader)?;
+    let (header, rest): (Header, &[u8]) =
+        postcard::take_from_bytes(header_bytes).map_err(|_| LoadError::MalformedHeader)?;
+    if !rest.is_empty() {
+        return Err(LoadError::MalformedHeader);
+    }
+    let numeric_kind =
+        NumericKind::from_u8(header.numeric_kind).ok_or(LoadError::UnsupportedNumericKind {
+            found: header.numeric_kind,
+        })?;
+    let spec = ModelSpec {
+        numeric_kind,
+        obs_dim: header.obs_dim,
+        n_actions: header.n_actions,
+        n_agents: header.n_agents,
+        d_h: header.d_h,
+        d_e: header.d_e,
+        features: InputFeatures {
+            last_action: header.last_action,
+            agent_id: header.agent_id,
+            intention_encoder: header.intention_encoder,
+        },
+    };
+    spec.validate()?;
+
+    let expected_table = spec.tensor_table();
+    let n = expected_table.len().max(header.tensors.len());
+    for index in 0..n {
+        let want = expected_table.get(index);
+        let got = header.tensors.get(index);
+        match (want, got) {
+            (Some(&(id, expected)), Some(entry)) if entry.id == id as u8 => {
+                let actual = Shape {
+                    rows: entry.rows,
+                    cols: entry.cols,
+                };
+                if actual != expected {
+                    return Err(LoadError::ShapeMismatch {
+                        tensor: id,
+                        expected,
+                        actual,
+                    });
+                }
+            }
+            (want, got) => {
+                return Err(LoadError::UnexpectedTensor {
+                    index,
+                    expected: want.map(|&(id, _)| id),
+                    found: got.map(|e| e.id),
+                })
+            }
+        }
+    }
+
+    // All shapes are now the expected ones, so sizes are bounded by MAX_DIM and cannot overflow
+    // u64; convert to usize with checks for 16-bit or 32-bit targets.
+    let data_start = align_up(header_end, TENSOR_ALIGN).ok_or(LoadError::MalformedHeader)?;
+    let data_bytes: u64 = expected_table.iter().map(|(_, s)| s.len() * 4).sum();
+    let expected_total = usize::try_from(data_bytes)
+        .ok()
+        .and_then(|d| d.checked_add(data_start))
+        .unwrap_or(usize::MAX);
+    if expected_total != total {
+        return Err(LoadError::SizeMismatch {
+            expected: expected_total,
+            actual: total,
+        });
+    }
+    if bytes
+        .get(header_end..data_start)
+        .is_none_or(|pad| pad.iter().any(|&b| b != 0))
+    {
+        return Err(LoadError::MalformedHeader);
+    }
+
+    let mut tensors: [&[u8]; TENSOR_KINDS] = [&[]; TENSOR_KINDS];
+    let mut offset = data_start;
+    for &(id, shape) in &expected_table {
+        // Bounded by `total` (checked above), so the conversions and additions hold.
+        let len = usize::try_from(shape.len() * 4).map_err(|_| LoadError::MalformedHeader)?;
+        let end = offset.checked_add(len).ok_or(LoadError::MalformedHeader)?;
+        let data = bytes.get(offset..end).ok_or(truncated(end))?;
+        if let Some(index) = data
+            .chunks_exact(4)
+            .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite())
+        {
+            return Err(LoadError::NonFiniteWeight { tensor: id, index });
+        }
+        if let Some(slot) = tensors.get_mut(id as usize) {
+            *slot = data;
+        }
+        offset = end;
+    }
+    Ok(ParsedFile { spec, tensors })
+}
+
+#[cfg(feature = "std")]
+mod writer {
+    use std::vec::Vec;
+
+    use super::*;
+    use crate::error::WriteError;
+
+    /// A linear layer's parameters in the runtime's layout: `weight` row-major `[out][in]`.
+    #[derive(Debug, Clone, Copy)]
+    pub struct LinearF32<'t> {
+        /// Row-major `[out][in]`.
+        pub weight: &'t [f32],
+        /// `[out]`.
+        pub bias: &'t [f32],
+    }
+
+    /// All tensors of an f32 model, in the runtime's layout (see the module doc).
+    #[derive(Debug, Clone, Copy)]
+    pub struct F32Weights<'t> {
+        /// `f_ξ` (`Some` exactly when the intention encoder is present).
+        pub input_encoder: Option<LinearF32<'t>>,
+        /// `f_φ` (`Some` exactly when the intention encoder is present).
+        pub intention: Option<LinearF32<'t>>,
+        /// `fc1`, `[d_h][d_x]`.
+        pub fc1: LinearF32<'t>,
+        /// GRU input side, `[3 d_h][d_h]`, row chunks r, z, n.
+        pub gru_ih: LinearF32<'t>,
+        /// GRU hidden side, `[3 d_h][d_h]`, row chunks r, z, n.
+        pub gru_hh: LinearF32<'t>,
+        /// `fc2`, `[n_actions][d_h]`.
+        pub fc2: LinearF32<'t>,
+    }
+
+    impl<'t> F32Weights<'t> {
+        fn tensor(&self, id: TensorId) -> Option<&'t [f32]> {
+            let (layer, weight) = match id {
+                TensorId::InputEncoderWeight => (self.input_encoder, true),
+                TensorId::InputEncoderBias => (self.input_encoder, false),
+                TensorId::IntentionWeight => (self.intention, true),
+                TensorId::IntentionBias => (self.intention, false),
+                TensorId::Fc1Weight => (Some(self.fc1), true),
+                TensorId::Fc1Bias => (Some(self.fc1), false),
+                TensorId::GruWeightIh => (Some(self.gru_ih), true),
+                TensorId::GruBiasIh => (Some(self.gru_ih), false),
+                TensorId::GruWeightHh => (Some(self.gru_hh), true),
+                TensorId::GruBiasHh => (Some(self.gru_hh), false),
+                TensorId::Fc2Weight => (Some(self.fc2), true),
+                TensorId::Fc2Bias => (Some(self.fc2), false),
+            };
+            layer.map(|l| if weight { l.weight } else { l.bias })
+        }
+    }
+
+    /// Writes an f32 model, checking the spec and every tensor's length first.
+    ///
+    /// # Errors
+    /// [`WriteError`] for an invalid dimension, a wrong numeric kind, a missing, extra or
+    /// wrong-length tensor, or a non-finite weight.
+    pub fn write_f32(spec: &ModelSpec, weights: &F32Weights<'_>) -> Result<Vec<u8>, WriteError> {
+        spec.validate().map_err(WriteError::Spec)?;
+        if spec.numeric_kind != NumericKind::F32 {
+            return Err(WriteError::NumericKind);
+        }
+        let encoder = spec.features.intention_encoder;
+        if weights.input_encoder.is_some() != encoder || weights.intention.is_some() != encoder {
+            return Err(WriteError::EncoderPresence { expected: encoder });
+        }
+        let table = spec.tensor_table();
+        let mut data = Vec::with_capacity(usize::try_from(spec.parameter_count()).unwrap_or(0));
+        for &(id, shape) in &table {
+            let tensor = weights.tensor(id).unwrap_or(&[]);
+            let expected = usize::try_from(shape.len()).unwrap_or(usize::MAX);
+            if tensor.len() != expected {
+                return Err(WriteError::Length {
+                    tensor: id,
+                    expected,
+                    actual: tensor.len(),
+                });
+            }
+            if let Some(index) = tensor.iter().position(|v| !v.is_finite()) {
+                return Err(WriteError::NonFinite { tensor: id, index });
+            }
+            data.extend_from_slice(tensor);
+        }
+        write_raw(&spec.header(), &data)
+    }
+
+    /// Writes a header and tensor data as they are, without checking that they agree — for
+    /// tools and tests that need to build invalid files. Prefer [`write_f32`].
+    ///
+    /// # Errors
+    /// [`WriteError::HeaderEncoding`] when the header does not encode in 65535 bytes, and
+    /// [`WriteError::TooLarge`] when the file would exceed 4 GiB.
+    pub fn write_raw(header: &Header, tensor_data: &[f32]) -> Result<Vec<u8>, WriteError> {
+        let encoded = postcard::to_stdvec(header).map_err(|_| WriteError::HeaderEncoding)?;
+        let header_len = u16::try_from(encoded.len()).map_err(|_| WriteError::HeaderEncoding)?;
+        let data_start =
+            align_up(PREAMBLE_LEN + encoded.len(), TENSOR_ALIGN).ok_or(WriteError::TooLarge)?;
+        let total = tensor_data
+            .len()
+            .checked_mul(4)
+            .and_then(|d| d.checked_add(data_start))
+            .ok_or(WriteError::TooLarge)?;
+        let total_u32 = u32::try_from(total).map_err(|_| WriteError::TooLarge)?;
+
+        let mut out = Vec::with_capacity(total);
+        out.extend_from_slice(&MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&header_len.to_le_bytes());
+        out.extend_from_slice(&total_u32.to_le_bytes());
+        out.extend_from_slice(&[0; 4]); // checksum, filled in below
+        out.extend_from_slice(&encoded);
+        out.resize(data_start, 0);
+        for v in tensor_data {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        let crc = file_checksum(&out);
+        out[12..16].copy_from_slice(&crc.to_le_bytes());
+        Ok(out)
+    }
+
+    /// Recomputes and stores the checksum of a file in place (for tests that patch a file and
+    /// want the checks after the checksum to see the patch). Slices shorter than the preamble
+    /// are left alone.
+    pub fn reseal(file: &mut [u8]) {
+        let crc = file_checksum(file);
+        if let Some(slot) = file.get_mut(12..16) {
+            slot.copy_from_slice(&crc.to_le_bytes());
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+pub use writer::{reseal, write_f32, write_raw, F32Weights, LinearF32};

@@ -1,0 +1,200 @@
+//! Scalar reference kernels: dot product, linear layer, ReLU, sigmoid/tanh, the PyTorch GRU
+//! cell and the masked argmax.
+//!
+//! Weights are read as little-endian f32 straight from the file's bytes ([`F32Le`],
+//! [`MatrixLe`]); activations are plain `f32` slices owned by the caller.
+//!
+//! # Accuracy contract
+//! - Every sum runs sequentially in index order, `acc = 0; acc += w[j] * x[j]`, then adds the
+//!   bias. Rust never contracts `a * b + c` into a fused multiply-add, and `sigmoid`/`tanh` come
+//!   from `libm` (`expf`, `tanhf`), so the result is a function of the bits of the inputs alone:
+//!   bit-identical on x86_64 and on `thumbv7em-none-eabihf` (the firmware example checks a
+//!   checksum of every Q-value's bits against the host's).
+//! - Against PyTorch's float32 `nn.Linear`/`nn.GRUCell` (other summation orders, SIMD,
+//!   other `exp`/`tanh`), Q-values and hidden states agree within 1e-5 absolute on the
+//!   reference models in `tests/golden/reference.json` (checked by `tests/reference.rs`).
+//!   In general the difference is that of reordered f32 sums: a few ulp of
+//!   `Σ|w_j x_j|` per layer.
+//! - `libm::expf`/`tanhf` are within 1 ulp; `sigmoid(x) = 1 / (1 + expf(-x))` saturates
+//!   cleanly to 0 and 1 (no NaN for any finite or infinite input).
+//!
+//! Lengths are the caller's contract: a kernel handed mismatched lengths uses the common prefix
+//! (it never panics). [`Policy`](crate::Policy) checks every length before calling a kernel.
+
+/// A vector of little-endian f32 stored in bytes (a weights-file slice).
+#[derive(Debug, Clone, Copy)]
+pub struct F32Le<'a> {
+    bytes: &'a [u8],
+}
+
+impl<'a> F32Le<'a> {
+    /// A view of `bytes`, or `None` when the length is not a multiple of 4.
+    pub fn new(bytes: &'a [u8]) -> Option<Self> {
+        bytes.len().is_multiple_of(4).then_some(F32Le { bytes })
+    }
+
+    /// Number of f32 elements.
+    pub fn len(&self) -> usize {
+        self.bytes.len() / 4
+    }
+
+    /// Whether the vector has no elements.
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
+    }
+
+    /// Element `i`, if in range.
+    pub fn get(&self, i: usize) -> Option<f32> {
+        let at = i.checked_mul(4)?;
+        let b = self.bytes.get(at..at.checked_add(4)?)?;
+        Some(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+
+    /// Elements `start..end` (empty when out of range).
+    pub fn slice(&self, start: usize, end: usize) -> F32Le<'a> {
+        let bytes = start
+            .checked_mul(4)
+            .zip(end.checked_mul(4))
+            .and_then(|(s, e)| self.bytes.get(s..e))
+            .unwrap_or(&[]);
+        F32Le { bytes }
+    }
+
+    /// All elements in order.
+    pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
+        self.bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+    }
+}
+
+/// A row-major `rows × cols` matrix of little-endian f32 stored in bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct MatrixLe<'a> {
+    data: F32Le<'a>,
+    rows: usize,
+    cols: usize,
+}
+
+impl<'a> MatrixLe<'a> {
+    /// A view of `bytes` as `rows × cols`, or `None` when the length does not match.
+    pub fn new(bytes: &'a [u8], rows: usize, cols: usize) -> Option<Self> {
+        let data = F32Le::new(bytes)?;
+        (rows.checked_mul(cols)? == data.len()).then_some(MatrixLe { data, rows, cols })
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Number of columns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Row `r` (empty when out of range).
+    pub fn row(&self, r: usize) -> F32Le<'a> {
+        let start = r.saturating_mul(self.cols);
+        self.data.slice(start, start.saturating_add(self.cols))
+    }
+}
+
+/// `Σ_j w[j] · x[j]`, summed in index order over the common prefix.
+pub fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
+    w.bytes.chunks_exact(4).zip(x).fold(0.0, |acc, (c, &xj)| {
+        acc + f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * xj
+    })
+}
+
+/// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of both `out` and `w`.
+pub fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
+    for (r, (o, bias)) in out.iter_mut().zip(b.iter()).enumerate().take(w.rows()) {
+        *o = dot(w.row(r), x) + bias;
+    }
+}
+
+/// `max(x, 0)`; NaN maps to 0.
+pub fn relu(x: f32) -> f32 {
+    if x > 0.0 {
+        x
+    } else {
+        0.0
+    }
+}
+
+/// [`relu`] on every element.
+pub fn relu_in_place(xs: &mut [f32]) {
+    for x in xs {
+        *x = relu(*x);
+    }
+}
+
+/// Logistic sigmoid `1 / (1 + e^{-x})` via `libm::expf`; exact 0 below about −104, 1 above 17.
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+/// Hyperbolic tangent via `libm::tanhf`.
+pub fn tanh(x: f32) -> f32 {
+    libm::tanhf(x)
+}
+
+/// The GRU cell's parameters in PyTorch's layout: `w_ih`, `w_hh` are `[3H][in]`/`[3H][H]` with
+/// row chunks r, z, n; biases `[3H]`.
+#[derive(Debug, Clone, Copy)]
+pub struct GruParams<'a> {
+    /// Input weights `[3H][in]`.
+    pub w_ih: MatrixLe<'a>,
+    /// Input biases `[3H]`.
+    pub b_ih: F32Le<'a>,
+    /// Hidden weights `[3H][H]`.
+    pub w_hh: MatrixLe<'a>,
+    /// Hidden biases `[3H]`.
+    pub b_hh: F32Le<'a>,
+}
+
+/// One step of `torch.nn.GRUCell` (reset gate applied after the hidden matmul):
+///
+/// ```text
+/// r  = σ(W_ir x + b_ir + W_hr h + b_hr)
+/// z  = σ(W_iz x + b_iz + W_hz h + b_hz)
+/// n  = tanh(W_in x + b_in + r ⊙ (W_hn h + b_hn))
+/// h' = (1 − z) ⊙ n + z ⊙ h
+/// ```
+///
+/// `h_new` gets `H = h_new.len()` units (it must not alias `h`); units whose rows are missing
+/// are left untouched.
+pub fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]) {
+    let units = h_new.len();
+    let gate = |w: &MatrixLe<'_>, b: &F32Le<'_>, row: usize, v: &[f32]| -> Option<f32> {
+        Some(dot(w.row(row), v) + b.get(row)?)
+    };
+    for (j, (out, &h_j)) in h_new.iter_mut().zip(h).enumerate() {
+        let pre = || -> Option<(f32, f32, f32, f32)> {
+            let r = gate(&p.w_ih, &p.b_ih, j, x)? + gate(&p.w_hh, &p.b_hh, j, h)?;
+            let z = gate(&p.w_ih, &p.b_ih, units + j, x)? + gate(&p.w_hh, &p.b_hh, units + j, h)?;
+            let n_in = gate(&p.w_ih, &p.b_ih, 2 * units + j, x)?;
+            let n_hid = gate(&p.w_hh, &p.b_hh, 2 * units + j, h)?;
+            Some((r, z, n_in, n_hid))
+        };
+        if let Some((r, z, n_in, n_hid)) = pre() {
+            let r = sigmoid(r);
+            let z = sigmoid(z);
+            let n = tanh(n_in + r * n_hid);
+            *out = (1.0 - z) * n + z * h_j;
+        }
+    }
+}
+
+/// Index and value of the largest `q[a]` with `avail[a]`; ties go to the lowest index and NaN
+/// is never chosen. `None` when no available action has a non-NaN value.
+pub fn argmax_masked(q: impl IntoIterator<Item = f32>, avail: &[bool]) -> Option<(usize, f32)> {
+    let mut best: Option<(usize, f32)> = None;
+    for (a, (v, &ok)) in q.into_iter().zip(avail).enumerate() {
+        if ok && !v.is_nan() && best.is_none_or(|(_, b)| v > b) {
+            best = Some((a, v));
+        }
+    }
+    best
+}

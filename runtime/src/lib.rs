@@ -1,0 +1,54 @@
+//! Allocation-free inference runtime for trained APS/QMIX agent policies: it owns the weights
+//! format and runs one agent's decision (intention encoder → fc1 → GRU cell → fc2 → masked
+//! argmax) on a microcontroller or a host, reading the weights in place from a byte slice.
+//!
+//! `#![no_std]` without `alloc`; the `std` feature (default) adds the format writer.
+//!
+//! - [`format`]: the versioned weights format (preamble, postcard header, tensor table,
+//!   16-byte-aligned little-endian tensors, CRC-32), its parser and (with `std`) its writer.
+//! - [`policy`]: [`Policy::from_bytes`] validates a file; [`Policy::act`] takes a decision.
+//! - [`state`]: [`AgentState`], the caller-owned per-agent GRU state of compile-time size.
+//! - [`kernels`]: scalar reference kernels (dot, linear, ReLU, sigmoid/tanh via `libm`, the
+//!   PyTorch GRU cell, masked argmax) and their accuracy contract.
+//! - [`error`]: the flat error enums [`LoadError`], [`ActError`] and [`WriteError`].
+//!
+//! ```
+//! # #[cfg(feature = "std")] {
+//! use runtime::format::{self, F32Weights, InputFeatures, LinearF32, ModelSpec, NumericKind};
+//! use runtime::{AgentState, Policy};
+//!
+//! // A tiny model with zero weights, written through the runtime's own writer.
+//! let spec = ModelSpec {
+//!     numeric_kind: NumericKind::F32,
+//!     obs_dim: 3, n_actions: 2, n_agents: 2, d_h: 4, d_e: 0,
+//!     features: InputFeatures { last_action: true, agent_id: true, intention_encoder: false },
+//! };
+//! let z = [0.0f32; 64];
+//! let lin = |rows: usize, cols: usize| LinearF32 { weight: &z[..rows * cols], bias: &z[..rows] };
+//! let weights = F32Weights {
+//!     input_encoder: None, intention: None,
+//!     fc1: lin(4, 3 + 2 + 2), gru_ih: lin(12, 4), gru_hh: lin(12, 4), fc2: lin(2, 4),
+//! };
+//! let bytes = format::write_f32(&spec, &weights).unwrap();
+//!
+//! let policy = Policy::from_bytes(&bytes).unwrap();
+//! let mut state = AgentState::<64>::new(&policy).unwrap();
+//! let decision = policy.act(&mut state, 0, &[0.1, 0.2, 0.3], &[false, true], None).unwrap();
+//! assert_eq!(decision.action, 1); // the only available action
+//! # }
+//! ```
+
+#![no_std]
+
+#[cfg(feature = "std")]
+extern crate std;
+
+pub mod error;
+pub mod format;
+pub mod kernels;
+pub mod policy;
+pub mod state;
+
+pub use error::{ActError, Dim, LoadError, WriteError};
+pub use policy::{Decision, Policy};
+pub use state::AgentState;
