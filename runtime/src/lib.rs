@@ -10,6 +10,7 @@
 //! - [`state`]: [`AgentState`], the caller-owned per-agent GRU state of compile-time size.
 //! - [`kernels`]: scalar reference kernels (dot, linear, ReLU, sigmoid/tanh via `libm`, the
 //!   PyTorch GRU cell, masked argmax) and their accuracy contract.
+//! - `testing` (with `std`): deterministic random models for tests, benches and demos.
 //! - [`error`]: the flat error enums [`LoadError`], [`ActError`] and [`WriteError`].
 //!
 //! ```
@@ -48,6 +49,8 @@ pub mod format;
 pub mod kernels;
 pub mod policy;
 pub mod state;
+#[cfg(feature = "std")]
+pub mod testing;
 
 pub use error::{ActError, Dim, LoadError, WriteError};
 pub use policy::{Decision, Policy};

@@ -1,0 +1,372 @@
+//! The weights format: golden bytes, and one specific error for each kind of bad file.
+//!
+//! Regenerate the golden file after an intended format change with
+//! `APS_BLESS=1 cargo test -p aps-runtime --test format` (and bump `FORMAT_VERSION`).
+
+mod common;
+
+use common::{bless, golden_path, tiny_bytes, tiny_spec};
+use runtime::format::{
+    self, parse, reseal, write_raw, Crc32, Header, Shape, TensorEntry, TensorId, FORMAT_VERSION,
+    MAGIC,
+};
+use runtime::{Dim, LoadError, Policy, WriteError};
+
+/// The postcard header of the tiny model, byte by byte: kind 0 (f32), d_o 2, 3 actions,
+/// 2 agents, d_h 2, d_e 2, the three flags, 12 table entries of (id, rows, cols).
+const TINY_HEADER: [u8; 46] = [
+    0, 2, 3, 2, 2, 2, 1, 1, 1, 12, //
+    0, 2, 2, 1, 2, 1, 2, 2, 2, 3, 2, 1, // encoder
+    4, 2, 9, 5, 2, 1, // fc1: d_x = 2 + 3 + 2 + 2
+    6, 6, 2, 7, 6, 1, 8, 6, 2, 9, 6, 1, // GRU
+    10, 3, 2, 11, 3, 1, // fc2
+];
+
+#[test]
+fn golden_bytes_pin_the_format() {
+    let bytes = tiny_bytes();
+    let path = golden_path("tiny_v1.bin");
+    if bless() {
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    let golden = std::fs::read(&path).expect("golden file (APS_BLESS=1 regenerates it)");
+    assert_eq!(
+        bytes, golden,
+        "format changed: bump FORMAT_VERSION and re-bless"
+    );
+
+    // The preamble and header, field by field.
+    assert_eq!(&bytes[0..4], b"APSW");
+    assert_eq!(&bytes[4..6], &1u16.to_le_bytes());
+    assert_eq!(&bytes[6..8], &46u16.to_le_bytes());
+    assert_eq!(&bytes[8..12], &372u32.to_le_bytes());
+    assert_eq!(&bytes[16..62], &TINY_HEADER);
+    assert_eq!(
+        &bytes[62..64],
+        &[0, 0],
+        "padding to the 16-byte-aligned tensor section"
+    );
+    // First weight: ((0 % 17) - 8) / 16 = -0.5, little endian.
+    assert_eq!(&bytes[64..68], &(-0.5f32).to_le_bytes());
+    assert_eq!(bytes.len(), 64 + 77 * 4);
+}
+
+#[test]
+fn crc32_matches_the_standard_check_value() {
+    let mut crc = Crc32::new();
+    crc.update(b"123456789");
+    assert_eq!(crc.finish(), 0xCBF4_3926);
+}
+
+#[test]
+fn golden_file_loads_with_its_spec() {
+    let bytes = std::fs::read(golden_path("tiny_v1.bin")).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(*policy.spec(), tiny_spec());
+    assert_eq!(policy.weight_bytes(), 77 * 4);
+}
+
+#[test]
+fn every_truncation_is_reported_as_truncated() {
+    let bytes = tiny_bytes();
+    for n in 0..bytes.len() {
+        let needed = if n < 16 { 16 } else { bytes.len() };
+        assert_eq!(
+            parse(&bytes[..n]).unwrap_err(),
+            LoadError::Truncated {
+                needed,
+                available: n
+            },
+            "prefix of {n} bytes"
+        );
+    }
+}
+
+#[test]
+fn trailing_bytes_are_refused() {
+    let mut bytes = tiny_bytes();
+    bytes.push(0);
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::TrailingBytes {
+            expected: 372,
+            actual: 373
+        }
+    );
+}
+
+#[test]
+fn every_single_bit_flip_gives_the_error_of_its_field() {
+    let bytes = tiny_bytes();
+    let mut flips = 0;
+    for byte in 0..bytes.len() {
+        for bit in 0..8 {
+            let mut b = bytes.clone();
+            b[byte] ^= 1 << bit;
+            let err = parse(&b).unwrap_err();
+            let ok = match byte {
+                0..=3 => matches!(err, LoadError::BadMagic { .. }),
+                4..=5 => matches!(err, LoadError::UnsupportedVersion { supported: 1, .. }),
+                8..=11 => matches!(
+                    err,
+                    LoadError::Truncated { .. } | LoadError::TrailingBytes { .. }
+                ),
+                _ => matches!(err, LoadError::BadChecksum { .. }),
+            };
+            assert!(ok, "byte {byte} bit {bit}: {err:?}");
+            flips += 1;
+        }
+    }
+    assert_eq!(flips, 372 * 8);
+}
+
+#[test]
+fn bad_magic_reports_what_it_found() {
+    let mut bytes = tiny_bytes();
+    bytes[..4].copy_from_slice(b"ONNX");
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::BadMagic { found: *b"ONNX" }
+    );
+    assert_eq!(MAGIC, *b"APSW");
+}
+
+#[test]
+fn wrong_version_reports_found_and_supported() {
+    let mut bytes = tiny_bytes();
+    bytes[4..6].copy_from_slice(&2u16.to_le_bytes());
+    reseal(&mut bytes);
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnsupportedVersion {
+            found: 2,
+            supported: FORMAT_VERSION
+        }
+    );
+}
+
+#[test]
+fn bad_checksum_reports_both_values() {
+    let mut bytes = tiny_bytes();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x80;
+    let LoadError::BadChecksum { stored, computed } = parse(&bytes).unwrap_err() else {
+        panic!("expected BadChecksum");
+    };
+    assert_eq!(
+        stored,
+        u32::from_le_bytes(bytes[12..16].try_into().unwrap())
+    );
+    assert_ne!(stored, computed);
+}
+
+fn tiny_header() -> Header {
+    tiny_spec().header()
+}
+
+fn tiny_data(extra: isize) -> Vec<f32> {
+    let n = (77 + extra) as usize;
+    (0..n).map(|k| k as f32 / 100.0).collect()
+}
+
+#[test]
+fn a_tensor_of_the_wrong_shape_is_a_shape_mismatch() {
+    let mut header = tiny_header();
+    header.tensors[4].cols = 10; // fc1 one column too wide
+    let bytes = write_raw(&header, &tiny_data(2)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::ShapeMismatch {
+            tensor: TensorId::Fc1Weight,
+            expected: Shape { rows: 2, cols: 9 },
+            actual: Shape { rows: 2, cols: 10 },
+        }
+    );
+}
+
+#[test]
+fn dimensions_that_disagree_with_the_tensors_are_a_shape_mismatch() {
+    let mut header = tiny_header();
+    header.d_e = 3; // the tensors were made for d_e = 2
+    let bytes = write_raw(&header, &tiny_data(0)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::ShapeMismatch {
+            tensor: TensorId::InputEncoderWeight,
+            expected: Shape { rows: 3, cols: 2 },
+            actual: Shape { rows: 2, cols: 2 },
+        }
+    );
+}
+
+#[test]
+fn a_missing_or_extra_tensor_is_unexpected() {
+    let mut header = tiny_header();
+    header.tensors.remove(0);
+    let bytes = write_raw(&header, &tiny_data(-4)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnexpectedTensor {
+            index: 0,
+            expected: Some(TensorId::InputEncoderWeight),
+            found: Some(1),
+        }
+    );
+
+    let mut header = tiny_header();
+    header
+        .tensors
+        .push(TensorEntry {
+            id: 11,
+            rows: 3,
+            cols: 1,
+        })
+        .unwrap();
+    let bytes = write_raw(&header, &tiny_data(3)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnexpectedTensor {
+            index: 12,
+            expected: None,
+            found: Some(11),
+        }
+    );
+
+    let mut header = tiny_header();
+    header.tensors.truncate(11);
+    let bytes = write_raw(&header, &tiny_data(-3)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnexpectedTensor {
+            index: 11,
+            expected: Some(TensorId::Fc2Bias),
+            found: None,
+        }
+    );
+}
+
+#[test]
+fn a_tensor_section_of_the_wrong_size_is_a_size_mismatch() {
+    let bytes = write_raw(&tiny_header(), &tiny_data(-1)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::SizeMismatch {
+            expected: 372,
+            actual: 368
+        }
+    );
+}
+
+#[test]
+fn an_unknown_numeric_kind_is_refused() {
+    let mut header = tiny_header();
+    header.numeric_kind = 1; // reserved for the int8 kind
+    let bytes = write_raw(&header, &tiny_data(0)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnsupportedNumericKind { found: 1 }
+    );
+}
+
+#[test]
+fn zero_or_huge_dimensions_are_invalid() {
+    let mut header = tiny_header();
+    header.n_actions = 0;
+    let bytes = write_raw(&header, &tiny_data(0)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::InvalidDimension {
+            dim: Dim::Actions,
+            value: 0
+        }
+    );
+    let mut header = tiny_header();
+    header.d_h = u32::MAX;
+    let bytes = write_raw(&header, &tiny_data(0)).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::InvalidDimension {
+            dim: Dim::Hidden,
+            value: u32::MAX
+        }
+    );
+}
+
+#[test]
+fn a_non_finite_weight_is_refused() {
+    let mut bytes = tiny_bytes();
+    // fc1 weight starts after 12 encoder parameters; its element 3:
+    let at = 64 + (12 + 3) * 4;
+    bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    reseal(&mut bytes);
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::NonFiniteWeight {
+            tensor: TensorId::Fc1Weight,
+            index: 3
+        }
+    );
+}
+
+#[test]
+fn an_undecodable_header_is_malformed() {
+    // Header length cut short: postcard runs out of bytes.
+    let mut bytes = tiny_bytes();
+    bytes[6..8].copy_from_slice(&20u16.to_le_bytes());
+    reseal(&mut bytes);
+    assert_eq!(parse(&bytes).unwrap_err(), LoadError::MalformedHeader);
+    // A bool that is neither 0 nor 1.
+    let mut bytes = tiny_bytes();
+    bytes[16 + 6] = 2;
+    reseal(&mut bytes);
+    assert_eq!(parse(&bytes).unwrap_err(), LoadError::MalformedHeader);
+    // More table entries than MAX_TENSORS.
+    let mut bytes = tiny_bytes();
+    bytes[16 + 9] = 17;
+    reseal(&mut bytes);
+    assert_eq!(parse(&bytes).unwrap_err(), LoadError::MalformedHeader);
+}
+
+#[test]
+fn the_writer_checks_what_it_writes() {
+    let spec = tiny_spec();
+    let mut tensors = common::tiny_tensors();
+    tensors[4].1.pop();
+    assert_eq!(
+        runtime::testing::write_tensors(&spec, &tensors).unwrap_err(),
+        WriteError::Length {
+            tensor: TensorId::Fc1Weight,
+            expected: 18,
+            actual: 17
+        }
+    );
+    let mut tensors = common::tiny_tensors();
+    tensors[0].1[1] = f32::INFINITY;
+    assert_eq!(
+        runtime::testing::write_tensors(&spec, &tensors).unwrap_err(),
+        WriteError::NonFinite {
+            tensor: TensorId::InputEncoderWeight,
+            index: 1
+        }
+    );
+    let mut bad = spec;
+    bad.d_h = 0;
+    assert!(matches!(
+        runtime::testing::write_tensors(&bad, &common::tiny_tensors()),
+        Err(WriteError::Spec(LoadError::InvalidDimension {
+            dim: Dim::Hidden,
+            ..
+        }))
+    ));
+}
+
+#[test]
+fn spec_counts_parameters_and_macs() {
+    let spec = common::spec(75, 8, 3, 64, 64);
+    // encoder 64·75 + 64·64, fc1 over o and l 64·(75 + 64), GRU 2·3·64·64, fc2 8·64
+    assert_eq!(spec.macs_per_decision(), 4800 + 4096 + 8896 + 24576 + 512);
+    let params =
+        (64 * 75 + 64) + (64 * 64 + 64) + (64 * 150 + 64) + 2 * (192 * 64 + 192) + (8 * 64 + 8);
+    assert_eq!(spec.parameter_count(), params);
+    assert_eq!(format::PREAMBLE_LEN, 16);
+}
