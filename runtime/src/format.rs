@@ -163,6 +163,11 @@ impl TensorId {
         TensorId::Fc2Bias,
     ];
 
+    /// Whether this is a bias vector (odd ids) rather than a weight matrix.
+    pub fn is_bias(self) -> bool {
+        (self as u8) % 2 == 1
+    }
+
     /// The id for a raw table byte.
     pub fn from_u8(raw: u8) -> Option<Self> {
         Self::ALL.get(usize::from(raw)).copied()

@@ -42,8 +42,8 @@ pub fn random_tensors(spec: &ModelSpec, seed: u64) -> Vec<(TensorId, Vec<f32>)> 
     let mut out: Vec<(TensorId, Vec<f32>)> = Vec::new();
     let mut fan_in = 1u32;
     for &(id, shape) in &table {
-        // Biases (cols = 1) use the fan-in of the weight just before them.
-        if shape.cols > 1 || matches!(id, TensorId::InputEncoderWeight) {
+        // A bias uses the fan-in of the weight just before it.
+        if !id.is_bias() {
             fan_in = shape.cols.max(1);
         }
         let bound = 1.0 / libm::sqrtf(fan_in as f32);

@@ -1,0 +1,240 @@
+//! Fuzzing with proptest: random and mutated byte strings never make `Policy::from_bytes`
+//! panic, and whatever loads never makes `act` panic on random arguments.
+//!
+//! Each target prints how many inputs it tried (`cargo test -p aps-runtime --test fuzz --
+//! --nocapture`); `APS_FUZZ_CASES` sets the number per target (default 10000).
+
+mod common;
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, TestRunner};
+use runtime::format::{reseal, write_raw, InputFeatures, ModelSpec, NumericKind, TensorEntry};
+use runtime::{AgentState, Policy};
+
+fn cases() -> u32 {
+    std::env::var("APS_FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10_000)
+}
+
+/// Inputs that loaded as a valid policy (per test binary; reset by each `fuzz` call's report).
+static LOADED: AtomicUsize = AtomicUsize::new(0);
+
+/// Runs `test` on `cases()` inputs of `strategy`, failing on any panic; returns the count.
+fn fuzz<S: Strategy>(name: &str, strategy: S, test: impl Fn(S::Value)) -> usize {
+    let tried = AtomicUsize::new(0);
+    let loaded_before = LOADED.load(Ordering::Relaxed);
+    let mut runner = TestRunner::new(Config {
+        cases: cases(),
+        failure_persistence: None,
+        ..Config::default()
+    });
+    runner
+        .run(&strategy, |input| {
+            tried.fetch_add(1, Ordering::Relaxed);
+            test(input);
+            Ok(())
+        })
+        .unwrap();
+    let n = tried.load(Ordering::Relaxed);
+    // Tests run in parallel, so the loaded count is approximate when several run at once.
+    let loaded = LOADED.load(Ordering::Relaxed).saturating_sub(loaded_before);
+    println!("fuzz {name}: {n} inputs, no panic (about {loaded} loaded as a valid policy)");
+    n
+}
+
+/// Loads `bytes`; if that succeeds, runs a few decisions with odd arguments.
+fn exercise(bytes: &[u8]) {
+    let Ok(policy) = Policy::from_bytes(bytes) else {
+        return;
+    };
+    LOADED.fetch_add(1, Ordering::Relaxed);
+    let spec = *policy.spec();
+    let Ok(mut state) = AgentState::<64>::new(&policy) else {
+        return;
+    };
+    let obs = vec![0.5f32; spec.obs_dim as usize];
+    let avail = vec![true; spec.n_actions as usize];
+    let d = policy.act(&mut state, 0, &obs, &avail, Some(0)).unwrap();
+    assert!(d.action < avail.len());
+    let _ = policy.act(&mut state, usize::MAX, &obs, &avail, Some(usize::MAX));
+}
+
+#[test]
+fn random_bytes_never_panic() {
+    let n = fuzz(
+        "random bytes",
+        proptest::collection::vec(any::<u8>(), 0..600),
+        |bytes| exercise(&bytes),
+    );
+    assert!(n >= 1);
+}
+
+/// Random bytes behind a valid magic, version, length and checksum: they reach the header
+/// decoder and the table checks.
+#[test]
+fn random_headers_behind_a_valid_preamble_never_panic() {
+    let strategy = (proptest::collection::vec(any::<u8>(), 0..400), any::<u16>());
+    fuzz("random sealed headers", strategy, |(body, header_len)| {
+        let mut bytes = b"APSW\x01\x00".to_vec();
+        bytes.extend_from_slice(&header_len.to_le_bytes());
+        let total = (16 + body.len()) as u32;
+        bytes.extend_from_slice(&total.to_le_bytes());
+        bytes.extend_from_slice(&[0; 4]);
+        bytes.extend_from_slice(&body);
+        reseal(&mut bytes);
+        exercise(&bytes);
+    });
+}
+
+#[derive(Debug, Clone)]
+enum Mutation {
+    Flip(usize, u8),
+    Set(usize, u8),
+    Insert(usize, u8),
+    Remove(usize),
+    Truncate(usize),
+}
+
+fn mutation() -> impl Strategy<Value = Mutation> {
+    prop_oneof![
+        (any::<usize>(), 0u8..8).prop_map(|(p, b)| Mutation::Flip(p, b)),
+        (any::<usize>(), any::<u8>()).prop_map(|(p, v)| Mutation::Set(p, v)),
+        (any::<usize>(), any::<u8>()).prop_map(|(p, v)| Mutation::Insert(p, v)),
+        any::<usize>().prop_map(Mutation::Remove),
+        any::<usize>().prop_map(Mutation::Truncate),
+    ]
+}
+
+/// Valid files (with and without the encoder) with 1–8 mutations; half of them resealed (new
+/// length and checksum) so the mutation reaches the checks after the checksum.
+#[test]
+fn mutated_valid_files_never_panic() {
+    let mut no_encoder = common::spec(4, 3, 2, 3, 0);
+    no_encoder.features.intention_encoder = false;
+    let bases = [
+        common::tiny_bytes(),
+        runtime::testing::random_model(&no_encoder, 3).unwrap(),
+    ];
+    let strategy = (
+        0..bases.len(),
+        proptest::collection::vec(mutation(), 1..8),
+        any::<bool>(),
+    );
+    fuzz("mutated files", strategy, |(base, mutations, seal)| {
+        let mut b = bases[base].clone();
+        for m in mutations {
+            let len = b.len().max(1);
+            match m {
+                Mutation::Flip(p, bit) => {
+                    if let Some(x) = b.get_mut(p % len) {
+                        *x ^= 1 << bit;
+                    }
+                }
+                Mutation::Set(p, v) => {
+                    if let Some(x) = b.get_mut(p % len) {
+                        *x = v;
+                    }
+                }
+                Mutation::Insert(p, v) => b.insert(p % (b.len() + 1), v),
+                Mutation::Remove(p) => {
+                    if !b.is_empty() {
+                        b.remove(p % len);
+                    }
+                }
+                Mutation::Truncate(p) => b.truncate(p % len),
+            }
+        }
+        if seal && b.len() >= 16 {
+            let total = b.len() as u32;
+            b[8..12].copy_from_slice(&total.to_le_bytes());
+            reseal(&mut b);
+        }
+        exercise(&b);
+    });
+}
+
+/// Well-formed files of random small dimensions whose header and table disagree with the data
+/// in random ways.
+#[test]
+fn inconsistent_headers_never_panic() {
+    let strategy = (
+        (0u32..5, 0u32..5, 0u32..4, 0u32..5, 0u32..5),
+        any::<[bool; 3]>(),
+        proptest::collection::vec((0usize..16, any::<u8>(), 0u32..12, 0u32..12), 0..3),
+        0usize..400,
+        0u8..3,
+    );
+    fuzz(
+        "inconsistent headers",
+        strategy,
+        |((o, a, n, h, e), [la, ai, ie], edits, data_len, kind)| {
+            let spec = ModelSpec {
+                numeric_kind: NumericKind::F32,
+                obs_dim: o,
+                n_actions: a,
+                n_agents: n,
+                d_h: h,
+                d_e: e,
+                features: InputFeatures {
+                    last_action: la,
+                    agent_id: ai,
+                    intention_encoder: ie,
+                },
+            };
+            let mut header = spec.header();
+            header.numeric_kind = kind;
+            for (index, id, rows, cols) in edits {
+                let entry = TensorEntry { id, rows, cols };
+                match header.tensors.get_mut(index) {
+                    Some(slot) => *slot = entry,
+                    None => {
+                        let _ = header.tensors.push(entry);
+                    }
+                }
+            }
+            let data: Vec<f32> = (0..data_len).map(|k| (k as f32 * 0.1).cos()).collect();
+            exercise(&write_raw(&header, &data).unwrap());
+        },
+    );
+}
+
+/// Random arguments to `act` on a valid policy: errors, never panics; a decision is always an
+/// available action.
+#[test]
+fn random_act_arguments_never_panic() {
+    let bytes = common::tiny_bytes();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let value = prop_oneof![
+        -10.0f32..10.0,
+        Just(f32::NAN),
+        Just(f32::INFINITY),
+        Just(f32::MAX)
+    ];
+    let strategy = (
+        proptest::collection::vec(value, 0..4),
+        proptest::collection::vec(any::<bool>(), 0..5),
+        0usize..4,
+        proptest::option::of(0usize..5),
+        0usize..5,
+    );
+    fuzz(
+        "act arguments",
+        strategy,
+        |(obs, avail, agent, last, q_len)| {
+            let mut state = AgentState::<2>::new(&policy).unwrap();
+            let mut q = vec![0.0; q_len];
+            for result in [
+                policy.act(&mut state, agent, &obs, &avail, last),
+                policy.act_with_q_values(&mut state, agent, &obs, &avail, last, &mut q),
+            ] {
+                if let Ok(d) = result {
+                    assert!(avail[d.action]);
+                }
+            }
+        },
+    );
+}

@@ -1,0 +1,121 @@
+//! Reference kernels against hand-computed values.
+
+use runtime::kernels::{
+    argmax_masked, dot, gru_cell, linear, relu, relu_in_place, sigmoid, tanh, F32Le, GruParams,
+    MatrixLe,
+};
+
+fn le(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+#[test]
+fn views_refuse_bad_lengths() {
+    assert!(F32Le::new(&[0; 7]).is_none());
+    assert!(MatrixLe::new(&le(&[1.0; 6]), 2, 2).is_none());
+    let bytes = le(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    let m = MatrixLe::new(&bytes, 2, 3).unwrap();
+    assert_eq!(m.row(1).iter().collect::<Vec<_>>(), [4.0, 5.0, 6.0]);
+    assert!(m.row(2).is_empty());
+    assert_eq!(F32Le::new(&le(&[1.0, 2.0])).unwrap().get(2), None);
+}
+
+#[test]
+fn dot_and_linear() {
+    let w = le(&[1.0, 2.0, 3.0]);
+    assert_eq!(dot(F32Le::new(&w).unwrap(), &[4.0, 5.0, 6.0]), 32.0);
+    // Mismatched lengths use the common prefix.
+    assert_eq!(dot(F32Le::new(&w).unwrap(), &[4.0]), 4.0);
+
+    let w = le(&[1.0, 2.0, 3.0, 4.0]);
+    let b = le(&[0.5, -1.0]);
+    let mut out = [0.0; 2];
+    linear(
+        MatrixLe::new(&w, 2, 2).unwrap(),
+        F32Le::new(&b).unwrap(),
+        &[1.0, -2.0],
+        &mut out,
+    );
+    assert_eq!(out, [1.0 - 4.0 + 0.5, 3.0 - 8.0 - 1.0]);
+}
+
+#[test]
+fn relu_sigmoid_tanh() {
+    assert_eq!(relu(-1.0), 0.0);
+    assert_eq!(relu(2.5), 2.5);
+    assert_eq!(relu(f32::NAN), 0.0);
+    let mut xs = [-3.0, 0.0, 3.0];
+    relu_in_place(&mut xs);
+    assert_eq!(xs, [0.0, 0.0, 3.0]);
+
+    assert_eq!(sigmoid(0.0), 0.5);
+    assert!((sigmoid(3f32.ln()) - 0.75).abs() < 1e-7);
+    assert_eq!(sigmoid(-200.0), 0.0);
+    assert_eq!(sigmoid(200.0), 1.0);
+    assert_eq!(sigmoid(f32::NEG_INFINITY), 0.0);
+    assert_eq!(tanh(0.0), 0.0);
+    assert!((tanh(1.0) - 0.761_594_2).abs() < 1e-7);
+    assert_eq!(tanh(50.0), 1.0);
+}
+
+/// One hidden unit, one input: weights chosen so each gate is known in closed form.
+#[test]
+fn gru_cell_applies_the_reset_gate_after_the_hidden_matmul() {
+    // rows r, z, n
+    let w_ih = le(&[0.0, 0.0, 1.0]);
+    let b_ih = le(&[0.0, -100.0, 0.0]); // r = σ(0) = 0.5, z ≈ 0
+    let w_hh = le(&[0.0, 0.0, 2.0]);
+    let b_hh = le(&[0.0, 0.0, 1.0]);
+    let p = GruParams {
+        w_ih: MatrixLe::new(&w_ih, 3, 1).unwrap(),
+        b_ih: F32Le::new(&b_ih).unwrap(),
+        w_hh: MatrixLe::new(&w_hh, 3, 1).unwrap(),
+        b_hh: F32Le::new(&b_hh).unwrap(),
+    };
+    let mut h_new = [0.0];
+    gru_cell(&p, &[0.5], &[0.5], &mut h_new);
+    // PyTorch: n = tanh(0.5 + 0.5 · (2 · 0.5 + 1)) = tanh(1.5); reset-before would give tanh(2).
+    let z = sigmoid(-100.0);
+    let expected = (1.0 - z) * 1.5f32.tanh() + z * 0.5;
+    assert!(
+        (h_new[0] - expected).abs() < 1e-7,
+        "{} vs {expected}",
+        h_new[0]
+    );
+    assert!((h_new[0] - 0.905_148_3).abs() < 1e-6);
+}
+
+#[test]
+fn gru_cell_update_gate_keeps_the_old_state() {
+    // All weights zero: r = z = 0.5, n = tanh(0) = 0, so h' = 0.5 · h.
+    let zeros = le(&[0.0; 6]);
+    let b = le(&[0.0; 6]);
+    let w_hh = le(&[0.0; 12]);
+    let p = GruParams {
+        w_ih: MatrixLe::new(&zeros, 6, 1).unwrap(),
+        b_ih: F32Le::new(&b).unwrap(),
+        w_hh: MatrixLe::new(&w_hh, 6, 2).unwrap(),
+        b_hh: F32Le::new(&b).unwrap(),
+    };
+    let mut h_new = [0.0; 2];
+    gru_cell(&p, &[1.0], &[0.5, -0.8], &mut h_new);
+    assert_eq!(h_new, [0.25, -0.4]);
+}
+
+#[test]
+fn argmax_respects_the_mask_ties_and_nan() {
+    assert_eq!(
+        argmax_masked([1.0, 5.0, 3.0], &[true, false, true]),
+        Some((2, 3.0))
+    );
+    assert_eq!(argmax_masked([2.0, 2.0], &[true, true]), Some((0, 2.0)));
+    assert_eq!(
+        argmax_masked([f32::NAN, -1.0], &[true, true]),
+        Some((1, -1.0))
+    );
+    assert_eq!(argmax_masked([1.0, 2.0], &[false, false]), None);
+    assert_eq!(
+        argmax_masked([f32::NEG_INFINITY], &[true]),
+        Some((0, f32::NEG_INFINITY))
+    );
+}
