@@ -58,8 +58,12 @@ fn exercise(bytes: &[u8]) {
     };
     let obs = vec![0.5f32; spec.obs_dim as usize];
     let avail = vec![true; spec.n_actions as usize];
-    let d = policy.act(&mut state, 0, &obs, &avail, Some(0)).unwrap();
-    assert!(d.action < avail.len());
+    // Valid arguments: a decision, or NaN Q-values when huge finite weights overflow a sum
+    // (inf - inf); the fuzzer found such files, which is why `ActError::NonFiniteQ` exists.
+    match policy.act(&mut state, 0, &obs, &avail, Some(0)) {
+        Ok(d) => assert!(d.action < avail.len()),
+        Err(e) => assert_eq!(e, runtime::ActError::NonFiniteQ),
+    }
     let _ = policy.act(&mut state, usize::MAX, &obs, &avail, Some(usize::MAX));
 }
 
@@ -157,16 +161,16 @@ fn mutated_valid_files_never_panic() {
     });
 }
 
-/// Well-formed files of random small dimensions whose header and table disagree with the data
-/// in random ways.
+/// Well-formed files of random small dimensions whose header, table and data length disagree
+/// in random ways (or, when no edit is drawn and the length is exact, agree).
 #[test]
 fn inconsistent_headers_never_panic() {
     let strategy = (
         (0u32..5, 0u32..5, 0u32..4, 0u32..5, 0u32..5),
         any::<[bool; 3]>(),
         proptest::collection::vec((0usize..16, any::<u8>(), 0u32..12, 0u32..12), 0..3),
-        0usize..400,
-        0u8..3,
+        prop_oneof![Just(None), (0usize..400).prop_map(Some)],
+        prop_oneof![Just(0u8), 0u8..3],
     );
     fuzz(
         "inconsistent headers",
@@ -196,6 +200,8 @@ fn inconsistent_headers_never_panic() {
                     }
                 }
             }
+            // `None`: exactly as many values as the spec needs.
+            let data_len = data_len.unwrap_or(spec.parameter_count() as usize);
             let data: Vec<f32> = (0..data_len).map(|k| (k as f32 * 0.1).cos()).collect();
             exercise(&write_raw(&header, &data).unwrap());
         },
