@@ -1,1 +1,112 @@
-fn main() {}
+//! Writes the firmware example's inputs: a deterministic random-weight model in the runtime's
+//! format and a recorded observation sequence with the host's decisions.
+//!
+//! ```text
+//! cargo run -p aps-runtime --example make_demo_weights -- firmware/data
+//! ```
+//!
+//! Outputs (committed under `firmware/data/`):
+//! - `weights.bin`: d_o 75, 8 actions, 3 agents, d_h 64, d_e 64, every input feature on,
+//!   weights from `runtime::testing::random_model` with seed 2026.
+//! - `episode.bin`, all little endian: magic `b"APSE"`, u32 steps, u32 agents, u32 obs_dim,
+//!   u32 n_actions; then per step and agent: obs_dim f32 observation, n_actions bytes of mask
+//!   (0/1), one byte expected action; then u32 CRC-32 of every Q-value's bits in decision order.
+//!   The observations are synthetic (smooth per-agent signals in [-1, 1], 3m-sized) and the
+//!   masks random with at least one action available; last actions are fed back as in a rollout.
+
+use std::path::PathBuf;
+
+use runtime::format::{Crc32, InputFeatures, ModelSpec, NumericKind};
+use runtime::testing::{random_model, SplitMix64};
+use runtime::{AgentState, Policy};
+
+const STEPS: u32 = 20;
+const SEED: u64 = 2026;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "firmware/data".into()));
+    let spec = ModelSpec {
+        numeric_kind: NumericKind::F32,
+        obs_dim: 75,
+        n_actions: 8,
+        n_agents: 3,
+        d_h: 64,
+        d_e: 64,
+        features: InputFeatures {
+            last_action: true,
+            agent_id: true,
+            intention_encoder: true,
+        },
+    };
+    let weights = random_model(&spec, SEED)?;
+    let policy = Policy::from_bytes(&weights)?;
+
+    let (n_agents, obs_dim, n_actions) = (3usize, 75usize, 8usize);
+    let mut episode = b"APSE".to_vec();
+    for v in [STEPS, spec.n_agents, spec.obs_dim, spec.n_actions] {
+        episode.extend_from_slice(&v.to_le_bytes());
+    }
+    let mut rng = SplitMix64::new(SEED + 1);
+    let mut states: Vec<AgentState<64>> = (0..n_agents)
+        .map(|_| AgentState::new(&policy))
+        .collect::<Result<_, _>>()?;
+    let mut last = vec![None; n_agents];
+    let mut crc = Crc32::new();
+    let mut actions = String::new();
+    for step in 0..STEPS as usize {
+        for agent in 0..n_agents {
+            let obs: Vec<f32> = (0..obs_dim)
+                .map(|k| {
+                    let phase = (k * 13 + agent * 7) as f32 * 0.1 + step as f32 * 0.3;
+                    0.8 * libm::sinf(phase) + 0.2 * rng.next_signed_unit()
+                })
+                .collect();
+            let mut avail: Vec<bool> = (0..n_actions)
+                .map(|_| rng.next_u64() % 4 != 0)
+                .collect();
+            avail[(rng.next_u64() % n_actions as u64) as usize] = true;
+            let mut q = vec![0.0; n_actions];
+            let d = policy.act_with_q_values(
+                &mut states[agent],
+                agent,
+                &obs,
+                &avail,
+                last[agent],
+                &mut q,
+            )?;
+            for v in &q {
+                crc.update(&v.to_le_bytes());
+            }
+            last[agent] = Some(d.action);
+            for v in &obs {
+                episode.extend_from_slice(&v.to_le_bytes());
+            }
+            episode.extend(avail.iter().map(|&a| u8::from(a)));
+            episode.push(u8::try_from(d.action)?);
+            actions += &d.action.to_string();
+        }
+        actions.push(' ');
+    }
+    let q_crc = crc.finish();
+    episode.extend_from_slice(&q_crc.to_le_bytes());
+
+    std::fs::create_dir_all(&out)?;
+    std::fs::write(out.join("weights.bin"), &weights)?;
+    std::fs::write(out.join("episode.bin"), &episode)?;
+    println!(
+        "wrote {} ({} bytes, {} of weights, {} MACs per decision) and {} ({} bytes)",
+        out.join("weights.bin").display(),
+        weights.len(),
+        policy.weight_bytes(),
+        policy.macs_per_decision(),
+        out.join("episode.bin").display(),
+        episode.len()
+    );
+    println!("host actions per step (agents 0..3): {actions}");
+    println!("host Q-bits CRC-32: {q_crc:#010x}");
+    println!(
+        "per-agent state: {} bytes (AgentState<64> on this host)",
+        std::mem::size_of::<AgentState<64>>()
+    );
+    Ok(())
+}

@@ -1,0 +1,12 @@
+//! Puts `memory.x` on the linker search path and rebuilds when it or the embedded data change.
+
+use std::path::PathBuf;
+
+fn main() {
+    let out = PathBuf::from(std::env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
+    std::fs::copy("memory.x", out.join("memory.x")).expect("copy memory.x");
+    println!("cargo:rustc-link-search={}", out.display());
+    println!("cargo:rerun-if-changed=memory.x");
+    println!("cargo:rerun-if-changed=data/weights.bin");
+    println!("cargo:rerun-if-changed=data/episode.bin");
+}

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Builds the firmware example and runs it under QEMU (MPS2 AN386, Cortex-M4F), then prints its
+# flash/RAM sizes. Exit status: the firmware's (0 = actions and Q bits identical to the host).
+#
+# Installs nothing. Needs:
+#   rustup target add thumbv7em-none-eabihf
+#   apt-get install -y qemu-system-arm binutils-arm-none-eabi
+set -euo pipefail
+cd "$(dirname "$0")"
+
+need() {
+  if ! command -v "$1" >/dev/null 2>&1; then
+    echo "run-qemu.sh: ERROR: '$1' not found. Install it with: $2" >&2
+    exit 2
+  fi
+}
+need qemu-system-arm "apt-get install -y qemu-system-arm"
+if ! rustup target list --installed 2>/dev/null | grep -qx thumbv7em-none-eabihf; then
+  echo "run-qemu.sh: ERROR: target thumbv7em-none-eabihf missing: rustup target add thumbv7em-none-eabihf" >&2
+  exit 2
+fi
+
+cargo build --release
+elf=target/thumbv7em-none-eabihf/release/aps-firmware-demo
+
+if command -v arm-none-eabi-size >/dev/null 2>&1; then size_tool=arm-none-eabi-size
+elif command -v llvm-size >/dev/null 2>&1; then size_tool=llvm-size
+else size_tool=""; echo "run-qemu.sh: note: no arm-none-eabi-size/llvm-size, sizes not shown" >&2
+fi
+if [ -n "$size_tool" ]; then
+  "$size_tool" -A "$elf" | awk '
+    $1==".vector_table"||$1==".text"||$1==".rodata"{flash+=$2}
+    $1==".data"{flash+=$2; ram+=$2}
+    $1==".bss"||$1==".uninit"{ram+=$2}
+    END{printf "firmware size: flash %d bytes, static RAM %d bytes\n", flash, ram}'
+fi
+
+# A hang (no semihosting exit) must fail, not block CI.
+timeout 120 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic -icount shift=5 \
+  -semihosting-config enable=on,target=native -kernel "$elf"

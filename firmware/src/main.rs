@@ -1,0 +1,220 @@
+//! Runs an APS policy on a Cortex-M4F from an embedded `weights.bin` over a recorded episode,
+//! prints the actions and instruction counts over semihosting, compares them (and a CRC-32 of
+//! every Q-value's bits) with the host's, and exits 0 on agreement, 1 otherwise.
+//!
+//! Instruction counts: QEMU runs with `-icount shift=5`, so SysTick (core clock) advances a fixed
+//! number of ticks per instruction; the ratio is calibrated against `cortex_m::asm::delay(n)`,
+//! whose loop (`subs; bne`, cortex-m 0.7.10) executes `2 (n + 1)` instructions.
+//! Peak stack: cortex-m-rt's `paint-stack` fills the stack with `0xCCCC_CCCC` before `main`; the
+//! lowest scrubbed word gives the deepest use.
+
+#![no_std]
+#![no_main]
+
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m::peripheral::SYST;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprint, hprintln};
+use panic_semihosting as _;
+use runtime::format::Crc32;
+use runtime::{AgentState, Policy};
+
+/// Aligns embedded data so the tensor section sits at a 16-byte boundary in flash.
+#[repr(C, align(16))]
+struct Aligned<T: ?Sized>(T);
+
+static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights.bin"));
+static EPISODE: &[u8] = include_bytes!("../data/episode.bin");
+
+/// State capacity: the largest d_h / d_e this firmware serves.
+const H: usize = 64;
+const MAX_AGENTS: usize = 8;
+const MAX_OBS: usize = 128;
+const MAX_ACTIONS: usize = 32;
+const SYST_MASK: u32 = 0x00FF_FFFF;
+
+fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+    let b = bytes.get(at..at + 4)?;
+    Some(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+}
+
+/// SysTick ticks elapsed since `start` (a 24-bit down-counter).
+fn ticks_since(start: u32) -> u32 {
+    start.wrapping_sub(SYST::get_current()) & SYST_MASK
+}
+
+fn fail(msg: &str) -> ! {
+    hprintln!("FAIL: {}", msg);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}
+
+/// Deepest stack use in bytes, from the paint left by cortex-m-rt.
+fn peak_stack_bytes() -> u32 {
+    extern "C" {
+        static _stack_start: u32;
+        static _stack_end: u32;
+    }
+    // SAFETY: only the addresses of the linker symbols are taken; the words between them are
+    // RAM reserved for the stack, read with volatile loads (aligned: the linker script asserts
+    // `_stack_end % 4 == 0`).
+    unsafe {
+        let top = core::ptr::addr_of!(_stack_start) as usize;
+        let mut p = core::ptr::addr_of!(_stack_end) as usize;
+        while p < top && core::ptr::read_volatile(p as *const u32) == 0xCCCC_CCCC {
+            p += 4;
+        }
+        (top - p) as u32
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals taken"));
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(SYST_MASK);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+
+    // Calibrate: delay(N) runs 2 (N + 1) instructions (plus a few for the call).
+    const CAL: u32 = 1_000_000;
+    const CAL_INSTRUCTIONS: u64 = 2 * (CAL as u64 + 1);
+    let t = SYST::get_current();
+    cortex_m::asm::delay(CAL);
+    let cal_ticks = ticks_since(t).max(1);
+    hprintln!(
+        "calibration: delay({}) = {} instructions = {} SysTick ticks",
+        CAL,
+        CAL_INSTRUCTIONS,
+        cal_ticks
+    );
+    let to_instructions = |ticks: u32| u64::from(ticks) * CAL_INSTRUCTIONS / u64::from(cal_ticks);
+
+    let t = SYST::get_current();
+    let policy = Policy::from_bytes(&WEIGHTS.0).unwrap_or_else(|e| {
+        hprintln!("load error: {}", e);
+        fail("weights.bin refused")
+    });
+    let load_ticks = ticks_since(t);
+    let spec = *policy.spec();
+    hprintln!(
+        "policy: d_o {} actions {} agents {} d_h {} d_e {}; {} weight bytes, {} MACs/decision; load+validate {} instructions",
+        spec.obs_dim,
+        spec.n_actions,
+        spec.n_agents,
+        spec.d_h,
+        spec.d_e,
+        policy.weight_bytes(),
+        policy.macs_per_decision(),
+        to_instructions(load_ticks)
+    );
+
+    // Episode header.
+    if EPISODE.get(..4) != Some(b"APSE".as_slice()) {
+        fail("episode.bin: bad magic");
+    }
+    let field = |i: usize| u32_at(EPISODE, 4 + 4 * i).map(|v| v as usize);
+    let (Some(steps), Some(agents), Some(obs_dim), Some(n_actions)) =
+        (field(0), field(1), field(2), field(3))
+    else {
+        fail("episode.bin: truncated header")
+    };
+    if agents > MAX_AGENTS || obs_dim > MAX_OBS || n_actions > MAX_ACTIONS {
+        fail("episode.bin: dimensions above this firmware's buffers");
+    }
+    let record = obs_dim * 4 + n_actions + 1;
+
+    let mut states: [Option<AgentState<H>>; MAX_AGENTS] = [const { None }; MAX_AGENTS];
+    for slot in states.iter_mut().take(agents) {
+        *slot = Some(AgentState::new(&policy).unwrap_or_else(|_| fail("state capacity")));
+    }
+    let mut last: [Option<usize>; MAX_AGENTS] = [None; MAX_AGENTS];
+    let mut crc = Crc32::new();
+    let (mut mismatches, mut decisions) = (0u32, 0u64);
+    let (mut total_ticks, mut min_ticks, mut max_ticks) = (0u64, u32::MAX, 0u32);
+    let mut at = 20;
+    for step in 0..steps {
+        hprint!("step {:2}: actions", step);
+        for agent in 0..agents {
+            let rec = EPISODE
+                .get(at..at + record)
+                .unwrap_or_else(|| fail("episode.bin: truncated record"));
+            at += record;
+            let mut obs = [0.0f32; MAX_OBS];
+            for (o, c) in obs.iter_mut().zip(rec.chunks_exact(4).take(obs_dim)) {
+                *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
+            let mut avail = [false; MAX_ACTIONS];
+            for (a, &b) in avail.iter_mut().zip(&rec[obs_dim * 4..obs_dim * 4 + n_actions]) {
+                *a = b != 0;
+            }
+            let expected = usize::from(rec[record - 1]);
+            let Some(state) = states.get_mut(agent).and_then(Option::as_mut) else {
+                fail("no state")
+            };
+            let mut q = [0.0f32; MAX_ACTIONS];
+
+            let t = SYST::get_current();
+            let decision = policy.act_with_q_values(
+                state,
+                agent,
+                &obs[..obs_dim],
+                &avail[..n_actions],
+                last[agent],
+                &mut q,
+            );
+            let ticks = ticks_since(t);
+
+            let decision = decision.unwrap_or_else(|e| {
+                hprintln!("\nact error: {}", e);
+                fail("act refused the recorded input")
+            });
+            for v in &q[..n_actions] {
+                crc.update(&v.to_le_bytes());
+            }
+            total_ticks += u64::from(ticks);
+            min_ticks = min_ticks.min(ticks);
+            max_ticks = max_ticks.max(ticks);
+            decisions += 1;
+            last[agent] = Some(decision.action);
+            if decision.action == expected {
+                hprint!(" {}", decision.action);
+            } else {
+                mismatches += 1;
+                hprint!(" {}(host {})", decision.action, expected);
+            }
+        }
+        hprintln!("");
+    }
+    let host_crc = u32_at(EPISODE, at).unwrap_or_else(|| fail("episode.bin: no Q checksum"));
+    let q_crc = crc.finish();
+
+    hprintln!(
+        "instructions per decision: mean {} min {} max {} ({} decisions)",
+        to_instructions((total_ticks / decisions.max(1)) as u32),
+        to_instructions(min_ticks),
+        to_instructions(max_ticks),
+        decisions
+    );
+    hprintln!(
+        "per-agent state: {} bytes; peak stack: {} bytes",
+        core::mem::size_of::<AgentState<H>>(),
+        peak_stack_bytes()
+    );
+    hprintln!(
+        "Q-bits CRC-32: device {:#010x}, host {:#010x}",
+        q_crc,
+        host_crc
+    );
+    if mismatches == 0 && q_crc == host_crc {
+        hprintln!(
+            "PASS: {} decisions, actions and Q-value bits identical to the host",
+            decisions
+        );
+        debug::exit(debug::EXIT_SUCCESS);
+    } else {
+        hprintln!("FAIL: {} action mismatches", mismatches);
+        debug::exit(debug::EXIT_FAILURE);
+    }
+    loop {}
+}
