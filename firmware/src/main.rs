@@ -46,7 +46,9 @@ fn ticks_since(start: u32) -> u32 {
 fn fail(msg: &str) -> ! {
     hprintln!("FAIL: {}", msg);
     debug::exit(debug::EXIT_FAILURE);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 /// Deepest stack use in bytes, from the paint left by cortex-m-rt.
@@ -135,7 +137,12 @@ fn main() -> ! {
     let mut at = 20;
     for step in 0..steps {
         hprint!("step {:2}: actions", step);
-        for agent in 0..agents {
+        for (agent, (slot, last_action)) in states
+            .iter_mut()
+            .zip(last.iter_mut())
+            .take(agents)
+            .enumerate()
+        {
             let rec = EPISODE
                 .get(at..at + record)
                 .unwrap_or_else(|| fail("episode.bin: truncated record"));
@@ -145,11 +152,14 @@ fn main() -> ! {
                 *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
             }
             let mut avail = [false; MAX_ACTIONS];
-            for (a, &b) in avail.iter_mut().zip(&rec[obs_dim * 4..obs_dim * 4 + n_actions]) {
+            for (a, &b) in avail
+                .iter_mut()
+                .zip(&rec[obs_dim * 4..obs_dim * 4 + n_actions])
+            {
                 *a = b != 0;
             }
             let expected = usize::from(rec[record - 1]);
-            let Some(state) = states.get_mut(agent).and_then(Option::as_mut) else {
+            let Some(state) = slot.as_mut() else {
                 fail("no state")
             };
             let mut q = [0.0f32; MAX_ACTIONS];
@@ -160,7 +170,7 @@ fn main() -> ! {
                 agent,
                 &obs[..obs_dim],
                 &avail[..n_actions],
-                last[agent],
+                *last_action,
                 &mut q,
             );
             let ticks = ticks_since(t);
@@ -176,7 +186,7 @@ fn main() -> ! {
             min_ticks = min_ticks.min(ticks);
             max_ticks = max_ticks.max(ticks);
             decisions += 1;
-            last[agent] = Some(decision.action);
+            *last_action = Some(decision.action);
             if decision.action == expected {
                 hprint!(" {}", decision.action);
             } else {
@@ -216,5 +226,7 @@ fn main() -> ! {
         hprintln!("FAIL: {} action mismatches", mismatches);
         debug::exit(debug::EXIT_FAILURE);
     }
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }

@@ -1,1 +1,82 @@
-fn main() {}
+//! Host nanoseconds per agent decision (`Policy::act`) and per load (`Policy::from_bytes`,
+//! which checksums and validates the whole file).
+//!
+//! `cargo bench -p aps-runtime --bench decision`
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use runtime::format::{InputFeatures, ModelSpec, NumericKind};
+use runtime::testing::random_model;
+use runtime::{AgentState, Policy};
+
+fn spec(obs: u32, actions: u32, agents: u32) -> ModelSpec {
+    ModelSpec {
+        numeric_kind: NumericKind::F32,
+        obs_dim: obs,
+        n_actions: actions,
+        n_agents: agents,
+        d_h: 64,
+        d_e: 64,
+        features: InputFeatures {
+            last_action: true,
+            agent_id: true,
+            intention_encoder: true,
+        },
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let models = [
+        ("3m_obs75_act8_agents3", spec(75, 8, 3)),
+        ("obs127_act10_agents5", spec(127, 10, 5)),
+    ];
+    for (name, spec) in models {
+        let bytes = random_model(&spec, 7).expect("valid spec");
+        let policy = Policy::from_bytes(&bytes).expect("valid file");
+        println!(
+            "{name}: {} MACs/decision, {} weight bytes, file {} bytes",
+            policy.macs_per_decision(),
+            policy.weight_bytes(),
+            bytes.len()
+        );
+        let obs: Vec<f32> = (0..spec.obs_dim).map(|k| (k as f32 * 0.37).sin()).collect();
+        let avail = vec![true; spec.n_actions as usize];
+        let n_agents = spec.n_agents as usize;
+        let mut states: Vec<AgentState<64>> = (0..n_agents)
+            .map(|_| AgentState::new(&policy).expect("capacity"))
+            .collect();
+        let mut agent = 0;
+        let mut last = None;
+        c.bench_function(&format!("decision/{name}"), |b| {
+            b.iter(|| {
+                agent = (agent + 1) % n_agents;
+                let d = policy
+                    .act(
+                        &mut states[agent],
+                        black_box(agent),
+                        black_box(&obs),
+                        black_box(&avail),
+                        last,
+                    )
+                    .expect("valid input");
+                last = Some(d.action);
+                d
+            })
+        });
+        c.bench_function(&format!("load/{name}"), |b| {
+            b.iter(|| Policy::from_bytes(black_box(&bytes)).expect("valid file"))
+        });
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3))
+        .sample_size(50);
+    targets = bench
+}
+criterion_main!(benches);

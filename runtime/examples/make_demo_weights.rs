@@ -24,7 +24,11 @@ const STEPS: u32 = 20;
 const SEED: u64 = 2026;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "firmware/data".into()));
+    let out = PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "firmware/data".into()),
+    );
     let spec = ModelSpec {
         numeric_kind: NumericKind::F32,
         obs_dim: 75,
@@ -62,7 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 })
                 .collect();
             let mut avail: Vec<bool> = (0..n_actions)
-                .map(|_| rng.next_u64() % 4 != 0)
+                .map(|_| !rng.next_u64().is_multiple_of(4))
                 .collect();
             avail[(rng.next_u64() % n_actions as u64) as usize] = true;
             let mut q = vec![0.0; n_actions];

@@ -233,13 +233,12 @@ fn random_act_arguments_never_panic() {
         |(obs, avail, agent, last, q_len)| {
             let mut state = AgentState::<2>::new(&policy).unwrap();
             let mut q = vec![0.0; q_len];
-            for result in [
+            let results = [
                 policy.act(&mut state, agent, &obs, &avail, last),
                 policy.act_with_q_values(&mut state, agent, &obs, &avail, last, &mut q),
-            ] {
-                if let Ok(d) = result {
-                    assert!(avail[d.action]);
-                }
+            ];
+            for d in results.into_iter().flatten() {
+                assert!(avail[d.action]);
             }
         },
     );
