@@ -51,22 +51,48 @@ fn fail(msg: &str) -> ! {
     }
 }
 
-/// Deepest stack use in bytes, from the paint left by cortex-m-rt.
-fn peak_stack_bytes() -> u32 {
-    extern "C" {
-        static _stack_start: u32;
-        static _stack_end: u32;
-    }
+extern "C" {
+    static _stack_start: u32;
+    static _stack_end: u32;
+}
+
+const PAINT: u32 = 0xCCCC_CCCC;
+
+/// Lowest stack address whose paint was scrubbed (cortex-m-rt's `paint-stack` paints the whole
+/// stack before `main`; [`repaint_free_stack`] repaints the unused part).
+fn lowest_scrubbed() -> usize {
     // SAFETY: only the addresses of the linker symbols are taken; the words between them are
-    // RAM reserved for the stack, read with volatile loads (aligned: the linker script asserts
-    // `_stack_end % 4 == 0`).
+    // RAM reserved for the stack, read with aligned volatile loads (`_stack_end % 4 == 0` is
+    // asserted by the linker script).
     unsafe {
         let top = core::ptr::addr_of!(_stack_start) as usize;
         let mut p = core::ptr::addr_of!(_stack_end) as usize;
-        while p < top && core::ptr::read_volatile(p as *const u32) == 0xCCCC_CCCC {
+        while p < top && core::ptr::read_volatile(p as *const u32) == PAINT {
             p += 4;
         }
-        (top - p) as u32
+        p
+    }
+}
+
+/// Deepest stack use of the whole program so far, in bytes.
+fn peak_stack_bytes() -> usize {
+    let top = core::ptr::addr_of!(_stack_start) as usize;
+    top - lowest_scrubbed()
+}
+
+/// Paints the free stack below this function's frame again, so the next scan measures only
+/// what runs afterwards.
+#[inline(never)]
+fn repaint_free_stack() {
+    let sp = cortex_m::register::msp::read() as usize;
+    // SAFETY: words from `_stack_end` up to 64 bytes below the current stack pointer are unused
+    // stack (no interrupts are enabled); aligned volatile stores.
+    unsafe {
+        let mut p = core::ptr::addr_of!(_stack_end) as usize;
+        while p + 64 < sp {
+            core::ptr::write_volatile(p as *mut u32, PAINT);
+            p += 4;
+        }
     }
 }
 
@@ -206,10 +232,38 @@ fn main() -> ! {
         to_instructions(max_ticks),
         decisions
     );
+    let peak = peak_stack_bytes();
+
+    // Stack of one `act` call alone: repaint, decide once on the first record, scan.
+    let mut state = AgentState::<H>::new(&policy).unwrap_or_else(|_| fail("state capacity"));
+    let mut obs = [0.0f32; MAX_OBS];
+    for (o, c) in obs
+        .iter_mut()
+        .zip(EPISODE[20..].chunks_exact(4).take(obs_dim))
+    {
+        *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+    }
+    let avail = [true; MAX_ACTIONS];
+    repaint_free_stack();
+    let caller_sp = cortex_m::register::msp::read() as usize;
+    let mut q = [0.0f32; MAX_ACTIONS];
+    let d = policy.act_with_q_values(
+        &mut state,
+        0,
+        &obs[..obs_dim],
+        &avail[..n_actions],
+        None,
+        &mut q,
+    );
+    let act_stack = caller_sp.saturating_sub(lowest_scrubbed());
+    if d.is_err() {
+        fail("act on the first record");
+    }
     hprintln!(
-        "per-agent state: {} bytes; peak stack: {} bytes",
+        "per-agent state: {} bytes; peak stack: {} bytes (whole program), {} bytes (one act call)",
         core::mem::size_of::<AgentState<H>>(),
-        peak_stack_bytes()
+        peak,
+        act_stack
     );
     hprintln!(
         "Q-bits CRC-32: device {:#010x}, host {:#010x}",
