@@ -40,6 +40,7 @@
 //! ```
 
 #![no_std]
+#![warn(missing_docs)]
 
 #[cfg(feature = "std")]
 extern crate std;

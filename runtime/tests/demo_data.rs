@@ -1,0 +1,65 @@
+//! The firmware example's committed inputs (`firmware/data/`) still match this runtime: the
+//! weights load, and replaying the recorded episode on the host gives the recorded actions and
+//! the recorded CRC-32 of every Q-value's bits — the same check the firmware makes on the
+//! emulated Cortex-M4F. Regenerate the data with
+//! `cargo run -p aps-runtime --example make_demo_weights -- firmware/data`.
+
+use runtime::format::Crc32;
+use runtime::{AgentState, Policy};
+
+fn data(name: &str) -> Vec<u8> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../firmware/data/");
+    std::fs::read(format!("{path}{name}")).unwrap()
+}
+
+fn u32_at(b: &[u8], at: usize) -> usize {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
+}
+
+#[test]
+fn host_replay_of_the_firmware_episode_matches_the_recording() {
+    let weights = data("weights.bin");
+    let episode = data("episode.bin");
+    let policy = Policy::from_bytes(&weights).unwrap();
+    assert_eq!(&episode[..4], b"APSE");
+    let (steps, agents, obs_dim, n_actions) = (
+        u32_at(&episode, 4),
+        u32_at(&episode, 8),
+        u32_at(&episode, 12),
+        u32_at(&episode, 16),
+    );
+    assert_eq!(policy.spec().obs_dim as usize, obs_dim);
+    assert_eq!(policy.spec().n_actions as usize, n_actions);
+    let mut states: Vec<AgentState<64>> = (0..agents)
+        .map(|_| AgentState::new(&policy).unwrap())
+        .collect();
+    let mut last = vec![None; agents];
+    let mut crc = Crc32::new();
+    let record = obs_dim * 4 + n_actions + 1;
+    let mut at = 20;
+    for _ in 0..steps {
+        for agent in 0..agents {
+            let rec = &episode[at..at + record];
+            at += record;
+            let obs: Vec<f32> = rec[..obs_dim * 4]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            let avail: Vec<bool> = rec[obs_dim * 4..record - 1]
+                .iter()
+                .map(|&b| b != 0)
+                .collect();
+            let mut q = vec![0.0; n_actions];
+            let d = policy
+                .act_with_q_values(&mut states[agent], agent, &obs, &avail, last[agent], &mut q)
+                .unwrap();
+            assert_eq!(d.action, usize::from(rec[record - 1]));
+            for v in &q {
+                crc.update(&v.to_le_bytes());
+            }
+            last[agent] = Some(d.action);
+        }
+    }
+    assert_eq!(crc.finish() as usize, u32_at(&episode, at));
+    assert_eq!(at + 4, episode.len());
+}
