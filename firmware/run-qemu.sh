@@ -15,7 +15,7 @@ need() {
   fi
 }
 need qemu-system-arm "apt-get install -y qemu-system-arm"
-if ! rustup target list --installed 2>/dev/null | grep -qx thumbv7em-none-eabihf; then
+if ! rustup target list --installed 2>/dev/null | grep -x thumbv7em-none-eabihf >/dev/null; then
   echo "run-qemu.sh: ERROR: target thumbv7em-none-eabihf missing: rustup target add thumbv7em-none-eabihf" >&2
   exit 2
 fi
