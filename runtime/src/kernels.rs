@@ -100,17 +100,75 @@ impl<'a> MatrixLe<'a> {
     }
 }
 
-/// `Σ_j w[j] · x[j]`, summed in index order over the common prefix.
-pub fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
-    w.bytes.chunks_exact(4).zip(x).fold(0.0, |acc, (c, &xj)| {
-        acc + f32::from_le_bytes([c[0], c[1], c[2], c[3]]) * xj
-    })
+/// Decodes one 4-byte chunk (always from `chunks_exact(4)`).
+#[inline(always)]
+fn f32_le(c: &[u8]) -> f32 {
+    f32::from_le_bytes([c[0], c[1], c[2], c[3]])
 }
 
-/// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of both `out` and `w`.
+/// `Σ_j w[j] · x[j]`, summed in index order over the common prefix.
+pub fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
+    w.bytes
+        .chunks_exact(4)
+        .zip(x)
+        .fold(0.0, |acc, (c, &xj)| acc + f32_le(c) * xj)
+}
+
+/// [`dot`] of three rows with the same `x` in one pass (each `x[j]` loaded once), over the
+/// common prefix of all rows and `x`. Each sum runs in index order, so every result is
+/// bit-identical to [`dot`] of that row.
+pub fn dot3(w: [F32Le<'_>; 3], x: &[f32]) -> [f32; 3] {
+    let [a, b, c] = w;
+    let mut acc = [0.0f32; 3];
+    let rows = a
+        .bytes
+        .chunks_exact(4)
+        .zip(b.bytes.chunks_exact(4))
+        .zip(c.bytes.chunks_exact(4));
+    for (((wa, wb), wc), &xj) in rows.zip(x) {
+        acc[0] += f32_le(wa) * xj;
+        acc[1] += f32_le(wb) * xj;
+        acc[2] += f32_le(wc) * xj;
+    }
+    acc
+}
+
+/// [`dot`] of four rows with the same `x` in one pass; bit-identical to four [`dot`]s (see
+/// [`dot3`]).
+pub fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
+    let [a, b, c, d] = w;
+    let mut acc = [0.0f32; 4];
+    let rows = a
+        .bytes
+        .chunks_exact(4)
+        .zip(b.bytes.chunks_exact(4))
+        .zip(c.bytes.chunks_exact(4))
+        .zip(d.bytes.chunks_exact(4));
+    for ((((wa, wb), wc), wd), &xj) in rows.zip(x) {
+        acc[0] += f32_le(wa) * xj;
+        acc[1] += f32_le(wb) * xj;
+        acc[2] += f32_le(wc) * xj;
+        acc[3] += f32_le(wd) * xj;
+    }
+    acc
+}
+
+/// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of `out`, `b` and `w`; four rows
+/// per pass ([`dot4`]), bit-identical to one [`dot`] per row.
 pub fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
-    for (r, (o, bias)) in out.iter_mut().zip(b.iter()).enumerate().take(w.rows()) {
-        *o = dot(w.row(r), x) + bias;
+    let rows = out.len().min(b.len()).min(w.rows());
+    let out = out.get_mut(..rows).unwrap_or(&mut []);
+    let mut blocks = out.chunks_exact_mut(4);
+    let mut r = 0;
+    for block in &mut blocks {
+        let sums = dot4([w.row(r), w.row(r + 1), w.row(r + 2), w.row(r + 3)], x);
+        for (k, (o, s)) in block.iter_mut().zip(sums).enumerate() {
+            *o = s + b.get(r + k).unwrap_or(0.0);
+        }
+        r += 4;
+    }
+    for (k, o) in blocks.into_remainder().iter_mut().enumerate() {
+        *o = dot(w.row(r + k), x) + b.get(r + k).unwrap_or(0.0);
     }
 }
 
@@ -163,25 +221,22 @@ pub struct GruParams<'a> {
 /// h' = (1 − z) ⊙ n + z ⊙ h
 /// ```
 ///
-/// `h_new` gets `H = h_new.len()` units (it must not alias `h`); units whose rows are missing
-/// are left untouched.
+/// `h_new` gets `H = h_new.len()` units (it must not alias `h`); the three gate rows of a unit
+/// are summed in one pass ([`dot3`]). Units whose biases are missing are left untouched.
 pub fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]) {
     let units = h_new.len();
-    let gate = |w: &MatrixLe<'_>, b: &F32Le<'_>, row: usize, v: &[f32]| -> Option<f32> {
-        Some(dot(w.row(row), v) + b.get(row)?)
-    };
     for (j, (out, &h_j)) in h_new.iter_mut().zip(h).enumerate() {
-        let pre = || -> Option<(f32, f32, f32, f32)> {
-            let r = gate(&p.w_ih, &p.b_ih, j, x)? + gate(&p.w_hh, &p.b_hh, j, h)?;
-            let z = gate(&p.w_ih, &p.b_ih, units + j, x)? + gate(&p.w_hh, &p.b_hh, units + j, h)?;
-            let n_in = gate(&p.w_ih, &p.b_ih, 2 * units + j, x)?;
-            let n_hid = gate(&p.w_hh, &p.b_hh, 2 * units + j, h)?;
-            Some((r, z, n_in, n_hid))
-        };
-        if let Some((r, z, n_in, n_hid)) = pre() {
-            let r = sigmoid(r);
-            let z = sigmoid(z);
-            let n = tanh(n_in + r * n_hid);
+        let (rz, zz, nz) = (j, units + j, 2 * units + j);
+        let gi = dot3([p.w_ih.row(rz), p.w_ih.row(zz), p.w_ih.row(nz)], x);
+        let gh = dot3([p.w_hh.row(rz), p.w_hh.row(zz), p.w_hh.row(nz)], h);
+        let biases = (
+            p.b_ih.get(rz).zip(p.b_ih.get(zz)).zip(p.b_ih.get(nz)),
+            p.b_hh.get(rz).zip(p.b_hh.get(zz)).zip(p.b_hh.get(nz)),
+        );
+        if let (Some(((bir, biz), bin)), Some(((bhr, bhz), bhn))) = biases {
+            let r = sigmoid((gi[0] + bir) + (gh[0] + bhr));
+            let z = sigmoid((gi[1] + biz) + (gh[1] + bhz));
+            let n = tanh((gi[2] + bin) + r * (gh[2] + bhn));
             *out = (1.0 - z) * n + z * h_j;
         }
     }

@@ -268,9 +268,12 @@ impl<'a> Policy<'a> {
         let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
         let mut y = [0.0f32; H]; // [d_h]
         let y = y.get_mut(..self.d_h).unwrap_or(&mut []);
-        for (r, (y_r, bias)) in y.iter_mut().zip(self.fc1.b.iter()).enumerate() {
+        let d_x = self.fc1.w.cols();
+        let segment = |r: usize, start: usize, end: usize| self.fc1.w.row(r).slice(start, end);
+        // Adds the one-hot columns and the bias to row r's sums, in a fixed order.
+        let finish = |r: usize, obs_sum: f32, intention_sum: Option<f32>| -> f32 {
             let row = self.fc1.w.row(r);
-            let mut acc = kernels::dot(row.slice(0, self.obs_dim), obs);
+            let mut acc = obs_sum;
             if features.last_action {
                 if let Some(a) = last_action {
                     acc += row.get(action_col + a).unwrap_or(0.0);
@@ -279,10 +282,33 @@ impl<'a> Policy<'a> {
             if features.agent_id {
                 acc += row.get(agent_col + agent_id).unwrap_or(0.0);
             }
-            if !intention.is_empty() {
-                acc += kernels::dot(row.slice(intention_col, row.len()), intention);
+            if let Some(s) = intention_sum {
+                acc += s;
             }
-            *y_r = kernels::relu(acc + bias);
+            kernels::relu(acc + self.fc1.b.get(r).unwrap_or(0.0))
+        };
+        let has_intention = !intention.is_empty();
+        let mut blocks = y.chunks_exact_mut(4);
+        let mut r = 0;
+        for block in &mut blocks {
+            let rows = [r, r + 1, r + 2, r + 3];
+            let obs_sums = kernels::dot4(rows.map(|r| segment(r, 0, self.obs_dim)), obs);
+            let intention_sums = if has_intention {
+                kernels::dot4(rows.map(|r| segment(r, intention_col, d_x)), intention).map(Some)
+            } else {
+                [None; 4]
+            };
+            let sums = obs_sums.into_iter().zip(intention_sums);
+            for (k, (y_k, (o, l))) in block.iter_mut().zip(sums).enumerate() {
+                *y_k = finish(r + k, o, l);
+            }
+            r += 4;
+        }
+        for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
+            let row = r + k;
+            let l =
+                has_intention.then(|| kernels::dot(segment(row, intention_col, d_x), intention));
+            *y_k = finish(row, kernels::dot(segment(row, 0, self.obs_dim), obs), l);
         }
 
         // h' = GRUCell(y, h).

@@ -119,3 +119,36 @@ fn argmax_respects_the_mask_ties_and_nan() {
         Some((0, f32::NEG_INFINITY))
     );
 }
+
+/// The multi-row kernels are bit-identical to one `dot` per row (the accuracy contract's
+/// "sequential sums" hold for them too), including `linear`'s remainder rows.
+#[test]
+fn blocked_kernels_are_bit_identical_to_dot() {
+    let mut rng = runtime::testing::SplitMix64::new(42);
+    for (rows, cols) in [(1, 1), (3, 5), (4, 17), (7, 64), (9, 75)] {
+        let w: Vec<f32> = (0..rows * cols)
+            .map(|_| rng.next_signed_unit() * 3.0)
+            .collect();
+        let b: Vec<f32> = (0..rows).map(|_| rng.next_signed_unit()).collect();
+        let x: Vec<f32> = (0..cols).map(|_| rng.next_signed_unit() * 10.0).collect();
+        let (wb, bb) = (le(&w), le(&b));
+        let m = MatrixLe::new(&wb, rows, cols).unwrap();
+        let bias = F32Le::new(&bb).unwrap();
+        let mut out = vec![0.0; rows];
+        linear(m, bias, &x, &mut out);
+        for r in 0..rows {
+            let want = dot(m.row(r), &x) + b[r];
+            assert_eq!(out[r].to_bits(), want.to_bits(), "{rows}x{cols} row {r}");
+        }
+        if rows >= 4 {
+            let four = runtime::kernels::dot4([m.row(0), m.row(1), m.row(2), m.row(3)], &x);
+            let three = runtime::kernels::dot3([m.row(1), m.row(2), m.row(3)], &x);
+            for k in 0..4 {
+                assert_eq!(four[k].to_bits(), dot(m.row(k), &x).to_bits());
+            }
+            for k in 0..3 {
+                assert_eq!(three[k].to_bits(), dot(m.row(k + 1), &x).to_bits());
+            }
+        }
+    }
+}
