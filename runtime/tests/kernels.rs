@@ -143,11 +143,11 @@ fn blocked_kernels_are_bit_identical_to_dot() {
         if rows >= 4 {
             let four = runtime::kernels::dot4([m.row(0), m.row(1), m.row(2), m.row(3)], &x);
             let three = runtime::kernels::dot3([m.row(1), m.row(2), m.row(3)], &x);
-            for k in 0..4 {
-                assert_eq!(four[k].to_bits(), dot(m.row(k), &x).to_bits());
+            for (k, v) in four.iter().enumerate() {
+                assert_eq!(v.to_bits(), dot(m.row(k), &x).to_bits());
             }
-            for k in 0..3 {
-                assert_eq!(three[k].to_bits(), dot(m.row(k + 1), &x).to_bits());
+            for (k, v) in three.iter().enumerate() {
+                assert_eq!(v.to_bits(), dot(m.row(k + 1), &x).to_bits());
             }
         }
     }
