@@ -106,51 +106,106 @@ fn f32_le(c: &[u8]) -> f32 {
     f32::from_le_bytes([c[0], c[1], c[2], c[3]])
 }
 
+/// The bytes as native f32 when they are 4-byte aligned on a little-endian target: then the
+/// kernels use plain FPU loads (ARMv7-M's `vldr` needs alignment; a byte slice otherwise costs
+/// an integer load and a move per weight). Same values, so bit-identical results.
+#[inline(always)]
+fn aligned_f32(bytes: &[u8]) -> Option<&[f32]> {
+    #[cfg(target_endian = "little")]
+    {
+        bytemuck::try_cast_slice(bytes).ok()
+    }
+    #[cfg(not(target_endian = "little"))]
+    {
+        let _ = bytes;
+        None
+    }
+}
+
+#[inline(always)]
+fn decoded(bytes: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    bytes.chunks_exact(4).map(f32_le)
+}
+
+#[inline(always)]
+fn dot_iter(w: impl Iterator<Item = f32>, x: &[f32]) -> f32 {
+    w.zip(x).fold(0.0, |acc, (wj, &xj)| acc + wj * xj)
+}
+
+#[inline(always)]
+fn dot3_iter(
+    a: impl Iterator<Item = f32>,
+    b: impl Iterator<Item = f32>,
+    c: impl Iterator<Item = f32>,
+    x: &[f32],
+) -> [f32; 3] {
+    let mut acc = [0.0f32; 3];
+    for (((wa, wb), wc), &xj) in a.zip(b).zip(c).zip(x) {
+        acc[0] += wa * xj;
+        acc[1] += wb * xj;
+        acc[2] += wc * xj;
+    }
+    acc
+}
+
+#[inline(always)]
+fn dot4_iter(
+    a: impl Iterator<Item = f32>,
+    b: impl Iterator<Item = f32>,
+    c: impl Iterator<Item = f32>,
+    d: impl Iterator<Item = f32>,
+    x: &[f32],
+) -> [f32; 4] {
+    let mut acc = [0.0f32; 4];
+    for ((((wa, wb), wc), wd), &xj) in a.zip(b).zip(c).zip(d).zip(x) {
+        acc[0] += wa * xj;
+        acc[1] += wb * xj;
+        acc[2] += wc * xj;
+        acc[3] += wd * xj;
+    }
+    acc
+}
+
 /// `Σ_j w[j] · x[j]`, summed in index order over the common prefix.
 pub fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
-    w.bytes
-        .chunks_exact(4)
-        .zip(x)
-        .fold(0.0, |acc, (c, &xj)| acc + f32_le(c) * xj)
+    match aligned_f32(w.bytes) {
+        Some(w) => dot_iter(w.iter().copied(), x),
+        None => dot_iter(decoded(w.bytes), x),
+    }
 }
 
 /// [`dot`] of three rows with the same `x` in one pass (each `x[j]` loaded once), over the
 /// common prefix of all rows and `x`. Each sum runs in index order, so every result is
 /// bit-identical to [`dot`] of that row.
 pub fn dot3(w: [F32Le<'_>; 3], x: &[f32]) -> [f32; 3] {
-    let [a, b, c] = w;
-    let mut acc = [0.0f32; 3];
-    let rows = a
-        .bytes
-        .chunks_exact(4)
-        .zip(b.bytes.chunks_exact(4))
-        .zip(c.bytes.chunks_exact(4));
-    for (((wa, wb), wc), &xj) in rows.zip(x) {
-        acc[0] += f32_le(wa) * xj;
-        acc[1] += f32_le(wb) * xj;
-        acc[2] += f32_le(wc) * xj;
+    let [a, b, c] = w.map(|r| r.bytes);
+    match (aligned_f32(a), aligned_f32(b), aligned_f32(c)) {
+        (Some(a), Some(b), Some(c)) => {
+            dot3_iter(a.iter().copied(), b.iter().copied(), c.iter().copied(), x)
+        }
+        _ => dot3_iter(decoded(a), decoded(b), decoded(c), x),
     }
-    acc
 }
 
 /// [`dot`] of four rows with the same `x` in one pass; bit-identical to four [`dot`]s (see
 /// [`dot3`]).
 pub fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
-    let [a, b, c, d] = w;
-    let mut acc = [0.0f32; 4];
-    let rows = a
-        .bytes
-        .chunks_exact(4)
-        .zip(b.bytes.chunks_exact(4))
-        .zip(c.bytes.chunks_exact(4))
-        .zip(d.bytes.chunks_exact(4));
-    for ((((wa, wb), wc), wd), &xj) in rows.zip(x) {
-        acc[0] += f32_le(wa) * xj;
-        acc[1] += f32_le(wb) * xj;
-        acc[2] += f32_le(wc) * xj;
-        acc[3] += f32_le(wd) * xj;
+    let [a, b, c, d] = w.map(|r| r.bytes);
+    match (
+        aligned_f32(a),
+        aligned_f32(b),
+        aligned_f32(c),
+        aligned_f32(d),
+    ) {
+        (Some(a), Some(b), Some(c), Some(d)) => dot4_iter(
+            a.iter().copied(),
+            b.iter().copied(),
+            c.iter().copied(),
+            d.iter().copied(),
+            x,
+        ),
+        _ => dot4_iter(decoded(a), decoded(b), decoded(c), decoded(d), x),
     }
-    acc
 }
 
 /// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of `out`, `b` and `w`; four rows

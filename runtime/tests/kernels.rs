@@ -152,3 +152,36 @@ fn blocked_kernels_are_bit_identical_to_dot() {
         }
     }
 }
+
+/// Aligned weights take the native-f32 path, misaligned ones the byte-decoding path; both give
+/// the same bits.
+#[test]
+fn aligned_and_misaligned_weights_give_identical_bits() {
+    let mut rng = runtime::testing::SplitMix64::new(7);
+    let (rows, cols) = (6, 33);
+    let w: Vec<f32> = (0..rows * cols).map(|_| rng.next_signed_unit()).collect();
+    let x: Vec<f32> = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
+    let bytes = le(&w);
+    let mut buf = vec![0u8; bytes.len() + 8];
+    let aligned_at = (4 - buf.as_ptr() as usize % 4) % 4;
+    let views: Vec<Vec<f32>> = [aligned_at, aligned_at + 1]
+        .into_iter()
+        .map(|at| {
+            buf[at..at + bytes.len()].copy_from_slice(&bytes);
+            let slice = &buf[at..at + bytes.len()];
+            assert_eq!(
+                (slice.as_ptr() as usize).is_multiple_of(4),
+                at == aligned_at
+            );
+            let m = MatrixLe::new(slice, rows, cols).unwrap();
+            let mut out = vec![0.0; rows];
+            let b = le(&[0.25; 6]);
+            linear(m, F32Le::new(&b).unwrap(), &x, &mut out);
+            out.push(dot(m.row(5), &x));
+            out.extend(runtime::kernels::dot3([m.row(0), m.row(2), m.row(4)], &x));
+            out
+        })
+        .collect();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&views[0]), bits(&views[1]));
+}
