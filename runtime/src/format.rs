@@ -352,18 +352,19 @@ impl ModelSpec {
     }
 }
 
-/// CRC-32/ISO-HDLC (the zlib/PNG CRC) with a 16-entry nibble table (64 bytes of flash).
+/// CRC-32/ISO-HDLC (the zlib/PNG CRC), byte-wise with a 256-entry table built at compile time
+/// (1 KiB of flash).
 #[derive(Debug, Clone, Copy)]
 pub struct Crc32(u32);
 
 const CRC_POLY: u32 = 0xEDB8_8320;
-const CRC_NIBBLE_TABLE: [u32; 16] = {
-    let mut table = [0u32; 16];
+const CRC_TABLE: [u32; 256] = {
+    let mut table = [0u32; 256];
     let mut i = 0;
-    while i < 16 {
+    while i < 256 {
         let mut c = i as u32;
         let mut k = 0;
-        while k < 4 {
+        while k < 8 {
             c = if c & 1 != 0 {
                 (c >> 1) ^ CRC_POLY
             } else {
@@ -393,10 +394,8 @@ impl Crc32 {
     pub fn update(&mut self, bytes: &[u8]) {
         let mut c = self.0;
         for &b in bytes {
-            c ^= u32::from(b);
-            // `& 15` keeps both indices in range of the 16-entry table.
-            c = (c >> 4) ^ CRC_NIBBLE_TABLE[(c & 15) as usize];
-            c = (c >> 4) ^ CRC_NIBBLE_TABLE[(c & 15) as usize];
+            // A u8 index is always in range of the 256-entry table.
+            c = (c >> 8) ^ CRC_TABLE[usize::from((c as u8) ^ b)];
         }
         self.0 = c;
     }
