@@ -4,6 +4,11 @@
 //! Weights are read as little-endian f32 straight from the file's bytes ([`F32Le`],
 //! [`MatrixLe`]); activations are plain `f32` slices owned by the caller.
 //!
+//! Speed without a second arithmetic: [`dot3`]/[`dot4`] (used by [`linear`], [`gru_cell`] and
+//! the policy's `fc1`) sum several rows against one pass over `x`, each row still in index
+//! order, and 4-byte-aligned weights are read as native `f32` on little-endian targets. Both are
+//! bit-identical to one [`dot`] per row on byte-decoded weights (`tests/kernels.rs`).
+//!
 //! # Accuracy contract
 //! - Every sum runs sequentially in index order, `acc = 0; acc += w[j] * x[j]`, then adds the
 //!   bias. Rust never contracts `a * b + c` into a fused multiply-add, and `sigmoid`/`tanh` come
@@ -15,8 +20,9 @@
 //!   reference models in `tests/golden/reference.json` (checked by `tests/reference.rs`).
 //!   In general the difference is that of reordered f32 sums: a few ulp of
 //!   `Σ|w_j x_j|` per layer.
-//! - `libm::expf`/`tanhf` are within 1 ulp; `sigmoid(x) = 1 / (1 + expf(-x))` saturates
-//!   cleanly to 0 and 1 (no NaN for any finite or infinite input).
+//! - `libm`'s `expf`/`tanhf` (ports of musl's) are accurate to about an ulp; the PyTorch test
+//!   bounds their end-to-end effect. `sigmoid(x) = 1 / (1 + expf(-x))` saturates cleanly to
+//!   0 and 1 (no NaN for any non-NaN input, infinities included).
 //!
 //! Lengths are the caller's contract: a kernel handed mismatched lengths uses the common prefix
 //! (it never panics). [`Policy`](crate::Policy) checks every length before calling a kernel.
