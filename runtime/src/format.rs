@@ -146,6 +146,9 @@ pub enum TensorId {
 /// Number of distinct tensor ids.
 pub const TENSOR_KINDS: usize = 12;
 
+// Every spec's table fits the header's table (so building it cannot run out of room).
+const _: () = assert!(TENSOR_KINDS <= MAX_TENSORS);
+
 impl TensorId {
     /// All ids in table order.
     pub const ALL: [TensorId; TENSOR_KINDS] = [
@@ -290,7 +293,10 @@ impl ModelSpec {
 
     /// Number of parameters (weights and biases).
     pub fn parameter_count(&self) -> u64 {
-        self.tensor_table().iter().map(|(_, s)| s.len()).sum()
+        // Saturating: a spec built by hand need not be valid.
+        self.tensor_table()
+            .iter()
+            .fold(0u64, |acc, (_, s)| acc.saturating_add(s.len()))
     }
 
     /// Multiply-accumulates per agent decision: every weight matrix once, except that the
@@ -302,12 +308,17 @@ impl ModelSpec {
             u64::from(self.d_h),
             u64::from(self.d_e),
         );
+        // Saturating: a spec built by hand need not be valid (products of u32 can pass u64).
+        let mul = u64::saturating_mul;
         let (encoder, l_cols) = if self.features.intention_encoder {
-            (e * o + e * e, e)
+            (mul(e, o).saturating_add(mul(e, e)), e)
         } else {
             (0, 0)
         };
-        encoder + h * (o + l_cols) + 2 * 3 * h * h + a * h
+        encoder
+            .saturating_add(mul(h, o.saturating_add(l_cols)))
+            .saturating_add(mul(6, mul(h, h)))
+            .saturating_add(mul(a, h))
     }
 
     /// Checks every dimension (non-zero, at most [`MAX_DIM`]).

@@ -127,7 +127,7 @@ impl<'a> Policy<'a> {
 
     /// Bytes of the tensor section (parameters × 4 for f32).
     pub fn weight_bytes(&self) -> u64 {
-        self.spec.parameter_count() * 4
+        self.spec.parameter_count().saturating_mul(4)
     }
 
     /// One greedy decision for agent `agent_id`; advances `state` to `h'`.

@@ -370,3 +370,12 @@ fn spec_counts_parameters_and_macs() {
     assert_eq!(spec.parameter_count(), params);
     assert_eq!(format::PREAMBLE_LEN, 16);
 }
+
+#[test]
+fn counts_of_hand_built_invalid_specs_saturate_instead_of_overflowing() {
+    let huge = common::spec(u32::MAX, u32::MAX, u32::MAX, u32::MAX, u32::MAX);
+    assert!(huge.validate().is_err());
+    assert_eq!(huge.macs_per_decision(), u64::MAX);
+    assert_eq!(huge.parameter_count(), u64::MAX);
+    assert!(huge.tensor_table().len() == 12);
+}
