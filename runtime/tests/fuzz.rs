@@ -20,13 +20,16 @@ fn cases() -> u32 {
         .unwrap_or(10_000)
 }
 
-/// Inputs that loaded as a valid policy (per test binary; reset by each `fuzz` call's report).
-static LOADED: AtomicUsize = AtomicUsize::new(0);
-
 /// Runs `test` on `cases()` inputs of `strategy`, failing on any panic; returns the count.
-fn fuzz<S: Strategy>(name: &str, strategy: S, test: impl Fn(S::Value)) -> usize {
+/// `test` tells whether the input got through (`passed` names what that means in the report).
+fn fuzz<S: Strategy>(
+    name: &str,
+    passed: &str,
+    strategy: S,
+    test: impl Fn(S::Value) -> bool,
+) -> usize {
     let tried = AtomicUsize::new(0);
-    let loaded_before = LOADED.load(Ordering::Relaxed);
+    let through = AtomicUsize::new(0);
     let mut runner = TestRunner::new(Config {
         cases: cases(),
         failure_persistence: None,
@@ -35,26 +38,29 @@ fn fuzz<S: Strategy>(name: &str, strategy: S, test: impl Fn(S::Value)) -> usize 
     runner
         .run(&strategy, |input| {
             tried.fetch_add(1, Ordering::Relaxed);
-            test(input);
+            if test(input) {
+                through.fetch_add(1, Ordering::Relaxed);
+            }
             Ok(())
         })
         .unwrap();
     let n = tried.load(Ordering::Relaxed);
-    // Tests run in parallel, so the loaded count is approximate when several run at once.
-    let loaded = LOADED.load(Ordering::Relaxed).saturating_sub(loaded_before);
-    println!("fuzz {name}: {n} inputs, no panic (about {loaded} loaded as a valid policy)");
+    let k = through.load(Ordering::Relaxed);
+    println!("fuzz {name}: {n} inputs, no panic; {k} {passed}");
     n
 }
 
-/// Loads `bytes`; if that succeeds, runs a few decisions with odd arguments.
-fn exercise(bytes: &[u8]) {
+const LOADED: &str = "loaded as a valid policy";
+
+/// Loads `bytes`; if that succeeds, runs a few decisions with odd arguments. Returns whether
+/// the bytes loaded.
+fn exercise(bytes: &[u8]) -> bool {
     let Ok(policy) = Policy::from_bytes(bytes) else {
-        return;
+        return false;
     };
-    LOADED.fetch_add(1, Ordering::Relaxed);
     let spec = *policy.spec();
     let Ok(mut state) = AgentState::<64>::new(&policy) else {
-        return;
+        return true;
     };
     let obs = vec![0.5f32; spec.obs_dim as usize];
     let avail = vec![true; spec.n_actions as usize];
@@ -65,12 +71,14 @@ fn exercise(bytes: &[u8]) {
         Err(e) => assert_eq!(e, runtime::ActError::NonFiniteQ),
     }
     let _ = policy.act(&mut state, usize::MAX, &obs, &avail, Some(usize::MAX));
+    true
 }
 
 #[test]
 fn random_bytes_never_panic() {
     let n = fuzz(
         "random bytes",
+        LOADED,
         proptest::collection::vec(any::<u8>(), 0..600),
         |bytes| exercise(&bytes),
     );
@@ -82,16 +90,21 @@ fn random_bytes_never_panic() {
 #[test]
 fn random_headers_behind_a_valid_preamble_never_panic() {
     let strategy = (proptest::collection::vec(any::<u8>(), 0..400), any::<u16>());
-    fuzz("random sealed headers", strategy, |(body, header_len)| {
-        let mut bytes = b"APSW\x01\x00".to_vec();
-        bytes.extend_from_slice(&header_len.to_le_bytes());
-        let total = (16 + body.len()) as u32;
-        bytes.extend_from_slice(&total.to_le_bytes());
-        bytes.extend_from_slice(&[0; 4]);
-        bytes.extend_from_slice(&body);
-        reseal(&mut bytes);
-        exercise(&bytes);
-    });
+    fuzz(
+        "random sealed headers",
+        LOADED,
+        strategy,
+        |(body, header_len)| {
+            let mut bytes = b"APSW\x01\x00".to_vec();
+            bytes.extend_from_slice(&header_len.to_le_bytes());
+            let total = (16 + body.len()) as u32;
+            bytes.extend_from_slice(&total.to_le_bytes());
+            bytes.extend_from_slice(&[0; 4]);
+            bytes.extend_from_slice(&body);
+            reseal(&mut bytes);
+            exercise(&bytes)
+        },
+    );
 }
 
 #[derive(Debug, Clone)]
@@ -128,37 +141,42 @@ fn mutated_valid_files_never_panic() {
         proptest::collection::vec(mutation(), 1..8),
         any::<bool>(),
     );
-    fuzz("mutated files", strategy, |(base, mutations, seal)| {
-        let mut b = bases[base].clone();
-        for m in mutations {
-            let len = b.len().max(1);
-            match m {
-                Mutation::Flip(p, bit) => {
-                    if let Some(x) = b.get_mut(p % len) {
-                        *x ^= 1 << bit;
+    fuzz(
+        "mutated files",
+        LOADED,
+        strategy,
+        |(base, mutations, seal)| {
+            let mut b = bases[base].clone();
+            for m in mutations {
+                let len = b.len().max(1);
+                match m {
+                    Mutation::Flip(p, bit) => {
+                        if let Some(x) = b.get_mut(p % len) {
+                            *x ^= 1 << bit;
+                        }
                     }
-                }
-                Mutation::Set(p, v) => {
-                    if let Some(x) = b.get_mut(p % len) {
-                        *x = v;
+                    Mutation::Set(p, v) => {
+                        if let Some(x) = b.get_mut(p % len) {
+                            *x = v;
+                        }
                     }
-                }
-                Mutation::Insert(p, v) => b.insert(p % (b.len() + 1), v),
-                Mutation::Remove(p) => {
-                    if !b.is_empty() {
-                        b.remove(p % len);
+                    Mutation::Insert(p, v) => b.insert(p % (b.len() + 1), v),
+                    Mutation::Remove(p) => {
+                        if !b.is_empty() {
+                            b.remove(p % len);
+                        }
                     }
+                    Mutation::Truncate(p) => b.truncate(p % len),
                 }
-                Mutation::Truncate(p) => b.truncate(p % len),
             }
-        }
-        if seal && b.len() >= 16 {
-            let total = b.len() as u32;
-            b[8..12].copy_from_slice(&total.to_le_bytes());
-            reseal(&mut b);
-        }
-        exercise(&b);
-    });
+            if seal && b.len() >= 16 {
+                let total = b.len() as u32;
+                b[8..12].copy_from_slice(&total.to_le_bytes());
+                reseal(&mut b);
+            }
+            exercise(&b)
+        },
+    );
 }
 
 /// Well-formed files of random small dimensions whose header, table and data length disagree
@@ -174,6 +192,7 @@ fn inconsistent_headers_never_panic() {
     );
     fuzz(
         "inconsistent headers",
+        LOADED,
         strategy,
         |((o, a, n, h, e), [la, ai, ie], edits, data_len, kind)| {
             let spec = ModelSpec {
@@ -203,7 +222,7 @@ fn inconsistent_headers_never_panic() {
             // `None`: exactly as many values as the spec needs.
             let data_len = data_len.unwrap_or(spec.parameter_count() as usize);
             let data: Vec<f32> = (0..data_len).map(|k| (k as f32 * 0.1).cos()).collect();
-            exercise(&write_raw(&header, &data).unwrap());
+            exercise(&write_raw(&header, &data).unwrap())
         },
     );
 }
@@ -214,21 +233,26 @@ fn inconsistent_headers_never_panic() {
 fn random_act_arguments_never_panic() {
     let bytes = common::tiny_bytes();
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let value = prop_oneof![
-        -10.0f32..10.0,
-        Just(f32::NAN),
-        Just(f32::INFINITY),
-        Just(f32::MAX)
-    ];
+    // Weighted towards valid arguments so both the refusals and the decisions get exercised.
+    let value = || {
+        prop_oneof![
+            8 => -10.0f32..10.0,
+            1 => Just(f32::NAN),
+            1 => Just(f32::INFINITY),
+            1 => Just(f32::MAX),
+        ]
+    };
+    use proptest::collection::vec;
     let strategy = (
-        proptest::collection::vec(value, 0..4),
-        proptest::collection::vec(any::<bool>(), 0..5),
-        0usize..4,
-        proptest::option::of(0usize..5),
+        prop_oneof![3 => vec(value(), 2..=2), 1 => vec(value(), 0..4)],
+        prop_oneof![3 => vec(any::<bool>(), 3..=3), 1 => vec(any::<bool>(), 0..5)],
+        0usize..3,
+        proptest::option::of(0usize..4),
         0usize..5,
     );
     fuzz(
         "act arguments",
+        "gave a decision",
         strategy,
         |(obs, avail, agent, last, q_len)| {
             let mut state = AgentState::<2>::new(&policy).unwrap();
@@ -237,9 +261,12 @@ fn random_act_arguments_never_panic() {
                 policy.act(&mut state, agent, &obs, &avail, last),
                 policy.act_with_q_values(&mut state, agent, &obs, &avail, last, &mut q),
             ];
+            let mut decided = false;
             for d in results.into_iter().flatten() {
                 assert!(avail[d.action]);
+                decided = true;
             }
+            decided
         },
     );
 }
