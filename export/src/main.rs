@@ -1,0 +1,165 @@
+//! `export`: checkpoint → `weights.bin` / ONNX, plus `inspect` and `verify`.
+//!
+//! ```text
+//! export --weights weights.bin --format onnx --to agent.onnx
+//! export inspect weights.bin
+//! export verify --weights weights.bin --record episodes.jsonl
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+use export::record::{read_record, verify};
+use export::{onnx, DeployModel};
+use runtime::Policy;
+
+/// Turns a trained policy into deployable files and checks them.
+#[derive(Debug, Parser)]
+#[command(version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    convert: ConvertArgs,
+}
+
+#[derive(Debug, clap::Args)]
+struct ConvertArgs {
+    /// Source: an existing weights.bin (e.g. to convert it to ONNX).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Output file.
+    #[arg(long)]
+    to: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "bin")]
+    format: Format,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Format {
+    /// The runtime's weights.bin.
+    Bin,
+    /// ONNX (opset 14, GRU op).
+    Onnx,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Prints the header and sizes of a weights file, or the loader's error (exit 2).
+    Inspect {
+        /// The weights file.
+        file: PathBuf,
+    },
+    /// Replays a recording through the runtime: greedy-action agreement and |ΔQ| as JSON.
+    Verify {
+        /// The weights file.
+        #[arg(long)]
+        weights: PathBuf,
+        /// The recording (`trainer eval --record`).
+        #[arg(long)]
+        record: PathBuf,
+        /// Fail (exit 1) if the largest |ΔQ| exceeds this.
+        #[arg(long)]
+        max_dq: Option<f64>,
+        /// Fail (exit 1) if the greedy-action agreement is below this fraction.
+        #[arg(long)]
+        min_agreement: Option<f64>,
+    },
+}
+
+fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+fn inspect(file: &Path) -> anyhow::Result<ExitCode> {
+    let bytes = read(file)?;
+    match Policy::from_bytes(&bytes) {
+        Ok(policy) => {
+            let s = policy.spec();
+            let report = serde_json::json!({
+                "file": file.display().to_string(),
+                "bytes": bytes.len(),
+                "numeric_kind": format!("{:?}", s.numeric_kind),
+                "obs_dim": s.obs_dim,
+                "n_actions": s.n_actions,
+                "n_agents": s.n_agents,
+                "d_h": s.d_h,
+                "d_e": s.d_e,
+                "last_action": s.features.last_action,
+                "agent_id": s.features.agent_id,
+                "intention_encoder": s.features.intention_encoder,
+                "parameters": s.parameter_count(),
+                "weight_bytes": policy.weight_bytes(),
+                "macs_per_decision": policy.macs_per_decision(),
+            });
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(e) => {
+            eprintln!("{}: {e}", file.display());
+            Ok(ExitCode::from(2))
+        }
+    }
+}
+
+fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
+    let (Some(source), Some(to)) = (&args.weights, &args.to) else {
+        anyhow::bail!("give a source (--weights FILE) and --to FILE, or a subcommand (see --help)");
+    };
+    let model = DeployModel::from_weights_bin(&read(source)?)
+        .with_context(|| format!("{} is not a valid weights file", source.display()))?;
+    let bytes = match args.format {
+        Format::Bin => model.to_weights_bin()?,
+        Format::Onnx => onnx::to_onnx_bytes(&model)?,
+    };
+    std::fs::write(to, &bytes).with_context(|| format!("cannot write {}", to.display()))?;
+    eprintln!(
+        "wrote {} ({} bytes, {} parameters)",
+        to.display(),
+        bytes.len(),
+        model.parameter_count()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match &cli.command {
+        Some(Command::Inspect { file }) => inspect(file),
+        Some(Command::Verify {
+            weights,
+            record,
+            max_dq,
+            min_agreement,
+        }) => {
+            let bytes = read(weights)?;
+            let policy = Policy::from_bytes(&bytes)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", weights.display()))?;
+            let lines = read_record(record)?;
+            let report = verify(&policy, &lines).map_err(|e| anyhow::anyhow!("{e}"))?;
+            println!("{}", serde_json::to_string(&report)?);
+            let dq_ok = max_dq.is_none_or(|tol| report.max_abs_dq <= tol);
+            let agree_ok = min_agreement.is_none_or(|min| report.action_agreement >= min);
+            if dq_ok && agree_ok {
+                Ok(ExitCode::SUCCESS)
+            } else {
+                eprintln!("verify: the runtime disagrees with the recording beyond the limits");
+                Ok(ExitCode::FAILURE)
+            }
+        }
+        None => convert(&cli.convert),
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
