@@ -1,0 +1,12 @@
+//! Agent networks (pymarl's `modules/agents` + the input half of `controllers/basic_controller`).
+//!
+//! - [`input`]: builds the per-agent input vector `[obs, onehot(last action), onehot(id)]`;
+//!   separate from the network so that APS can add its intention encoder in front of it.
+//! - [`rnn_agent`]: the shared Q network fc1 → ReLU → GRU cell → fc2, a burn `Module` saved in
+//!   its own file in every checkpoint.
+
+pub mod input;
+pub mod rnn_agent;
+
+pub use input::AgentInputSpec;
+pub use rnn_agent::{GruCell, RnnAgent};

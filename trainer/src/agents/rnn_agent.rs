@@ -1,0 +1,167 @@
+//! pymarl's `RNNAgent`: `Q_i = fc2(GRUCell(ReLU(fc1(x_i)), h_i))`, parameters shared by all agents.
+//!
+//! Parameter names (what `export` reads): `fc1.{weight,bias}`, `rnn.ih.{weight,bias}`,
+//! `rnn.hh.{weight,bias}`, `fc2.{weight,bias}`. Linear weights are `[d_in, d_out]` (the transpose
+//! of PyTorch); the GRU's `3H` columns are ordered `r, z, n` as in PyTorch's `GRUCell`.
+
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::tensor::activation::{relu, sigmoid, tanh};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+use crate::init;
+
+/// A GRU cell with PyTorch `GRUCell` semantics (reset gate applied after the hidden matmul):
+/// `r = σ(x W_ir + h W_hr)`, `z = σ(x W_iz + h W_hz)`, `n = tanh(x W_in + r ⊙ (h W_hn))`,
+/// `h' = (1 − z) ⊙ n + z ⊙ h` (biases included in the matmuls).
+#[derive(Module, Debug)]
+pub struct GruCell {
+    /// Input projection `[d_in, 3H]`.
+    pub ih: Linear,
+    /// Hidden projection `[H, 3H]`.
+    pub hh: Linear,
+}
+
+impl GruCell {
+    /// PyTorch init: every parameter `U(±1/√H)`.
+    pub fn new<R: Rng>(d_in: usize, hidden: usize, rng: &mut R, device: &Device) -> Self {
+        let bound = 1.0 / (hidden as f32).sqrt();
+        Self {
+            ih: init::linear_uniform(d_in, 3 * hidden, bound, rng, device),
+            hh: init::linear_uniform(hidden, 3 * hidden, bound, rng, device),
+        }
+    }
+
+    /// One step.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]`, `h`: `[R, H]` → `[R, H]`
+    pub fn forward(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
+        let gi = self.ih.forward(x).chunk(3, 1); // 3 × [R, H]
+        let gh = self.hh.forward(h.clone()).chunk(3, 1); // 3 × [R, H]
+        let [i_r, i_z, i_n]: [Tensor<2>; 3] = gi.try_into().expect("3 chunks");
+        let [h_r, h_z, h_n]: [Tensor<2>; 3] = gh.try_into().expect("3 chunks");
+        let r = sigmoid(i_r + h_r); // [R, H]
+        let z = sigmoid(i_z + h_z); // [R, H]
+        let n = tanh(i_n + r * h_n); // [R, H]
+        // h' = n + z ⊙ (h − n)  ==  (1 − z) ⊙ n + z ⊙ h
+        n.clone() + z * (h - n)
+    }
+}
+
+/// The recurrent agent network.
+#[derive(Module, Debug)]
+pub struct RnnAgent {
+    /// Input layer `[d_in, H]`.
+    pub fc1: Linear,
+    /// Recurrent cell.
+    pub rnn: GruCell,
+    /// Q head `[H, |A|]`.
+    pub fc2: Linear,
+    /// GRU hidden size H.
+    pub hidden_dim: usize,
+}
+
+impl RnnAgent {
+    /// A freshly initialised agent (PyTorch default inits) on `device`.
+    pub fn new<R: Rng>(
+        input_dim: usize,
+        hidden_dim: usize,
+        n_actions: usize,
+        rng: &mut R,
+        device: &Device,
+    ) -> Self {
+        Self {
+            fc1: init::linear(input_dim, hidden_dim, rng, device),
+            rnn: GruCell::new(hidden_dim, hidden_dim, rng, device),
+            fc2: init::linear(hidden_dim, n_actions, rng, device),
+            hidden_dim,
+        }
+    }
+
+    /// Zero hidden state for `rows` agents.
+    pub fn init_hidden(&self, rows: usize, device: &Device) -> Tensor<2> {
+        Tensor::zeros([rows, self.hidden_dim], device)
+    }
+
+    /// The recurrent part of one step: the new hidden state.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]`, `h`: `[R, H]` → `[R, H]`
+    pub fn step_hidden(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
+        let y = relu(self.fc1.forward(x)); // [R, H]
+        self.rnn.forward(y, h) // [R, H]
+    }
+
+    /// The Q head, applied to hidden states of any leading shape.
+    ///
+    /// # Shapes
+    /// - `h`: `[.., H]` → `[.., |A|]`
+    pub fn q_values<const D: usize>(&self, h: Tensor<D>) -> Tensor<D> {
+        self.fc2.forward(h)
+    }
+
+    /// One full step: `(Q, h')`.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]`, `h`: `[R, H]` → (`[R, |A|]`, `[R, H]`)
+    pub fn forward(&self, x: Tensor<2>, h: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = self.step_hidden(x, h);
+        (self.q_values(h.clone()), h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::components::rng_state::rng_for;
+    use burn::tensor::TensorData;
+
+    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_into_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn gru_cell_matches_scalar_reference() {
+        let device = Device::flex();
+        let cell = GruCell::new(3, 2, &mut rng_for(0, 0), &device);
+        let x = [0.3f32, -1.2, 0.7];
+        let h = [0.5f32, -0.25];
+        let out = to_vec(cell.forward(
+            Tensor::from_data(TensorData::new(x.to_vec(), [1, 3]), &device),
+            Tensor::from_data(TensorData::new(h.to_vec(), [1, 2]), &device),
+        ));
+        let wi = to_vec(cell.ih.weight.val()); // [3, 6]
+        let bi = to_vec(cell.ih.bias.as_ref().unwrap().val());
+        let wh = to_vec(cell.hh.weight.val()); // [2, 6]
+        let bh = to_vec(cell.hh.bias.as_ref().unwrap().val());
+        let gi: Vec<f32> = (0..6)
+            .map(|j| bi[j] + (0..3).map(|k| x[k] * wi[k * 6 + j]).sum::<f32>())
+            .collect();
+        let gh: Vec<f32> = (0..6)
+            .map(|j| bh[j] + (0..2).map(|k| h[k] * wh[k * 6 + j]).sum::<f32>())
+            .collect();
+        let sig = |v: f32| 1.0 / (1.0 + (-v).exp());
+        for j in 0..2 {
+            let r = sig(gi[j] + gh[j]);
+            let z = sig(gi[2 + j] + gh[2 + j]);
+            let n = (gi[4 + j] + r * gh[4 + j]).tanh();
+            let expect = (1.0 - z) * n + z * h[j];
+            assert!((out[j] - expect).abs() < 1e-5, "{} vs {expect}", out[j]);
+        }
+    }
+
+    #[test]
+    fn init_is_a_function_of_the_seed() {
+        let device = Device::flex();
+        let a = RnnAgent::new(5, 8, 4, &mut rng_for(3, 0), &device);
+        let b = RnnAgent::new(5, 8, 4, &mut rng_for(3, 0), &device);
+        assert_eq!(to_vec(a.fc1.weight.val()), to_vec(b.fc1.weight.val()));
+        assert_eq!(to_vec(a.rnn.hh.weight.val()), to_vec(b.rnn.hh.weight.val()));
+        let x = Tensor::<2>::ones([2, 5], &device);
+        let (q, h) = a.forward(x, a.init_hidden(2, &device));
+        assert_eq!(q.dims(), [2, 4]);
+        assert_eq!(h.dims(), [2, 8]);
+    }
+}

@@ -1,0 +1,181 @@
+//! `trainer bench`: times one learner update at fixed shapes and one batched acting step.
+//!
+//! Shapes (the same as `bench/torch_qmix_update.py`): B = 32 episodes, T = 60 steps, n = 5
+//! agents, obs 80, 12 actions, state 120, GRU 64, mixer embed 32, hypernet 64; inputs are
+//! obs + last-action one-hot + agent-id one-hot (97). Acting: 8 envs × 5 agents in one forward.
+
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+use serde::Serialize;
+
+use crate::agents::AgentInputSpec;
+use crate::components::rng_state::rng_for;
+use crate::components::{select_actions, Episode, EpisodeBatch, EpisodeShape};
+use crate::learners::{LearnerConfig, QLearner};
+
+/// Bench shapes and repetitions.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct BenchConfig {
+    /// Episodes per batch.
+    pub batch: usize,
+    /// Steps per episode.
+    pub steps: usize,
+    /// Agents.
+    pub n_agents: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Actions.
+    pub n_actions: usize,
+    /// State size.
+    pub state_dim: usize,
+    /// Environments for the acting bench.
+    pub n_envs: usize,
+    /// Timed updates.
+    pub iters: usize,
+    /// Untimed warm-up updates.
+    pub warmup: usize,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        Self {
+            batch: 32,
+            steps: 60,
+            n_agents: 5,
+            obs_dim: 80,
+            n_actions: 12,
+            state_dim: 120,
+            n_envs: 8,
+            iters: 20,
+            warmup: 3,
+        }
+    }
+}
+
+/// Bench results.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Shapes used.
+    pub config: BenchConfig,
+    /// Backend name.
+    pub backend: String,
+    /// Median milliseconds per learner update (sample → targets → loss → backward → clip → Adam).
+    pub update_ms_median: f64,
+    /// Fastest update.
+    pub update_ms_min: f64,
+    /// Median microseconds per batched acting step (inputs → forward → ε-greedy selection).
+    pub act_us_median: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// A full-length synthetic batch with a random half of the actions masked out.
+pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
+    let mut rng = rng_for(seed, 77);
+    let shape = EpisodeShape {
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        obs_dim: c.obs_dim,
+        state_dim: c.state_dim,
+    };
+    let (n, a, t) = (c.n_agents, c.n_actions, c.steps);
+    let episodes: Vec<Episode> = (0..c.batch)
+        .map(|e| {
+            let mut avail = vec![true; (t + 1) * n * a];
+            let mut actions = Vec::with_capacity(t * n);
+            for step in 0..=t {
+                for i in 0..n {
+                    let row = &mut avail[(step * n + i) * a..(step * n + i + 1) * a];
+                    for x in row.iter_mut().skip(1) {
+                        *x = rng.random::<bool>();
+                    }
+                    if step < t {
+                        let ok: Vec<usize> = (0..a).filter(|&k| row[k]).collect();
+                        actions.push(ok[rng.random_range(0..ok.len())] as u32);
+                    }
+                }
+            }
+            Episode {
+                len: t,
+                obs: (0..(t + 1) * n * c.obs_dim).map(|_| rng.random()).collect(),
+                state: (0..(t + 1) * c.state_dim).map(|_| rng.random()).collect(),
+                avail,
+                actions,
+                reward: (0..t).map(|_| rng.random()).collect(),
+                terminated: (0..t).map(|s| e % 2 == 0 && s + 1 == t).collect(),
+                episode_return: 0.0,
+                battle_won: false,
+            }
+        })
+        .collect();
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    EpisodeBatch::from_episodes(shape, &refs)
+}
+
+/// Runs the bench on `device`.
+pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
+    let spec = AgentInputSpec {
+        obs_dim: c.obs_dim,
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        last_action: true,
+        agent_id: true,
+    };
+    let lcfg = LearnerConfig {
+        gamma: 0.99,
+        td_lambda: 0.6,
+        lr: 1e-3,
+        optim_eps: 1e-8,
+        grad_norm_clip: 10.0,
+        double_q: true,
+        target_update_interval: 200,
+    };
+    let mut learner = QLearner::new(lcfg, spec, c.state_dim, 64, Some((32, 64)), &mut rng_for(0, 0), device);
+    let batch = synthetic_batch(&c, 1);
+    let mut times = Vec::with_capacity(c.iters);
+    for i in 0..c.warmup + c.iters {
+        let start = Instant::now();
+        let stats = learner.train(&batch, i as u64);
+        let ms = start.elapsed().as_secs_f64() * 1e3;
+        assert!(stats.loss.is_finite());
+        if i >= c.warmup {
+            times.push(ms);
+        }
+    }
+    let update_ms_min = times.iter().copied().fold(f64::INFINITY, f64::min);
+    let update_ms_median = median(times);
+
+    // Acting: one batched step for n_envs environments.
+    let agent = learner.acting_agent();
+    let rows = c.n_envs * c.n_agents;
+    let d = spec.dim();
+    let mut rng = rng_for(2, 0);
+    let inputs: Vec<f32> = (0..rows * d).map(|_| rng.random()).collect();
+    let avail = vec![true; rows * c.n_actions];
+    let mut actions = vec![0usize; rows];
+    let mut h = agent.init_hidden(rows, device);
+    let mut act_times = Vec::with_capacity(500);
+    for i in 0..550 {
+        let start = Instant::now();
+        let x = Tensor::<2>::from_data(TensorData::new(inputs.clone(), [rows, d]), device);
+        let (q, h_next) = agent.forward(x, h);
+        h = h_next;
+        let q = q.into_data().try_into_vec::<f32>().expect("f32");
+        select_actions(&q, &avail, c.n_actions, 0.05, &mut rng, &mut actions).expect("valid mask");
+        if i >= 50 {
+            act_times.push(start.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    BenchReport {
+        config: c,
+        backend: backend.into(),
+        update_ms_median,
+        update_ms_min,
+        act_us_median: median(act_times),
+    }
+}

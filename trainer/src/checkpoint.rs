@@ -1,0 +1,253 @@
+//! Checkpoints: `checkpoints/{t_env}/` holding
+//!
+//! | file | content |
+//! |---|---|
+//! | `agent.bpk` | the online agent (its own burn Module: what `export` reads) |
+//! | `mixer.bpk` | the online QMIX mixer (absent for VDN) |
+//! | `target_agent.bpk`, `target_mixer.bpk` | the target networks |
+//! | `optimizer.bpk` | Adam state |
+//! | `state.json` | counters, schedule position, RNG states, metric accumulators |
+//! | `buffer.bin` | the replay buffer, only with `checkpoint_buffer = true` |
+//!
+//! A checkpoint is written into `checkpoints/.tmp-{t_env}/` and renamed into place, so a crash
+//! never leaves a half-written `checkpoints/{t_env}/`.
+//!
+//! The replay buffer is not saved by default (as in pymarl): a resumed run then refills it and
+//! continues deterministically from the checkpoint (same result every time it is resumed), but
+//! not identically to an uninterrupted run. With `checkpoint_buffer = true` resume is
+//! bit-identical to never having stopped; both claims are tested.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use serde::{Deserialize, Serialize};
+
+use crate::components::{EpisodeShape, ReplayBuffer, RngState};
+use crate::learners::{QLearner, QNetworks};
+use crate::run_dir::{io_err, RunDirError};
+
+/// Checkpoint I/O failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CheckpointError {
+    /// File system.
+    #[error(transparent)]
+    Io(#[from] RunDirError),
+    /// burn could not save or load a module / optimizer record.
+    #[error("{what} {path}: {message}")]
+    Record {
+        /// `save` or `load`.
+        what: &'static str,
+        /// File.
+        path: String,
+        /// burn's message.
+        message: String,
+    },
+    /// `state.json` is unreadable.
+    #[error("bad checkpoint state {path}: {message}")]
+    State {
+        /// File.
+        path: String,
+        /// Cause.
+        message: String,
+    },
+    /// The replay buffer file is unreadable.
+    #[error("replay buffer {path}: {source}")]
+    Buffer {
+        /// File.
+        path: String,
+        /// Cause.
+        source: crate::components::episode_buffer::BufferIoError,
+    },
+}
+
+/// Running sums for the training-statistics window (saved so resumed log lines are identical).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LogAccum {
+    /// Episodes in the window.
+    pub episodes: u64,
+    /// Σ returns.
+    pub return_sum: f64,
+    /// Σ battle_won.
+    pub won_sum: f64,
+    /// Σ episode lengths.
+    pub length_sum: f64,
+    /// Updates in the window.
+    pub updates: u64,
+    /// Σ loss_td.
+    pub loss_td_sum: f64,
+    /// Σ grad_norm.
+    pub grad_norm_sum: f64,
+    /// Σ td_error_abs.
+    pub td_error_abs_sum: f64,
+    /// Σ q_taken_mean.
+    pub q_taken_sum: f64,
+    /// Σ target_mean.
+    pub target_sum: f64,
+}
+
+/// Everything besides tensors that a resume needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// Env steps so far.
+    pub t_env: u64,
+    /// Training episodes so far.
+    pub episode: u64,
+    /// Test episodes so far (test env seeds derive from it).
+    pub test_episode: u64,
+    /// `t_env` of the last test (`None`: not tested yet).
+    pub last_test_t: Option<u64>,
+    /// `t_env` of the last statistics line.
+    pub last_log_t: u64,
+    /// `t_env` of the last checkpoint.
+    pub last_save_t: u64,
+    /// Learner updates so far.
+    pub updates: u64,
+    /// Episode count at the last target update.
+    pub last_target_update_episode: u64,
+    /// Exploration RNG of the training runner.
+    pub rng_actor: RngState,
+    /// Exploration RNG of the test runner.
+    pub rng_test: RngState,
+    /// Replay-sampling RNG.
+    pub rng_sample: RngState,
+    /// Length of `metrics.jsonl` when the checkpoint was written.
+    pub metrics_bytes: u64,
+    /// Open statistics window.
+    pub accum: LogAccum,
+    /// Latest test win rate (for the progress bar).
+    pub last_test_win: Option<f32>,
+}
+
+fn save_module<M: Module>(module: M, path: &Path) -> Result<(), CheckpointError> {
+    module.save_file(path).map_err(|e| CheckpointError::Record {
+        what: "save",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn load_module<M: Module>(template: M, path: &Path) -> Result<M, CheckpointError> {
+    template.try_load_file(path).map_err(|e| CheckpointError::Record {
+        what: "load",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), CheckpointError> {
+    save_module(nets.agent.clone(), &dir.join(format!("{prefix}agent.bpk")))?;
+    if let Some(mixer) = &nets.mixer {
+        save_module(mixer.clone(), &dir.join(format!("{prefix}mixer.bpk")))?;
+    }
+    Ok(())
+}
+
+fn load_networks(template: &QNetworks, dir: &Path, prefix: &str) -> Result<QNetworks, CheckpointError> {
+    let agent = load_module(template.agent.clone(), &dir.join(format!("{prefix}agent.bpk")))?;
+    let mixer = match &template.mixer {
+        Some(m) => Some(load_module(m.clone(), &dir.join(format!("{prefix}mixer.bpk")))?),
+        None => None,
+    };
+    Ok(QNetworks { agent, mixer })
+}
+
+/// Writes `checkpoints/{t_env}/` atomically; returns its path.
+pub fn save(
+    checkpoints_dir: &Path,
+    learner: &QLearner,
+    state: &TrainerState,
+    buffer: Option<&ReplayBuffer>,
+) -> Result<PathBuf, CheckpointError> {
+    let t = state.t_env;
+    let tmp = checkpoints_dir.join(format!(".tmp-{t}"));
+    let dest = checkpoints_dir.join(t.to_string());
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err("remove", &tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io_err("create", &tmp))?;
+    save_networks(learner.online(), &tmp, "")?;
+    save_networks(learner.target(), &tmp, "target_")?;
+    let opt_path = tmp.join("optimizer.bpk");
+    learner
+        .optimizer()
+        .save(&opt_path)
+        .map_err(|e| CheckpointError::Record {
+            what: "save",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    if let Some(buffer) = buffer {
+        let path = tmp.join("buffer.bin");
+        let file = std::fs::File::create(&path).map_err(io_err("create", &path))?;
+        let mut w = std::io::BufWriter::new(file);
+        buffer
+            .write_to(&mut w)
+            .and_then(|()| std::io::Write::flush(&mut w).map_err(Into::into))
+            .map_err(|source| CheckpointError::Buffer {
+                path: path.display().to_string(),
+                source,
+            })?;
+    }
+    let state_path = tmp.join("state.json");
+    let json = serde_json::to_string_pretty(state).expect("state serialises");
+    std::fs::write(&state_path, json).map_err(io_err("write", &state_path))?;
+    if dest.exists() {
+        std::fs::remove_dir_all(&dest).map_err(io_err("remove", &dest))?;
+    }
+    std::fs::rename(&tmp, &dest).map_err(io_err("rename", &tmp))?;
+    Ok(dest)
+}
+
+/// Reads `state.json` of a checkpoint.
+pub fn load_state(dir: &Path) -> Result<TrainerState, CheckpointError> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(io_err("read", &path))?;
+    serde_json::from_str(&text).map_err(|e| CheckpointError::State {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// Loads networks, target networks and optimizer into `learner`; returns the trainer state.
+pub fn load_into(dir: &Path, learner: &mut QLearner) -> Result<TrainerState, CheckpointError> {
+    let state = load_state(dir)?;
+    let online = load_networks(learner.online(), dir, "")?;
+    let target = load_networks(learner.target(), dir, "target_")?;
+    let opt_path = dir.join("optimizer.bpk");
+    let optim = learner
+        .fresh_optimizer()
+        .load(&opt_path)
+        .map_err(|e| CheckpointError::Record {
+            what: "load",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    learner.restore(online, target, optim);
+    learner.updates = state.updates;
+    learner.last_target_update_episode = state.last_target_update_episode;
+    Ok(state)
+}
+
+/// Loads only the online agent of a checkpoint into `template` (for `eval` and `export`).
+pub fn load_agent(
+    dir: &Path,
+    template: crate::agents::RnnAgent,
+) -> Result<crate::agents::RnnAgent, CheckpointError> {
+    load_module(template, &dir.join("agent.bpk"))
+}
+
+/// Loads `buffer.bin` if the checkpoint has one.
+pub fn load_buffer(dir: &Path, shape: EpisodeShape) -> Result<Option<ReplayBuffer>, CheckpointError> {
+    let path = dir.join("buffer.bin");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let file = std::fs::File::open(&path).map_err(io_err("open", &path))?;
+    ReplayBuffer::read_from(shape, &mut std::io::BufReader::new(file))
+        .map(Some)
+        .map_err(|source| CheckpointError::Buffer {
+            path: path.display().to_string(),
+            source,
+        })
+}

@@ -1,0 +1,379 @@
+//! Typed training configuration: TOML presets, `key=value` overrides, validation.
+//!
+//! Every field has a one-line doc; the defaults are pymarl2's fine-tuned QMIX. Unknown keys are
+//! errors that name the key, both in files and in `--set` overrides.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// Which value-decomposition algorithm is trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// QMIX: monotonic hypernetwork mixer conditioned on the global state.
+    Qmix,
+    /// VDN: Q_tot = Σ Q_i.
+    Vdn,
+}
+
+impl Algo {
+    /// The name used in configs and run directories.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Qmix => "qmix",
+            Algo::Vdn => "vdn",
+        }
+    }
+
+    /// Parses a name as written in configs (`qmix`, `vdn`).
+    pub fn parse(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "qmix" => Ok(Algo::Qmix),
+            "vdn" => Ok(Algo::Vdn),
+            _ => Err(ConfigError::BadValue {
+                key: "algo".into(),
+                value: name.into(),
+                reason: "expected one of: qmix, vdn".into(),
+            }),
+        }
+    }
+}
+
+/// Which burn backend runs the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BackendKind {
+    /// burn-flex, the pure-Rust CPU backend (default).
+    Flex,
+    /// burn-ndarray (needs the `ndarray` cargo feature).
+    Ndarray,
+}
+
+impl BackendKind {
+    /// The plain (inference) device of this backend.
+    pub fn device(self) -> Result<burn::tensor::Device, ConfigError> {
+        match self {
+            BackendKind::Flex => Ok(burn::tensor::Device::flex()),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)] // ndarray is deprecated upstream but still selectable for comparison
+            BackendKind::Ndarray => Ok(burn::tensor::Device::ndarray()),
+            #[cfg(not(feature = "ndarray"))]
+            BackendKind::Ndarray => Err(ConfigError::BadValue {
+                key: "backend".into(),
+                value: "ndarray".into(),
+                reason: "this binary was built without the `ndarray` cargo feature".into(),
+            }),
+        }
+    }
+}
+
+/// The full, resolved configuration of a training run (saved as `config.toml` in the run dir).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Environment name, as registered in `envs::make`.
+    pub map: String,
+    /// Algorithm: `qmix` or `vdn`.
+    pub algo: Algo,
+    /// Master seed: network init, exploration, replay sampling and env seeds derive from it.
+    pub seed: u64,
+    /// Total environment steps to train for.
+    pub t_max: u64,
+    /// Tensor backend: `flex` or `ndarray`.
+    pub backend: BackendKind,
+    /// Number of environments stepped together (pymarl `batch_size_run`).
+    pub n_envs: usize,
+    /// Episodes per training batch.
+    pub batch_size: usize,
+    /// Replay buffer capacity in episodes.
+    pub buffer_size: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam epsilon.
+    pub optim_eps: f64,
+    /// Discount factor γ.
+    pub gamma: f32,
+    /// TD(λ) mixing factor λ (0 = one-step targets).
+    pub td_lambda: f32,
+    /// Global gradient-norm clip.
+    pub grad_norm_clip: f32,
+    /// Use double-Q targets (online argmax, target evaluation).
+    pub double_q: bool,
+    /// Initial exploration rate ε.
+    pub epsilon_start: f32,
+    /// Final exploration rate ε.
+    pub epsilon_finish: f32,
+    /// Env steps over which ε decays linearly.
+    pub epsilon_anneal_time: u64,
+    /// Hard target update every this many episodes.
+    pub target_update_interval: u64,
+    /// Greedy test episodes per evaluation.
+    pub test_nepisode: usize,
+    /// Env steps between evaluations.
+    pub test_interval: u64,
+    /// Env steps between training-statistics log lines.
+    pub log_interval: u64,
+    /// Env steps between checkpoints (0 = only at the end).
+    pub save_model_interval: u64,
+    /// Also write the replay buffer into checkpoints, so a resume is bit-identical to an
+    /// uninterrupted run (pymarl does not; large files).
+    pub checkpoint_buffer: bool,
+    /// GRU hidden size of the agent network.
+    pub rnn_hidden_dim: usize,
+    /// Mixer embedding size.
+    pub mixing_embed_dim: usize,
+    /// Hidden size of the mixer's hypernetworks.
+    pub hypernet_embed: usize,
+    /// Append the one-hot previous action to the agent input.
+    pub obs_last_action: bool,
+    /// Append the one-hot agent id to the agent input.
+    pub obs_agent_id: bool,
+    /// Collect the next episodes while the learner updates (actors lag one update behind).
+    pub overlap: bool,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            map: "3m".into(),
+            algo: Algo::Qmix,
+            seed: 0,
+            t_max: 2_050_000,
+            backend: BackendKind::Flex,
+            n_envs: 8,
+            batch_size: 128,
+            buffer_size: 5000,
+            lr: 1e-3,
+            optim_eps: 1e-8,
+            gamma: 0.99,
+            td_lambda: 0.6,
+            grad_norm_clip: 10.0,
+            double_q: true,
+            epsilon_start: 1.0,
+            epsilon_finish: 0.05,
+            epsilon_anneal_time: 100_000,
+            target_update_interval: 200,
+            test_nepisode: 32,
+            test_interval: 10_000,
+            log_interval: 10_000,
+            save_model_interval: 100_000,
+            checkpoint_buffer: false,
+            rnn_hidden_dim: 64,
+            mixing_embed_dim: 32,
+            hypernet_embed: 64,
+            obs_last_action: true,
+            obs_agent_id: true,
+            overlap: true,
+        }
+    }
+}
+
+/// Errors while loading or overriding a configuration.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The preset file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// File path.
+        path: String,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or did not match the schema.
+    #[error("invalid config {origin}: {message}")]
+    Parse {
+        /// Where the TOML came from (a path or `--set`).
+        origin: String,
+        /// Parser message (names an unknown key).
+        message: String,
+    },
+    /// An override named a key the config does not have.
+    #[error("unknown config key `{key}` (known keys: {known})")]
+    UnknownKey {
+        /// The offending key.
+        key: String,
+        /// Every valid key.
+        known: String,
+    },
+    /// An override was not of the form `key=value`.
+    #[error("override `{0}` is not of the form key=value")]
+    BadOverride(String),
+    /// A value is out of its valid range.
+    #[error("bad value `{value}` for `{key}`: {reason}")]
+    BadValue {
+        /// The key.
+        key: String,
+        /// The value given.
+        value: String,
+        /// Why it is rejected.
+        reason: String,
+    },
+}
+
+impl Config {
+    /// Parses a TOML document (partial: missing keys keep their defaults).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.into(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Loads a TOML preset from a file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The resolved configuration as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a Config always serialises")
+    }
+
+    /// Applies one `key=value` override. The value is read as a TOML value (`0.5`, `true`,
+    /// `"3m"`); a bare word that is not valid TOML is taken as a string (`map=3m`).
+    pub fn set(&mut self, assignment: &str) -> Result<(), ConfigError> {
+        let (key, value) = assignment
+            .split_once('=')
+            .ok_or_else(|| ConfigError::BadOverride(assignment.into()))?;
+        let (key, value) = (key.trim(), value.trim());
+        let mut table = toml::Table::try_from(&*self).expect("a Config always serialises");
+        if !table.contains_key(key) {
+            return Err(ConfigError::UnknownKey {
+                key: key.into(),
+                known: table.keys().cloned().collect::<Vec<_>>().join(", "),
+            });
+        }
+        let parsed = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.into()));
+        // Integers written for float fields (`lr=1`) are fine; the reverse is not.
+        let parsed = match (&table[key], parsed) {
+            (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
+            (toml::Value::String(_), toml::Value::Integer(i)) => toml::Value::String(i.to_string()),
+            (_, v) => v,
+        };
+        table.insert(key.into(), parsed);
+        *self = table.try_into().map_err(|e: toml::de::Error| ConfigError::BadValue {
+            key: key.into(),
+            value: value.into(),
+            reason: e.message().to_string(),
+        })?;
+        Ok(())
+    }
+
+    /// Checks ranges that serde cannot.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, value: String, reason: &str| {
+            Err(ConfigError::BadValue {
+                key: key.into(),
+                value,
+                reason: reason.into(),
+            })
+        };
+        if self.n_envs == 0 {
+            return bad("n_envs", self.n_envs.to_string(), "must be ≥ 1");
+        }
+        if self.batch_size == 0 || self.batch_size > self.buffer_size {
+            return bad(
+                "batch_size",
+                self.batch_size.to_string(),
+                "must be in 1..=buffer_size",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.td_lambda) {
+            return bad("td_lambda", self.td_lambda.to_string(), "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", self.gamma.to_string(), "must be in [0, 1]");
+        }
+        if !(self.lr > 0.0) {
+            return bad("lr", self.lr.to_string(), "must be > 0");
+        }
+        if self.rnn_hidden_dim == 0 || self.mixing_embed_dim == 0 || self.hypernet_embed == 0 {
+            return bad("rnn_hidden_dim", self.rnn_hidden_dim.to_string(), "sizes must be ≥ 1");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_pymarl2_qmix() {
+        let c = Config::default();
+        assert_eq!((c.lr, c.batch_size, c.buffer_size, c.n_envs), (1e-3, 128, 5000, 8));
+        assert_eq!((c.epsilon_start, c.epsilon_finish, c.epsilon_anneal_time), (1.0, 0.05, 100_000));
+        assert_eq!((c.target_update_interval, c.td_lambda, c.gamma), (200, 0.6, 0.99));
+        assert_eq!((c.test_nepisode, c.test_interval), (32, 10_000));
+    }
+
+    #[test]
+    fn overrides_parse_typed_values() {
+        let mut c = Config::default();
+        c.set("lr=0.0005").unwrap();
+        c.set("map=2s3z").unwrap();
+        c.set("algo=vdn").unwrap();
+        c.set("double_q=false").unwrap();
+        c.set("t_max = 1000").unwrap();
+        c.set("gamma=1").unwrap();
+        assert_eq!(c.lr, 5e-4);
+        assert_eq!(c.map, "2s3z");
+        assert_eq!(c.algo, Algo::Vdn);
+        assert!(!c.double_q);
+        assert_eq!(c.t_max, 1000);
+        assert_eq!(c.gamma, 1.0);
+    }
+
+    #[test]
+    fn unknown_override_key_is_named() {
+        let mut c = Config::default();
+        let err = c.set("learning_rate=0.1").unwrap_err();
+        assert!(matches!(err, ConfigError::UnknownKey { ref key, .. } if key == "learning_rate"));
+        assert!(err.to_string().contains("learning_rate"));
+        assert_eq!(c, Config::default(), "a failed override must not change the config");
+    }
+
+    #[test]
+    fn wrongly_typed_override_is_an_error() {
+        let mut c = Config::default();
+        let err = c.set("batch_size=big").unwrap_err();
+        assert!(err.to_string().contains("batch_size"), "{err}");
+        assert!(c.set("algo=ppo").is_err());
+        assert!(c.set("no_equals_sign").is_err());
+    }
+
+    #[test]
+    fn unknown_key_in_file_is_named() {
+        let err = Config::from_toml_str("lr = 0.1\nbatchsize = 3\n", "test.toml").unwrap_err();
+        assert!(err.to_string().contains("batchsize"), "{err}");
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let mut c = Config::default();
+        c.set("map=two_step").unwrap();
+        let back = Config::from_toml_str(&c.to_toml(), "round trip").unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn validation_rejects_bad_ranges() {
+        let mut c = Config::default();
+        c.batch_size = 10_000;
+        assert!(c.validate().is_err());
+        let mut c = Config::default();
+        c.td_lambda = 1.5;
+        assert!(c.validate().is_err());
+        assert!(Config::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,530 @@
+//! The Q-learning update for QMIX and VDN (pymarl2's `NQLearner`), one readable file.
+//!
+//! ```text
+//! sample B episodes → agent unroll over T+1 steps (online, with grad; target, without)
+//!   → Q_i(a_i) chosen → Q_tot = mixer(Q_i, s)
+//!   → double-Q: a* = argmax_avail Q_online(s'), y from Q_target(s', a*) mixed by the target mixer
+//!   → TD(λ) targets (time-limit endings bootstrap) → masked MSE
+//!   → global grad-norm clip → Adam → hard target update every N episodes
+//! ```
+
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::relu;
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::components::EpisodeBatch;
+use crate::mixers::{mix, QMixer};
+
+/// The trainable networks: the shared agent and (QMIX only) the mixer.
+#[derive(Module, Debug)]
+pub struct QNetworks {
+    /// Shared agent network.
+    pub agent: RnnAgent,
+    /// QMIX mixer; `None` means VDN.
+    pub mixer: Option<QMixer>,
+}
+
+/// Hyper-parameters of the update.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LearnerConfig {
+    /// Discount γ.
+    pub gamma: f32,
+    /// TD(λ).
+    pub td_lambda: f32,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam ε.
+    pub optim_eps: f64,
+    /// Global gradient-norm clip.
+    pub grad_norm_clip: f32,
+    /// Double-Q targets.
+    pub double_q: bool,
+    /// Hard target update period in episodes.
+    pub target_update_interval: u64,
+}
+
+/// What one update reports (pymarl metric names). APS adds its auxiliary losses here.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// The optimised loss (sum of all terms).
+    pub loss: f32,
+    /// The TD term (masked MSE).
+    pub loss_td: f32,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Mean |TD error| over filled steps.
+    pub td_error_abs: f32,
+    /// Mean chosen Q_tot over filled steps, divided by n (pymarl's definition).
+    pub q_taken_mean: f32,
+    /// Mean target over filled steps, divided by n (pymarl's definition).
+    pub target_mean: f32,
+}
+
+/// TD(λ) targets for a batch-major `[B, T]` batch.
+///
+/// `next_q[b, t]` is the target network's value of the state after step t. With `G_L = Q_L` at
+/// an episode's last observation,
+/// `G_t = r_t + γ (1 − term_t) ((1 − λ) Q_{t+1} + λ G_{t+1})`: a time-limit ending (not
+/// terminated) bootstraps from the final state, a terminal ending does not. Padded steps get 0.
+pub fn td_lambda_targets(
+    batch: &EpisodeBatch,
+    next_q: &[f32],
+    gamma: f32,
+    lambda: f32,
+) -> Vec<f32> {
+    let (b, t) = (batch.b, batch.t);
+    assert_eq!(next_q.len(), b * t, "next_q must be [B, T]");
+    let mut out = vec![0.0; b * t];
+    for e in 0..b {
+        let len = batch.lens[e];
+        let at = |s: usize| e * t + s;
+        let mut g_next = if len > 0 { next_q[at(len - 1)] } else { 0.0 };
+        for s in (0..len).rev() {
+            let q_next = next_q[at(s)];
+            let not_done = if batch.terminated[at(s)] { 0.0 } else { 1.0 };
+            let g = batch.reward[at(s)]
+                + gamma * not_done * ((1.0 - lambda) * q_next + lambda * g_next);
+            out[at(s)] = g;
+            g_next = g;
+        }
+    }
+    out
+}
+
+/// A sampled batch as time-major tensors.
+struct BatchTensors {
+    /// `T + 1` tensors `[B·n, d_in]` on the autodiff device (constants).
+    inputs_steps: Vec<Tensor<2>>,
+    /// `[(T+1)·B·n, d_in]` plain.
+    inputs_all: Tensor<2>,
+    /// `[T, B, n, 1]`
+    actions: Tensor<4, Int>,
+    /// `[T+1, B, n, A]` true where unavailable.
+    unavail: Tensor<4, Bool>,
+    /// `[T+1, B, S]`
+    states: Tensor<3>,
+    /// `[T·B]` time-major filled mask.
+    mask: Tensor<1>,
+    mask_sum: f32,
+}
+
+impl BatchTensors {
+    fn new(batch: &EpisodeBatch, spec: &AgentInputSpec, plain: &Device, ad: &Device) -> Self {
+        let (b, t) = (batch.b, batch.t);
+        let s = batch.shape;
+        let (n, o, a, sd) = (s.n_agents, s.obs_dim, s.n_actions, s.state_dim);
+        let d = spec.dim();
+        let rows = b * n;
+        // [T+1, B, n, d_in]
+        let mut inputs = vec![0.0f32; (t + 1) * rows * d];
+        for step in 0..=t {
+            for e in 0..b {
+                for i in 0..n {
+                    let obs_at = ((e * (t + 1) + step) * n + i) * o;
+                    let last = (step > 0)
+                        .then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
+                    let out_at = ((step * b + e) * n + i) * d;
+                    spec.write(
+                        &batch.obs[obs_at..obs_at + o],
+                        last,
+                        i,
+                        &mut inputs[out_at..out_at + d],
+                    );
+                }
+            }
+        }
+        let inputs_steps = inputs
+            .chunks_exact(rows * d)
+            .map(|c| Tensor::from_data(TensorData::new(c.to_vec(), [rows, d]), ad))
+            .collect();
+        let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
+        let mut actions = vec![0i64; t * b * n]; // [T, B, n]
+        let mut mask = vec![0.0f32; t * b]; // [T, B]
+        for step in 0..t {
+            for e in 0..b {
+                mask[step * b + e] = batch.filled[e * t + step] as u8 as f32;
+                for i in 0..n {
+                    actions[(step * b + e) * n + i] = batch.actions[(e * t + step) * n + i] as i64;
+                }
+            }
+        }
+        let mut unavail = vec![false; (t + 1) * b * n * a]; // [T+1, B, n, A]
+        let mut states = vec![0.0f32; (t + 1) * b * sd]; // [T+1, B, S]
+        for step in 0..=t {
+            for e in 0..b {
+                let src = (e * (t + 1) + step) * n * a;
+                let dst = (step * b + e) * n * a;
+                for k in 0..n * a {
+                    unavail[dst + k] = !batch.avail[src + k];
+                }
+                let src = (e * (t + 1) + step) * sd;
+                let dst = (step * b + e) * sd;
+                states[dst..dst + sd].copy_from_slice(&batch.state[src..src + sd]);
+            }
+        }
+        let mask_sum = mask.iter().sum::<f32>().max(1.0);
+        Self {
+            inputs_steps,
+            inputs_all,
+            actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),
+            unavail: Tensor::from_data(TensorData::new(unavail, [t + 1, b, n, a]), plain),
+            states: Tensor::from_data(TensorData::new(states, [t + 1, b, sd]), plain),
+            mask: Tensor::from_data(TensorData::new(mask, [t * b]), plain),
+            mask_sum,
+        }
+    }
+}
+
+/// The QMIX / VDN learner: online networks, target networks, Adam.
+pub struct QLearner {
+    /// Hyper-parameters.
+    pub cfg: LearnerConfig,
+    /// Input layout of the agent network.
+    pub spec: AgentInputSpec,
+    online: Option<QNetworks>,
+    target: QNetworks,
+    optim: ModuleOptimizer,
+    plain: Device,
+    ad: Device,
+    /// Episode count at the last hard target update.
+    pub last_target_update_episode: u64,
+    /// Number of updates done.
+    pub updates: u64,
+}
+
+impl std::fmt::Debug for QLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("QLearner")
+            .field("cfg", &self.cfg)
+            .field("spec", &self.spec)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+impl QLearner {
+    /// Builds the learner around freshly initialised networks (drawn from `rng`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new<R: Rng>(
+        cfg: LearnerConfig,
+        spec: AgentInputSpec,
+        state_dim: usize,
+        hidden_dim: usize,
+        mixer: Option<(usize, usize)>,
+        rng: &mut R,
+        plain: &Device,
+    ) -> Self {
+        let ad = plain.clone().autodiff();
+        let agent = RnnAgent::new(spec.dim(), hidden_dim, spec.n_actions, rng, &ad);
+        let mixer = mixer.map(|(embed, hypernet)| {
+            QMixer::new(spec.n_agents, state_dim, embed, hypernet, rng, &ad)
+        });
+        let online = QNetworks { agent, mixer };
+        let target = online.valid();
+        Self {
+            cfg,
+            spec,
+            online: Some(online),
+            target,
+            optim: Self::adam(&cfg),
+            plain: plain.clone(),
+            ad,
+            last_target_update_episode: 0,
+            updates: 0,
+        }
+    }
+
+    fn adam(cfg: &LearnerConfig) -> ModuleOptimizer {
+        AdamConfig::new().with_epsilon(cfg.optim_eps as f32).init()
+    }
+
+    /// A new optimizer with this learner's settings and no state (to load a record into).
+    pub fn fresh_optimizer(&self) -> ModuleOptimizer {
+        Self::adam(&self.cfg)
+    }
+
+    /// The online networks (autodiff device).
+    pub fn online(&self) -> &QNetworks {
+        self.online.as_ref().expect("online networks are only absent inside `train`")
+    }
+
+    /// The target networks (plain device).
+    pub fn target(&self) -> &QNetworks {
+        &self.target
+    }
+
+    /// The optimizer.
+    pub fn optimizer(&self) -> &ModuleOptimizer {
+        &self.optim
+    }
+
+    /// A no-grad copy of the online agent for acting.
+    pub fn acting_agent(&self) -> RnnAgent {
+        self.online().agent.valid()
+    }
+
+    /// Replaces all learner state (used when loading a checkpoint).
+    pub fn restore(&mut self, online: QNetworks, target: QNetworks, optim: ModuleOptimizer) {
+        self.online = Some(online);
+        self.target = target;
+        self.optim = optim;
+    }
+
+    /// Unrolls `agent` over all T+1 steps with gradients: Q `[T+1, B, n, A]`.
+    fn unroll_online(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize, ad: &Device) -> Tensor<4> {
+        let t1 = bt.inputs_steps.len();
+        let mut h = agent.init_hidden(b * n, ad); // [B·n, H]
+        let mut hs = Vec::with_capacity(t1);
+        for x in &bt.inputs_steps {
+            h = agent.step_hidden(x.clone(), h);
+            hs.push(h.clone());
+        }
+        let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
+        let a = agent.fc2.weight.dims()[1];
+        agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
+    }
+
+    /// Unrolls the target agent (no grad): fc1 over all steps at once, GRU per step.
+    fn unroll_target(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize, plain: &Device) -> Tensor<4> {
+        let t1 = bt.inputs_steps.len();
+        let rows = b * n;
+        let y_all = relu(agent.fc1.forward(bt.inputs_all.clone())); // [(T+1)·B·n, H]
+        let mut h = agent.init_hidden(rows, plain);
+        let mut hs = Vec::with_capacity(t1);
+        for step in 0..t1 {
+            let y = y_all.clone().narrow(0, step * rows, rows); // [B·n, H]
+            h = agent.rnn.forward(y, h);
+            hs.push(h.clone());
+        }
+        let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
+        let a = agent.fc2.weight.dims()[1];
+        agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
+    }
+
+    /// One gradient update on `batch`; `episode_num` drives the hard target updates.
+    pub fn train(&mut self, batch: &EpisodeBatch, episode_num: u64) -> UpdateStats {
+        let (b, t) = (batch.b, batch.t);
+        let s = batch.shape;
+        let (n, sd) = (s.n_agents, s.state_dim);
+        let bt = BatchTensors::new(batch, &self.spec, &self.plain, &self.ad);
+        let online = self.online.take().expect("online networks present");
+
+        // Online Qs with gradient, and the chosen action values.
+        let q_all = Self::unroll_online(&online.agent, &bt, b, n, &self.ad); // [T+1, B, n, A]
+        let chosen = q_all
+            .clone()
+            .narrow(0, 0, t)
+            .gather(3, bt.actions.clone())
+            .reshape([t * b, n]); // [T·B, n]
+        let states_now = bt.states.clone().narrow(0, 0, t).reshape([t * b, sd]); // [T·B, S]
+        let q_tot = mix(online.mixer.as_ref(), chosen, states_now); // [T·B]
+
+        // Targets, without gradient.
+        let tq_all = Self::unroll_target(&self.target.agent, &bt, b, n, &self.plain); // [T+1, B, n, A]
+        let unavail_next = bt.unavail.clone().narrow(0, 1, t); // [T, B, n, A]
+        let tq_next = tq_all.narrow(0, 1, t); // [T, B, n, A]
+        let tq_best = if self.cfg.double_q {
+            let q_det = q_all.detach().without_autodiff().narrow(0, 1, t); // [T, B, n, A]
+            let best = q_det.mask_fill(unavail_next, -1e7).argmax(3); // [T, B, n, 1]
+            tq_next.gather(3, best) // [T, B, n, 1]
+        } else {
+            tq_next.mask_fill(unavail_next, -1e7).max_dim(3) // [T, B, n, 1]
+        };
+        let states_next = bt.states.clone().narrow(0, 1, t).reshape([t * b, sd]); // [T·B, S]
+        let next_tot = mix(self.target.mixer.as_ref(), tq_best.reshape([t * b, n]), states_next); // [T·B]
+        let next_tot = next_tot.into_data().try_into_vec::<f32>().expect("f32 tensor"); // [T, B]
+        let mut next_bm = vec![0.0f32; b * t]; // [B, T]
+        for step in 0..t {
+            for e in 0..b {
+                next_bm[e * t + step] = next_tot[step * b + e];
+            }
+        }
+        let targets_bm = td_lambda_targets(batch, &next_bm, self.cfg.gamma, self.cfg.td_lambda);
+        let mut targets_tm = vec![0.0f32; t * b]; // [T, B]
+        for step in 0..t {
+            for e in 0..b {
+                targets_tm[step * b + e] = targets_bm[e * t + step];
+            }
+        }
+        let target_sum: f32 = targets_tm.iter().sum();
+        let targets = Tensor::<1>::from_data(TensorData::new(targets_tm, [t * b]), &self.plain);
+
+        // Masked MSE.
+        let td_error = (q_tot.clone() - targets) * bt.mask.clone(); // [T·B]
+        let loss = td_error.clone().square().sum() / bt.mask_sum; // [1]
+        let grads = loss.backward();
+        let mut grads = GradientsParams::from_grads(grads, &online);
+        let grad_norm = clip_global_grad_norm(&online, &mut grads, self.cfg.grad_norm_clip);
+        let online = self.optim.step(self.cfg.lr, online, grads);
+
+        let scale = 1.0 / (bt.mask_sum * n as f32);
+        let stats = UpdateStats {
+            loss: loss.clone().into_scalar::<f32>(),
+            loss_td: loss.into_scalar::<f32>(),
+            grad_norm,
+            td_error_abs: td_error.abs().sum().into_scalar::<f32>() / bt.mask_sum,
+            q_taken_mean: (q_tot.detach() * bt.mask).sum().into_scalar::<f32>() * scale,
+            target_mean: target_sum * scale,
+        };
+
+        self.updates += 1;
+        if self.cfg.target_update_interval > 0
+            && episode_num.saturating_sub(self.last_target_update_episode)
+                >= self.cfg.target_update_interval
+        {
+            self.target = online.valid();
+            self.last_target_update_episode = episode_num;
+        }
+        self.online = Some(online);
+        stats
+    }
+}
+
+/// Collects the squared norms of every parameter's gradient.
+struct GradNormVisitor<'a> {
+    grads: &'a GradientsParams,
+    squares: Vec<Tensor<1>>,
+}
+
+impl ModuleVisitor for GradNormVisitor<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            self.squares.push(g.without_autodiff().square().sum());
+        }
+    }
+}
+
+/// Collects parameter ids.
+struct ParamIds(Vec<(ParamId, usize)>);
+
+impl ModuleVisitor for ParamIds {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push((param.id, D));
+    }
+}
+
+/// Scales every gradient by `min(1, max_norm / ‖g‖)` where ‖g‖ is the norm over all parameters
+/// together (PyTorch `clip_grad_norm_`), and returns ‖g‖ before clipping.
+pub fn clip_global_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f32) -> f32 {
+    let mut norms = GradNormVisitor {
+        grads,
+        squares: Vec::new(),
+    };
+    module.visit(&mut norms);
+    if norms.squares.is_empty() {
+        return 0.0;
+    }
+    let total = Tensor::cat(norms.squares, 0).sum().into_scalar::<f32>().sqrt();
+    let coef = max_norm / (total + 1e-6);
+    if coef < 1.0 {
+        let mut ids = ParamIds(Vec::new());
+        module.visit(&mut ids);
+        for (id, rank) in ids.0 {
+            match rank {
+                1 => scale_grad::<1>(grads, id, coef),
+                2 => scale_grad::<2>(grads, id, coef),
+                3 => scale_grad::<3>(grads, id, coef),
+                4 => scale_grad::<4>(grads, id, coef),
+                _ => unreachable!("parameters here have rank ≤ 4"),
+            }
+        }
+    }
+    total
+}
+
+fn scale_grad<const D: usize>(grads: &mut GradientsParams, id: ParamId, coef: f32) {
+    if let Some(g) = grads.remove::<D>(id) {
+        grads.register::<D>(id, g * coef);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::components::{Episode, EpisodeShape};
+
+    const SHAPE: EpisodeShape = EpisodeShape {
+        n_agents: 1,
+        n_actions: 1,
+        obs_dim: 1,
+        state_dim: 1,
+    };
+
+    fn ep(rewards: &[f32], terminal: bool) -> Episode {
+        let l = rewards.len();
+        Episode {
+            len: l,
+            obs: vec![0.0; l + 1],
+            state: vec![0.0; l + 1],
+            avail: vec![true; l + 1],
+            actions: vec![0; l],
+            reward: rewards.to_vec(),
+            terminated: (0..l).map(|s| terminal && s + 1 == l).collect(),
+            episode_return: rewards.iter().sum(),
+            battle_won: false,
+        }
+    }
+
+    #[test]
+    fn td_lambda_hand_computed() {
+        // Episode 0: 3 steps, terminal. Episode 1: 2 steps, time limit (bootstraps), padded.
+        let e0 = ep(&[1.0, 2.0, 3.0], true);
+        let e1 = ep(&[1.0, 1.0], false);
+        let batch = EpisodeBatch::from_episodes(SHAPE, &[&e0, &e1]);
+        assert_eq!(batch.t, 3);
+        // next_q[b, t] = value of the state after step t.
+        let next_q = [10.0, 20.0, 30.0, /* e1 */ 5.0, 6.0, 99.0];
+        let (g, l) = (0.5f32, 0.6f32);
+        let out = td_lambda_targets(&batch, &next_q, g, l);
+        // e0: terminal at t=2 → G2 = 3.
+        let g2 = 3.0;
+        let g1 = 2.0 + g * ((1.0 - l) * 20.0 + l * g2);
+        let g0 = 1.0 + g * ((1.0 - l) * 10.0 + l * g1);
+        // e1: time limit at t=1 → G1 = r + γ Q(s_2) (full bootstrap), padded t=2 → 0.
+        let h1 = 1.0 + g * 6.0;
+        let h0 = 1.0 + g * ((1.0 - l) * 5.0 + l * h1);
+        let expect = [g0, g1, g2, h0, h1, 0.0];
+        for (o, e) in out.iter().zip(expect) {
+            assert!((o - e).abs() < 1e-5, "{out:?} vs {expect:?}");
+        }
+    }
+
+    #[test]
+    fn td_lambda_zero_is_one_step_and_one_is_monte_carlo() {
+        let e = ep(&[1.0, 2.0, 3.0], true);
+        let batch = EpisodeBatch::from_episodes(SHAPE, &[&e]);
+        let next_q = [4.0, 5.0, 6.0];
+        let one_step = td_lambda_targets(&batch, &next_q, 0.9, 0.0);
+        assert_eq!(one_step, vec![1.0 + 0.9 * 4.0, 2.0 + 0.9 * 5.0, 3.0]);
+        let mc = td_lambda_targets(&batch, &next_q, 0.9, 1.0);
+        let expect = [1.0 + 0.9 * (2.0 + 0.9 * 3.0), 2.0 + 0.9 * 3.0, 3.0];
+        for (o, e) in mc.iter().zip(expect) {
+            assert!((o - e).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn global_clip_scales_all_grads_together() {
+        let device = Device::flex().autodiff();
+        let mut rng = crate::components::rng_state::rng_for(0, 0);
+        let lin = crate::init::linear(3, 2, &mut rng, &device);
+        let x = Tensor::<2>::ones([4, 3], &device) * 100.0;
+        let loss = lin.forward(x).sum();
+        let mut grads = GradientsParams::from_grads(loss.backward(), &lin);
+        let w_before = grads.get::<2>(lin.weight.id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let norm = clip_global_grad_norm(&lin, &mut grads, 1.0);
+        // dL/dW = 400 everywhere (6 entries), dL/db = 4 (2 entries).
+        let expect = (6.0f32 * 400.0 * 400.0 + 2.0 * 16.0).sqrt();
+        assert!((norm - expect).abs() / expect < 1e-4, "{norm} vs {expect}");
+        let w = grads.get::<2>(lin.weight.id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let bias_id = lin.bias.as_ref().unwrap().id;
+        let bg = grads.get::<1>(bias_id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let clipped: f32 = w.iter().chain(&bg).map(|v| v * v).sum::<f32>().sqrt();
+        assert!((clipped - 1.0).abs() < 1e-3, "{clipped}");
+        assert!((w[0] / w_before[0] - 1.0 / expect).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,195 @@
+//! `trainer`: train, resume, evaluate and benchmark QMIX / VDN.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use trainer::training::{self, Progress};
+use trainer::{Algo, Config};
+
+/// QMIX / VDN trainer (pymarl2 defaults) on burn.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train a new run, or continue one with --resume.
+    Run(RunArgs),
+    /// Greedy evaluation of a checkpoint; prints JSON.
+    Eval {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Checkpoint t_env (default: the latest).
+        #[arg(long)]
+        checkpoint: Option<u64>,
+        /// Episodes to play.
+        #[arg(long, default_value_t = 32)]
+        episodes: usize,
+    },
+    /// Time one learner update (B=32, T=60, n=5, obs 80, 12 actions) and one acting step; JSON.
+    Bench {
+        /// Backend: flex or ndarray.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+        /// Timed updates.
+        #[arg(long, default_value_t = 20)]
+        iters: usize,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// TOML preset (keys of the Config struct; missing keys keep pymarl2 defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. --set lr=0.0005 (repeatable; applied after the preset).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Algorithm: qmix or vdn.
+    #[arg(long)]
+    algo: Option<String>,
+    /// Map name (see envs::map_names).
+    #[arg(long)]
+    map: Option<String>,
+    /// Master seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Total env steps.
+    #[arg(long)]
+    t_max: Option<u64>,
+    /// Backend: flex (default) or ndarray.
+    #[arg(long)]
+    backend: Option<String>,
+    /// Parent directory of run directories.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Continue this run directory from its latest checkpoint (--t-max may extend it).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// No progress bar (log lines only).
+    #[arg(long)]
+    no_progress: bool,
+}
+
+/// Writes log lines above the progress bar.
+#[derive(Clone)]
+struct BarWriter(ProgressBar);
+
+impl Write for BarWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.suspend(|| std::io::stderr().write_all(buf))?;
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        std::io::stderr().flush()
+    }
+}
+
+fn init_tracing(bar: &ProgressBar) {
+    let bar = bar.clone();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_target(false)
+        .with_writer(move || BarWriter(bar.clone()))
+        .init();
+}
+
+fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
+    let mut cfg = match &args.config {
+        Some(path) => Config::from_file(path)?,
+        None => Config::default(),
+    };
+    for s in &args.set {
+        cfg.set(s)?;
+    }
+    if let Some(a) = &args.algo {
+        cfg.algo = Algo::parse(a)?;
+    }
+    if let Some(m) = &args.map {
+        cfg.map = m.clone();
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(t) = args.t_max {
+        cfg.t_max = t;
+    }
+    if let Some(b) = &args.backend {
+        cfg.set(&format!("backend={b}"))?;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run(args) => {
+            let bar = if args.no_progress {
+                ProgressBar::hidden()
+            } else {
+                ProgressBar::new(1)
+            };
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} env steps  {msg}  [{elapsed_precise} < {eta_precise}]",
+                )
+                .context("progress template")?,
+            );
+            bar.enable_steady_tick(Duration::from_millis(500));
+            init_tracing(&bar);
+            let mut on_progress = |p: &Progress| {
+                bar.set_length(p.t_max);
+                bar.set_position(p.t_env);
+                bar.set_message(format!(
+                    "{:.0} steps/s  ε {:.3}  test win {}",
+                    p.steps_per_s,
+                    p.epsilon,
+                    p.last_test_win.map_or("-".into(), |w| format!("{:.1}%", 100.0 * w))
+                ));
+            };
+            let summary = match &args.resume {
+                Some(dir) => training::resume(dir, args.t_max, &mut on_progress)
+                    .with_context(|| format!("resuming {}", dir.display()))?,
+                None => {
+                    let cfg = resolve_config(&args)?;
+                    training::train(cfg, &args.runs_dir, &mut on_progress)?
+                }
+            };
+            bar.finish_and_clear();
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
+        Command::Eval {
+            run,
+            checkpoint,
+            episodes,
+        } => {
+            let report = training::evaluate(&run, checkpoint, episodes)
+                .with_context(|| format!("evaluating {}", run.display()))?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        Command::Bench { backend, iters } => {
+            let mut cfg = Config::default();
+            cfg.set(&format!("backend={backend}"))?;
+            let device = cfg.backend.device()?;
+            let bench = trainer::bench::BenchConfig {
+                iters,
+                ..Default::default()
+            };
+            let report = trainer::bench::run(bench, &device, &backend);
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+    }
+    Ok(())
+}
