@@ -135,7 +135,15 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
         double_q: true,
         target_update_interval: 200,
     };
-    let mut learner = QLearner::new(lcfg, spec, c.state_dim, 64, Some((32, 64)), &mut rng_for(0, 0), device);
+    let mut learner = QLearner::new(
+        lcfg,
+        spec,
+        c.state_dim,
+        64,
+        Some((32, 64)),
+        &mut rng_for(0, 0),
+        device,
+    );
     let batch = synthetic_batch(&c, 1);
     let mut times = Vec::with_capacity(c.iters);
     for i in 0..c.warmup + c.iters {

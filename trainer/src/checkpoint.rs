@@ -128,11 +128,13 @@ fn save_module<M: Module>(module: M, path: &Path) -> Result<(), CheckpointError>
 }
 
 fn load_module<M: Module>(template: M, path: &Path) -> Result<M, CheckpointError> {
-    template.try_load_file(path).map_err(|e| CheckpointError::Record {
-        what: "load",
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
+    template
+        .try_load_file(path)
+        .map_err(|e| CheckpointError::Record {
+            what: "load",
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
 }
 
 fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), CheckpointError> {
@@ -143,10 +145,20 @@ fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), Check
     Ok(())
 }
 
-fn load_networks(template: &QNetworks, dir: &Path, prefix: &str) -> Result<QNetworks, CheckpointError> {
-    let agent = load_module(template.agent.clone(), &dir.join(format!("{prefix}agent.bpk")))?;
+fn load_networks(
+    template: &QNetworks,
+    dir: &Path,
+    prefix: &str,
+) -> Result<QNetworks, CheckpointError> {
+    let agent = load_module(
+        template.agent.clone(),
+        &dir.join(format!("{prefix}agent.bpk")),
+    )?;
     let mixer = match &template.mixer {
-        Some(m) => Some(load_module(m.clone(), &dir.join(format!("{prefix}mixer.bpk")))?),
+        Some(m) => Some(load_module(
+            m.clone(),
+            &dir.join(format!("{prefix}mixer.bpk")),
+        )?),
         None => None,
     };
     Ok(QNetworks { agent, mixer })
@@ -238,7 +250,10 @@ pub fn load_agent(
 }
 
 /// Loads `buffer.bin` if the checkpoint has one.
-pub fn load_buffer(dir: &Path, shape: EpisodeShape) -> Result<Option<ReplayBuffer>, CheckpointError> {
+pub fn load_buffer(
+    dir: &Path,
+    shape: EpisodeShape,
+) -> Result<Option<ReplayBuffer>, CheckpointError> {
     let path = dir.join("buffer.bin");
     if !path.is_file() {
         return Ok(None);
@@ -250,4 +265,99 @@ pub fn load_buffer(dir: &Path, shape: EpisodeShape) -> Result<Option<ReplayBuffe
             path: path.display().to_string(),
             source,
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::{synthetic_batch, BenchConfig};
+    use crate::components::rng_state::rng_for;
+    use crate::config::Config;
+    use crate::training::build_learner;
+    use burn::tensor::{Device, Tensor};
+
+    fn state() -> TrainerState {
+        TrainerState {
+            t_env: 42,
+            episode: 7,
+            test_episode: 3,
+            last_test_t: Some(40),
+            last_log_t: 40,
+            last_save_t: 0,
+            updates: 3,
+            last_target_update_episode: 2,
+            rng_actor: RngState::capture(&rng_for(1, 1)),
+            rng_test: RngState::capture(&rng_for(1, 2)),
+            rng_sample: RngState::capture(&rng_for(1, 3)),
+            metrics_bytes: 99,
+            accum: LogAccum {
+                episodes: 2,
+                return_sum: 1.5,
+                ..LogAccum::default()
+            },
+            last_test_win: Some(0.5),
+        }
+    }
+
+    #[test]
+    fn round_trip_restores_networks_targets_and_adam() {
+        let c = BenchConfig {
+            batch: 4,
+            steps: 5,
+            n_agents: 3,
+            obs_dim: 6,
+            n_actions: 4,
+            state_dim: 7,
+            ..BenchConfig::default()
+        };
+        let info = envs::EnvInfo {
+            n_agents: 3,
+            n_actions: 4,
+            obs_dim: 6,
+            state_dim: 7,
+            episode_limit: 5,
+        };
+        let device = Device::flex();
+        let mut cfg = Config::default();
+        cfg.target_update_interval = 2;
+        let batch = synthetic_batch(&c, 0);
+        let mut a = build_learner(&cfg, &info, &device);
+        for ep in 0..3 {
+            a.train(&batch, ep * 4);
+        }
+        let tmp = tempfile::tempdir().unwrap();
+        let path = save(tmp.path(), &a, &state(), None).unwrap();
+        assert_eq!(path, tmp.path().join("42"));
+        assert!(!tmp.path().join(".tmp-42").exists());
+
+        cfg.seed = 99; // different initial weights, overwritten by the load
+        let mut b = build_learner(&cfg, &info, &device);
+        let loaded = load_into(&path, &mut b).unwrap();
+        assert_eq!(loaded, state());
+        assert_eq!((b.updates, b.last_target_update_episode), (3, 2));
+        // Same next update ⇔ same online, target and Adam moments.
+        for ep in 3..5 {
+            assert_eq!(a.train(&batch, ep * 4), b.train(&batch, ep * 4));
+        }
+        let x = Tensor::<2>::ones([3, a.spec.dim()], &device);
+        let qa = a
+            .acting_agent()
+            .forward(x.clone(), Tensor::zeros([3, 64], &device))
+            .0;
+        let qb = b
+            .acting_agent()
+            .forward(x, Tensor::zeros([3, 64], &device))
+            .0;
+        assert_eq!(qa.into_data(), qb.into_data());
+        // The agent loads on its own, as `export` and `eval` do.
+        let agent = load_agent(&path, b.acting_agent()).unwrap();
+        assert_eq!(agent.fc1.weight.dims(), [a.spec.dim(), 64]);
+    }
+
+    #[test]
+    fn missing_files_are_errors_with_paths() {
+        let tmp = tempfile::tempdir().unwrap();
+        let err = load_state(tmp.path()).unwrap_err();
+        assert!(err.to_string().contains("state.json"), "{err}");
+    }
 }

@@ -56,7 +56,8 @@ impl BackendKind {
         match self {
             BackendKind::Flex => Ok(burn::tensor::Device::flex()),
             #[cfg(feature = "ndarray")]
-            #[allow(deprecated)] // ndarray is deprecated upstream but still selectable for comparison
+            #[allow(deprecated)]
+            // ndarray is deprecated upstream but still selectable for comparison
             BackendKind::Ndarray => Ok(burn::tensor::Device::ndarray()),
             #[cfg(not(feature = "ndarray"))]
             BackendKind::Ndarray => Err(ConfigError::BadValue {
@@ -261,11 +262,13 @@ impl Config {
             (_, v) => v,
         };
         table.insert(key.into(), parsed);
-        *self = table.try_into().map_err(|e: toml::de::Error| ConfigError::BadValue {
-            key: key.into(),
-            value: value.into(),
-            reason: e.message().to_string(),
-        })?;
+        *self = table
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::BadValue {
+                key: key.into(),
+                value: value.into(),
+                reason: e.message().to_string(),
+            })?;
         Ok(())
     }
 
@@ -298,7 +301,11 @@ impl Config {
             return bad("lr", self.lr.to_string(), "must be > 0");
         }
         if self.rnn_hidden_dim == 0 || self.mixing_embed_dim == 0 || self.hypernet_embed == 0 {
-            return bad("rnn_hidden_dim", self.rnn_hidden_dim.to_string(), "sizes must be ≥ 1");
+            return bad(
+                "rnn_hidden_dim",
+                self.rnn_hidden_dim.to_string(),
+                "sizes must be ≥ 1",
+            );
         }
         Ok(())
     }
@@ -311,9 +318,18 @@ mod tests {
     #[test]
     fn defaults_are_pymarl2_qmix() {
         let c = Config::default();
-        assert_eq!((c.lr, c.batch_size, c.buffer_size, c.n_envs), (1e-3, 128, 5000, 8));
-        assert_eq!((c.epsilon_start, c.epsilon_finish, c.epsilon_anneal_time), (1.0, 0.05, 100_000));
-        assert_eq!((c.target_update_interval, c.td_lambda, c.gamma), (200, 0.6, 0.99));
+        assert_eq!(
+            (c.lr, c.batch_size, c.buffer_size, c.n_envs),
+            (1e-3, 128, 5000, 8)
+        );
+        assert_eq!(
+            (c.epsilon_start, c.epsilon_finish, c.epsilon_anneal_time),
+            (1.0, 0.05, 100_000)
+        );
+        assert_eq!(
+            (c.target_update_interval, c.td_lambda, c.gamma),
+            (200, 0.6, 0.99)
+        );
         assert_eq!((c.test_nepisode, c.test_interval), (32, 10_000));
     }
 
@@ -340,7 +356,11 @@ mod tests {
         let err = c.set("learning_rate=0.1").unwrap_err();
         assert!(matches!(err, ConfigError::UnknownKey { ref key, .. } if key == "learning_rate"));
         assert!(err.to_string().contains("learning_rate"));
-        assert_eq!(c, Config::default(), "a failed override must not change the config");
+        assert_eq!(
+            c,
+            Config::default(),
+            "a failed override must not change the config"
+        );
     }
 
     #[test]
@@ -375,5 +395,23 @@ mod tests {
         c.td_lambda = 1.5;
         assert!(c.validate().is_err());
         assert!(Config::default().validate().is_ok());
+    }
+}
+
+#[cfg(test)]
+mod preset_tests {
+    use super::*;
+
+    #[test]
+    fn shipped_presets_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("presets");
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let cfg = Config::from_file(&path).unwrap();
+            cfg.validate().unwrap();
+            n += 1;
+        }
+        assert!(n >= 3);
     }
 }

@@ -11,9 +11,7 @@ use rand::Rng;
 
 /// `U(-bound, bound)` values.
 fn uniform<R: Rng>(rng: &mut R, len: usize, bound: f32) -> Vec<f32> {
-    (0..len)
-        .map(|_| rng.random_range(-bound..=bound))
-        .collect()
+    (0..len).map(|_| rng.random_range(-bound..=bound)).collect()
 }
 
 /// A `Linear` with PyTorch's default init: weight and bias `U(±1/√d_in)`. Weight `[d_in, d_out]`.

@@ -156,7 +156,8 @@ fn main() -> anyhow::Result<()> {
                     "{:.0} steps/s  ε {:.3}  test win {}",
                     p.steps_per_s,
                     p.epsilon,
-                    p.last_test_win.map_or("-".into(), |w| format!("{:.1}%", 100.0 * w))
+                    p.last_test_win
+                        .map_or("-".into(), |w| format!("{:.1}%", 100.0 * w))
                 ));
             };
             let summary = match &args.resume {

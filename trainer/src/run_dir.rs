@@ -68,7 +68,13 @@ pub fn timestamp() -> String {
 impl RunDir {
     /// Creates `base/{map}__{algo}__seed{S}__{timestamp}` and writes `config.toml`.
     pub fn create(base: &Path, cfg: &Config) -> Result<Self, RunDirError> {
-        let stem = format!("{}__{}__seed{}__{}", cfg.map, cfg.algo.name(), cfg.seed, timestamp());
+        let stem = format!(
+            "{}__{}__seed{}__{}",
+            cfg.map,
+            cfg.algo.name(),
+            cfg.seed,
+            timestamp()
+        );
         let mut root = base.join(&stem);
         let mut k = 1;
         while root.exists() {
@@ -140,7 +146,11 @@ impl RunDir {
         let mut out = Vec::new();
         for entry in std::fs::read_dir(&dir).map_err(io_err("list", &dir))? {
             let entry = entry.map_err(io_err("list", &dir))?;
-            if let Some(t) = entry.file_name().to_str().and_then(|s| s.parse::<u64>().ok()) {
+            if let Some(t) = entry
+                .file_name()
+                .to_str()
+                .and_then(|s| s.parse::<u64>().ok())
+            {
                 out.push((t, entry.path()));
             }
         }
@@ -190,7 +200,8 @@ impl MetricsWriter {
             .map_err(io_err("open", &path))?;
         let len = file.metadata().map_err(io_err("stat", &path))?.len();
         if len > keep_bytes {
-            file.set_len(keep_bytes).map_err(io_err("truncate", &path))?;
+            file.set_len(keep_bytes)
+                .map_err(io_err("truncate", &path))?;
         }
         Ok(Self {
             file,
@@ -228,7 +239,13 @@ mod tests {
         cfg.map = "two_step".into();
         cfg.seed = 4;
         let dir = RunDir::create(tmp.path(), &cfg).unwrap();
-        let name = dir.root().file_name().unwrap().to_str().unwrap().to_string();
+        let name = dir
+            .root()
+            .file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .to_string();
         assert!(name.starts_with("two_step__qmix__seed4__"), "{name}");
         assert_eq!(name.len(), "two_step__qmix__seed4__".len() + 15, "{name}");
         assert!(dir.checkpoints_dir().is_dir());

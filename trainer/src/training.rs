@@ -273,7 +273,13 @@ impl Trainer {
                 })
             })
         };
-        let runner = ParallelRunner::new(envs, spec, device.clone(), cfg.seed, restore(&state.rng_actor)?);
+        let runner = ParallelRunner::new(
+            envs,
+            spec,
+            device.clone(),
+            cfg.seed,
+            restore(&state.rng_actor)?,
+        );
         let test_runner = ParallelRunner::new(
             make_envs(&cfg, cfg.n_envs)?,
             spec,
@@ -374,7 +380,12 @@ impl Trainer {
         self.state.metrics_bytes = self.metrics.bytes();
         self.state.last_save_t = self.state.t_env;
         let buffer = self.cfg.checkpoint_buffer.then_some(&self.buffer);
-        let path = checkpoint::save(&self.dir.checkpoints_dir(), &self.learner, &self.state, buffer)?;
+        let path = checkpoint::save(
+            &self.dir.checkpoints_dir(),
+            &self.learner,
+            &self.state,
+            buffer,
+        )?;
         self.dir.log(&format!("checkpoint {}", path.display()));
         Ok(())
     }
@@ -463,7 +474,10 @@ impl Trainer {
             });
         }
         let wall_s = started.elapsed().as_secs_f64();
-        self.dir.log(&format!("finished at t_env {} in {wall_s:.1} s", self.state.t_env));
+        self.dir.log(&format!(
+            "finished at t_env {} in {wall_s:.1} s",
+            self.state.t_env
+        ));
         Ok(RunSummary {
             run_dir: self.dir.root().to_path_buf(),
             t_env: self.state.t_env,
@@ -474,7 +488,11 @@ impl Trainer {
 }
 
 /// Plays `episodes` greedy episodes with the agent of a checkpoint.
-pub fn evaluate(run_dir: &Path, checkpoint_t: Option<u64>, episodes: usize) -> Result<EvalReport, TrainError> {
+pub fn evaluate(
+    run_dir: &Path,
+    checkpoint_t: Option<u64>,
+    episodes: usize,
+) -> Result<EvalReport, TrainError> {
     let dir = RunDir::open(run_dir)?;
     let cfg = dir.config()?;
     let (t, ckpt) = dir.checkpoint(checkpoint_t)?;
@@ -482,10 +500,22 @@ pub fn evaluate(run_dir: &Path, checkpoint_t: Option<u64>, episodes: usize) -> R
     let envs = make_envs(&cfg, cfg.n_envs.min(episodes.max(1)))?;
     let info = envs[0].info();
     let spec = input_spec(&cfg, &info);
-    let template = RnnAgent::new(spec.dim(), cfg.rnn_hidden_dim, info.n_actions, &mut rng_for(0, 0), &device);
+    let template = RnnAgent::new(
+        spec.dim(),
+        cfg.rnn_hidden_dim,
+        info.n_actions,
+        &mut rng_for(0, 0),
+        &device,
+    );
     let agent = checkpoint::load_agent(&ckpt, template)?;
     let eval_seed = cfg.seed ^ 0x0E7A_1000_0000_0000;
-    let mut runner = ParallelRunner::new(envs, spec, device, eval_seed, rng_for(cfg.seed, stream::EVAL));
+    let mut runner = ParallelRunner::new(
+        envs,
+        spec,
+        device,
+        eval_seed,
+        rng_for(cfg.seed, stream::EVAL),
+    );
     let mut played = Vec::with_capacity(episodes);
     while played.len() < episodes {
         let eps = runner.run(&agent, RunMode::Test, played.len() as u64)?;
@@ -493,7 +523,11 @@ pub fn evaluate(run_dir: &Path, checkpoint_t: Option<u64>, episodes: usize) -> R
     }
     let k = played.len().max(1) as f32;
     let mean = played.iter().map(|e| e.episode_return).sum::<f32>() / k;
-    let var = played.iter().map(|e| (e.episode_return - mean).powi(2)).sum::<f32>() / k;
+    let var = played
+        .iter()
+        .map(|e| (e.episode_return - mean).powi(2))
+        .sum::<f32>()
+        / k;
     Ok(EvalReport {
         run_dir: run_dir.to_path_buf(),
         checkpoint: t,

@@ -45,7 +45,7 @@ impl GruCell {
         let r = sigmoid(i_r + h_r); // [R, H]
         let z = sigmoid(i_z + h_z); // [R, H]
         let n = tanh(i_n + r * h_n); // [R, H]
-        // h' = n + z ⊙ (h − n)  ==  (1 − z) ⊙ n + z ⊙ h
+                                     // h' = n + z ⊙ (h − n)  ==  (1 − z) ⊙ n + z ⊙ h
         n.clone() + z * (h - n)
     }
 }

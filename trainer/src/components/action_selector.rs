@@ -13,7 +13,9 @@ pub enum SelectError {
         row: usize,
     },
     /// Slices of inconsistent lengths.
-    #[error("shape mismatch: q has {q} values, avail {avail}, out {out} rows of {n_actions} actions")]
+    #[error(
+        "shape mismatch: q has {q} values, avail {avail}, out {out} rows of {n_actions} actions"
+    )]
     Shape {
         /// Length of `q`.
         q: usize,
@@ -105,17 +107,31 @@ mod tests {
             for eps in [0.0, 0.5, 1.0] {
                 let mut out = [0];
                 select_actions(&q, &avail, n_actions, eps, &mut rng, &mut out).unwrap();
-                assert!(avail[out[0]], "picked unavailable {} at trial {trial}", out[0]);
+                assert!(
+                    avail[out[0]],
+                    "picked unavailable {} at trial {trial}",
+                    out[0]
+                );
                 counts[out[0]] += 1;
             }
         }
-        assert!(counts.iter().all(|&c| c > 0), "exploration reaches every action: {counts:?}");
+        assert!(
+            counts.iter().all(|&c| c > 0),
+            "exploration reaches every action: {counts:?}"
+        );
     }
 
     #[test]
     fn all_masked_row_is_an_error() {
         let mut out = [0];
-        let err = select_actions(&[1.0, 2.0], &[false, false], 2, 0.1, &mut rng_for(0, 0), &mut out);
+        let err = select_actions(
+            &[1.0, 2.0],
+            &[false, false],
+            2,
+            0.1,
+            &mut rng_for(0, 0),
+            &mut out,
+        );
         assert_eq!(err, Err(SelectError::NoAvailableAction { row: 0 }));
     }
 
@@ -125,9 +141,20 @@ mod tests {
         let mut counts = [0usize; 4];
         for _ in 0..4000 {
             let mut out = [0];
-            select_actions(&[0.0, 1.0, 2.0, 3.0], &[true; 4], 4, 1.0, &mut rng, &mut out).unwrap();
+            select_actions(
+                &[0.0, 1.0, 2.0, 3.0],
+                &[true; 4],
+                4,
+                1.0,
+                &mut rng,
+                &mut out,
+            )
+            .unwrap();
             counts[out[0]] += 1;
         }
-        assert!(counts.iter().all(|&c| (800..1200).contains(&c)), "{counts:?}");
+        assert!(
+            counts.iter().all(|&c| (800..1200).contains(&c)),
+            "{counts:?}"
+        );
     }
 }

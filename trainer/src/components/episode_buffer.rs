@@ -94,7 +94,12 @@ impl EpisodeBatch {
     pub fn from_episodes(shape: EpisodeShape, episodes: &[&Episode]) -> Self {
         let b = episodes.len();
         let t = episodes.iter().map(|e| e.len).max().unwrap_or(0);
-        let (n, o, s, a) = (shape.n_agents, shape.obs_dim, shape.state_dim, shape.n_actions);
+        let (n, o, s, a) = (
+            shape.n_agents,
+            shape.obs_dim,
+            shape.state_dim,
+            shape.n_actions,
+        );
         let mut batch = Self {
             b,
             t,
@@ -209,7 +214,12 @@ impl ReplayBuffer {
             for a in &e.actions {
                 w.write_all(&a.to_le_bytes())?;
             }
-            let flags: Vec<u8> = e.avail.iter().chain(&e.terminated).map(|&b| b as u8).collect();
+            let flags: Vec<u8> = e
+                .avail
+                .iter()
+                .chain(&e.terminated)
+                .map(|&b| b as u8)
+                .collect();
             w.write_all(&flags)?;
         }
         Ok(())
@@ -234,7 +244,12 @@ impl ReplayBuffer {
             return Err(BufferIoError::Format("bad header"));
         }
         let mut buf = Self::new(shape, capacity);
-        let (n, o, s, a) = (shape.n_agents, shape.obs_dim, shape.state_dim, shape.n_actions);
+        let (n, o, s, a) = (
+            shape.n_agents,
+            shape.obs_dim,
+            shape.state_dim,
+            shape.n_actions,
+        );
         let read_f32s = |r: &mut R, k: usize| -> Result<Vec<f32>, BufferIoError> {
             let mut bytes = vec![0u8; 4 * k];
             r.read_exact(&mut bytes)?;
@@ -329,7 +344,9 @@ pub(crate) mod tests {
         let batch = buf.sample(6, &mut rng_for(0, 0));
         assert_eq!(batch.b, 6);
         assert_eq!(batch.t, *batch.lens.iter().max().unwrap());
-        let mut ids: Vec<usize> = (0..6).map(|i| batch.state[i * (batch.t + 1)] as usize).collect();
+        let mut ids: Vec<usize> = (0..6)
+            .map(|i| batch.state[i * (batch.t + 1)] as usize)
+            .collect();
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), 6, "without replacement");

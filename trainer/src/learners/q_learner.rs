@@ -125,8 +125,8 @@ impl BatchTensors {
             for e in 0..b {
                 for i in 0..n {
                     let obs_at = ((e * (t + 1) + step) * n + i) * o;
-                    let last = (step > 0)
-                        .then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
+                    let last =
+                        (step > 0).then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
                     let out_at = ((step * b + e) * n + i) * d;
                     spec.write(
                         &batch.obs[obs_at..obs_at + o],
@@ -249,7 +249,9 @@ impl QLearner {
 
     /// The online networks (autodiff device).
     pub fn online(&self) -> &QNetworks {
-        self.online.as_ref().expect("online networks are only absent inside `train`")
+        self.online
+            .as_ref()
+            .expect("online networks are only absent inside `train`")
     }
 
     /// The target networks (plain device).
@@ -275,7 +277,13 @@ impl QLearner {
     }
 
     /// Unrolls `agent` over all T+1 steps with gradients: Q `[T+1, B, n, A]`.
-    fn unroll_online(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize, ad: &Device) -> Tensor<4> {
+    fn unroll_online(
+        agent: &RnnAgent,
+        bt: &BatchTensors,
+        b: usize,
+        n: usize,
+        ad: &Device,
+    ) -> Tensor<4> {
         let t1 = bt.inputs_steps.len();
         let mut h = agent.init_hidden(b * n, ad); // [B·n, H]
         let mut hs = Vec::with_capacity(t1);
@@ -289,7 +297,13 @@ impl QLearner {
     }
 
     /// Unrolls the target agent (no grad): fc1 over all steps at once, GRU per step.
-    fn unroll_target(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize, plain: &Device) -> Tensor<4> {
+    fn unroll_target(
+        agent: &RnnAgent,
+        bt: &BatchTensors,
+        b: usize,
+        n: usize,
+        plain: &Device,
+    ) -> Tensor<4> {
         let t1 = bt.inputs_steps.len();
         let rows = b * n;
         let y_all = relu(agent.fc1.forward(bt.inputs_all.clone())); // [(T+1)·B·n, H]
@@ -335,8 +349,15 @@ impl QLearner {
             tq_next.mask_fill(unavail_next, -1e7).max_dim(3) // [T, B, n, 1]
         };
         let states_next = bt.states.clone().narrow(0, 1, t).reshape([t * b, sd]); // [T·B, S]
-        let next_tot = mix(self.target.mixer.as_ref(), tq_best.reshape([t * b, n]), states_next); // [T·B]
-        let next_tot = next_tot.into_data().try_into_vec::<f32>().expect("f32 tensor"); // [T, B]
+        let next_tot = mix(
+            self.target.mixer.as_ref(),
+            tq_best.reshape([t * b, n]),
+            states_next,
+        ); // [T·B]
+        let next_tot = next_tot
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor"); // [T, B]
         let mut next_bm = vec![0.0f32; b * t]; // [B, T]
         for step in 0..t {
             for e in 0..b {
@@ -409,7 +430,11 @@ impl ModuleVisitor for ParamIds {
 
 /// Scales every gradient by `min(1, max_norm / ‖g‖)` where ‖g‖ is the norm over all parameters
 /// together (PyTorch `clip_grad_norm_`), and returns ‖g‖ before clipping.
-pub fn clip_global_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f32) -> f32 {
+pub fn clip_global_grad_norm<M: Module>(
+    module: &M,
+    grads: &mut GradientsParams,
+    max_norm: f32,
+) -> f32 {
     let mut norms = GradNormVisitor {
         grads,
         squares: Vec::new(),
@@ -418,7 +443,10 @@ pub fn clip_global_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams,
     if norms.squares.is_empty() {
         return 0.0;
     }
-    let total = Tensor::cat(norms.squares, 0).sum().into_scalar::<f32>().sqrt();
+    let total = Tensor::cat(norms.squares, 0)
+        .sum()
+        .into_scalar::<f32>()
+        .sqrt();
     let coef = max_norm / (total + 1e-6);
     if coef < 1.0 {
         let mut ids = ParamIds(Vec::new());
@@ -515,14 +543,29 @@ mod tests {
         let x = Tensor::<2>::ones([4, 3], &device) * 100.0;
         let loss = lin.forward(x).sum();
         let mut grads = GradientsParams::from_grads(loss.backward(), &lin);
-        let w_before = grads.get::<2>(lin.weight.id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let w_before = grads
+            .get::<2>(lin.weight.id)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         let norm = clip_global_grad_norm(&lin, &mut grads, 1.0);
         // dL/dW = 400 everywhere (6 entries), dL/db = 4 (2 entries).
         let expect = (6.0f32 * 400.0 * 400.0 + 2.0 * 16.0).sqrt();
         assert!((norm - expect).abs() / expect < 1e-4, "{norm} vs {expect}");
-        let w = grads.get::<2>(lin.weight.id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let w = grads
+            .get::<2>(lin.weight.id)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         let bias_id = lin.bias.as_ref().unwrap().id;
-        let bg = grads.get::<1>(bias_id).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let bg = grads
+            .get::<1>(bias_id)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         let clipped: f32 = w.iter().chain(&bg).map(|v| v * v).sum::<f32>().sqrt();
         assert!((clipped - 1.0).abs() < 1e-3, "{clipped}");
         assert!((w[0] / w_before[0] - 1.0 / expect).abs() < 1e-6);

@@ -98,14 +98,21 @@ mod tests {
         let mut rng = rng_for(11, 0);
         let mixer = QMixer::new(4, 6, 8, 16, &mut rng, &device);
         let rows = 64;
-        let qs: Vec<f32> = (0..rows * 4).map(|_| rng.random_range(-20.0..20.0)).collect();
+        let qs: Vec<f32> = (0..rows * 4)
+            .map(|_| rng.random_range(-20.0..20.0))
+            .collect();
         let st: Vec<f32> = (0..rows * 6).map(|_| rng.random_range(-3.0..3.0)).collect();
         let qs = Tensor::<2>::from_data(TensorData::new(qs, [rows, 4]), &device).require_grad();
         let states = Tensor::<2>::from_data(TensorData::new(st, [rows, 6]), &device);
         let q_tot = mixer.forward(qs.clone(), states);
         assert_eq!(q_tot.dims(), [rows]);
         let grads = q_tot.sum().backward();
-        let dq = qs.grad(&grads).unwrap().into_data().try_into_vec::<f32>().unwrap();
+        let dq = qs
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         assert!(dq.iter().all(|&g| g >= 0.0), "negative ∂Q_tot/∂Q_i: {dq:?}");
         assert!(dq.iter().any(|&g| g > 0.0));
     }
@@ -117,16 +124,30 @@ mod tests {
         let states = Tensor::<2>::random([32, 5], Distribution::Uniform(-2.0, 2.0), &device);
         let base = Tensor::<2>::random([32, 3], Distribution::Uniform(-5.0, 5.0), &device);
         let bumped = base.clone() + Tensor::<2>::ones([32, 3], &device);
-        let lo = mixer.forward(base, states.clone()).into_data().try_into_vec::<f32>().unwrap();
-        let hi = mixer.forward(bumped, states).into_data().try_into_vec::<f32>().unwrap();
+        let lo = mixer
+            .forward(base, states.clone())
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        let hi = mixer
+            .forward(bumped, states)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         assert!(lo.iter().zip(&hi).all(|(l, h)| h >= l));
     }
 
     #[test]
     fn vdn_is_the_sum() {
         let device = Device::flex();
-        let qs = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, -1.0], [2, 2]), &device);
-        let out = crate::mixers::vdn::forward(qs).into_data().try_into_vec::<f32>().unwrap();
+        let qs = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 2.0, 3.0, -1.0], [2, 2]),
+            &device,
+        );
+        let out = crate::mixers::vdn::forward(qs)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         assert_eq!(out, vec![3.0, 2.0]);
     }
 }

@@ -145,7 +145,8 @@ impl ParallelRunner {
         ep.obs.extend_from_slice(&self.obs);
         let at = ep.state.len();
         ep.state.resize(at + info.state_dim, 0.0);
-        env.state(&mut ep.state[at..]).map_err(self.env_err(k, step))?;
+        env.state(&mut ep.state[at..])
+            .map_err(self.env_err(k, step))?;
         let at = ep.avail.len();
         ep.avail.resize(at + info.n_agents * info.n_actions, false);
         env.avail_actions_all(&mut ep.avail[at..])
@@ -215,8 +216,15 @@ impl ParallelRunner {
             let (q, h_next) = agent.forward(x, h); // [E·n, A], [E·n, H]
             h = h_next;
             let q = q.into_data().try_into_vec::<f32>().expect("f32 Q-values");
-            select_actions(&q, &self.avail, a, epsilon, &mut self.rng, &mut self.actions)
-                .map_err(|source| RunnerError::Select { step, source })?;
+            select_actions(
+                &q,
+                &self.avail,
+                a,
+                epsilon,
+                &mut self.rng,
+                &mut self.actions,
+            )
+            .map_err(|source| RunnerError::Select { step, source })?;
             for k in 0..n_envs {
                 if !active[k] {
                     continue;
@@ -251,7 +259,9 @@ mod tests {
     use crate::components::rng_state::rng_for;
 
     fn runner(n_envs: usize, seed: u64) -> (ParallelRunner, RnnAgent) {
-        let envs: Vec<_> = (0..n_envs).map(|_| envs::make("two_step").unwrap()).collect();
+        let envs: Vec<_> = (0..n_envs)
+            .map(|_| envs::make("two_step").unwrap())
+            .collect();
         let info = envs[0].info();
         let spec = AgentInputSpec {
             obs_dim: info.obs_dim,
@@ -261,7 +271,13 @@ mod tests {
             agent_id: true,
         };
         let device = Device::flex();
-        let agent = RnnAgent::new(spec.dim(), 8, info.n_actions, &mut rng_for(seed, 9), &device);
+        let agent = RnnAgent::new(
+            spec.dim(),
+            8,
+            info.n_actions,
+            &mut rng_for(seed, 9),
+            &device,
+        );
         (
             ParallelRunner::new(envs, spec, device, seed, rng_for(seed, 1)),
             agent,

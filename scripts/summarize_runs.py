@@ -1,0 +1,45 @@
+#!/usr/bin/env python3
+"""Summarise trainer run directories: test win rate at checkpoints of t_env, first t_env reaching
+a win-rate threshold, and the medians over seeds.
+
+    python3 scripts/summarize_runs.py runs/3m__qmix__seed*__* [--threshold 0.9] [--at 100000 200000 300000]
+"""
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+
+def load(run):
+    return [json.loads(l) for l in (Path(run) / "metrics.jsonl").read_text().splitlines() if l]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--threshold", type=float, default=0.9)
+    ap.add_argument("--at", type=int, nargs="*", default=[100_000, 200_000, 300_000])
+    args = ap.parse_args()
+    rows = []
+    for run in args.runs:
+        m = [r for r in load(run) if "test_battle_won_mean" in r]
+        first = next((r["t_env"] for r in m if r["test_battle_won_mean"] >= args.threshold), None)
+        at = {}
+        for t in args.at:
+            before = [r for r in m if r["t_env"] <= t]
+            at[t] = before[-1]["test_battle_won_mean"] if before else None
+        rows.append(dict(run=Path(run).name, first=first, best=max(r["test_battle_won_mean"] for r in m),
+                         final=m[-1]["test_battle_won_mean"], final_t=m[-1]["t_env"],
+                         final_return=m[-1]["test_return_mean"], at=at))
+    for r in rows:
+        ats = " ".join(f"{t // 1000}k:{v:.2f}" if v is not None else f"{t // 1000}k:-" for t, v in r["at"].items())
+        print(f"{r['run']}: test win {ats} | final {r['final']:.2f} @ {r['final_t']} (return {r['final_return']:.3f})"
+              f" | best {r['best']:.2f} | first >= {args.threshold}: {r['first']}")
+    if len(rows) > 1:
+        med = {t: statistics.median([r["at"][t] for r in rows if r["at"][t] is not None]) for t in args.at}
+        print("median test win:", " ".join(f"{t // 1000}k:{v:.2f}" for t, v in med.items()),
+              "| median final:", statistics.median(r["final"] for r in rows))
+
+
+if __name__ == "__main__":
+    main()

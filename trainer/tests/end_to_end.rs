@@ -1,0 +1,261 @@
+//! End-to-end tests: learning on the two-step game, a smoke run on a skirmish map, determinism,
+//! resume equivalence, and greedy evaluation.
+
+use std::path::Path;
+
+use serde_json::Value;
+use trainer::training::{self, Progress};
+use trainer::{Algo, Config};
+
+fn quiet(_: &Progress) {}
+
+/// A tiny-budget config for the two-step game.
+fn two_step_config(seed: u64) -> Config {
+    let mut c = Config::default();
+    for s in [
+        "map=two_step",
+        "t_max=4000",
+        "batch_size=32",
+        "buffer_size=500",
+        "epsilon_anneal_time=2000",
+        "test_interval=500",
+        "log_interval=500",
+        "target_update_interval=50",
+        "test_nepisode=8",
+        "save_model_interval=2000",
+    ] {
+        c.set(s).unwrap();
+    }
+    c.seed = seed;
+    c
+}
+
+fn metrics(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The `t_env` of every complete checkpoint, ascending.
+fn checkpoints(root: &Path) -> Vec<u64> {
+    let mut t: Vec<u64> = std::fs::read_dir(root.join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.unwrap().file_name().to_str()?.parse().ok())
+        .collect();
+    t.sort_unstable();
+    t
+}
+
+fn series(m: &[Value], key: &str) -> Vec<f64> {
+    m.iter().filter_map(|r| r.get(key)?.as_f64()).collect()
+}
+
+#[test]
+fn qmix_solves_the_two_step_game() {
+    for seed in [0, 1] {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("run");
+        let summary = training::train_at(two_step_config(seed), &root, &mut quiet).unwrap();
+        assert!(summary.t_env >= 4000);
+        let m = metrics(&root);
+        let test_returns = series(&m, "test_return_mean");
+        // The greedy joint policy must reach the optimum (8) and stay there at the end.
+        assert_eq!(
+            test_returns.last().copied(),
+            Some(8.0),
+            "seed {seed}: {test_returns:?}"
+        );
+        let report = training::evaluate(&root, None, 16).unwrap();
+        assert_eq!(report.win_rate, 1.0, "seed {seed}: {report:?}");
+        assert_eq!(report.return_mean, 8.0);
+    }
+}
+
+#[test]
+fn vdn_trains_and_writes_its_run_dir() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("run");
+    let mut cfg = two_step_config(0);
+    cfg.algo = Algo::Vdn;
+    cfg.t_max = 1500;
+    training::train_at(cfg, &root, &mut quiet).unwrap();
+    let last = *checkpoints(&root).last().unwrap();
+    assert!(last >= 1500);
+    let ckpt = root.join(format!("checkpoints/{last}"));
+    assert!(ckpt.join("agent.bpk").is_file());
+    assert!(!ckpt.join("mixer.bpk").exists(), "VDN has no mixer");
+    // VDN cannot represent the two-step payoff: it typically settles on 7, never above 8.
+    let returns = series(&metrics(&root), "test_return_mean");
+    assert!(returns.iter().all(|&r| r <= 8.0));
+}
+
+#[test]
+fn smoke_on_a_skirmish_map_loss_falls_and_run_dir_is_complete() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = Config::default();
+    for s in [
+        "map=3m",
+        "t_max=6000",
+        "n_envs=4",
+        "batch_size=16",
+        "buffer_size=200",
+        "epsilon_anneal_time=3000",
+        "test_interval=3000",
+        "log_interval=1000",
+        "test_nepisode=4",
+        "save_model_interval=3000",
+        "target_update_interval=40",
+    ] {
+        cfg.set(s).unwrap();
+    }
+    let summary = training::train(cfg.clone(), tmp.path(), &mut quiet).unwrap();
+    let root = summary.run_dir;
+    let name = root.file_name().unwrap().to_str().unwrap();
+    assert!(name.starts_with("3m__qmix__seed0__"), "{name}");
+    for f in ["config.toml", "metrics.jsonl", "log.txt"] {
+        assert!(root.join(f).is_file(), "missing {f}");
+    }
+    assert_eq!(Config::from_file(&root.join("config.toml")).unwrap(), cfg);
+    let ckpts = checkpoints(&root);
+    assert!(ckpts.len() >= 2, "{ckpts:?}");
+    let last = root.join(format!("checkpoints/{}", ckpts.last().unwrap()));
+    for f in [
+        "agent.bpk",
+        "mixer.bpk",
+        "target_agent.bpk",
+        "target_mixer.bpk",
+        "optimizer.bpk",
+        "state.json",
+    ] {
+        assert!(last.join(f).is_file(), "checkpoint lacks {f}");
+    }
+    let m = metrics(&root);
+    for key in [
+        "return_mean",
+        "test_return_mean",
+        "test_battle_won_mean",
+        "ep_length_mean",
+        "epsilon",
+        "loss_td",
+        "grad_norm",
+        "q_taken_mean",
+        "target_mean",
+    ] {
+        assert!(!series(&m, key).is_empty(), "no {key} in metrics");
+    }
+    assert!(m.iter().all(|r| r["t_env"].as_u64().is_some()));
+    let loss = series(&m, "loss_td");
+    let peak = loss.iter().copied().fold(f64::MIN, f64::max);
+    assert!(
+        *loss.last().unwrap() < peak,
+        "loss_td must fall from its peak: {loss:?}"
+    );
+}
+
+#[test]
+fn same_seed_same_metrics_with_overlap() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_config(3);
+    cfg.t_max = 2000;
+    assert!(cfg.overlap);
+    training::train_at(cfg.clone(), &tmp.path().join("a"), &mut quiet).unwrap();
+    training::train_at(cfg.clone(), &tmp.path().join("b"), &mut quiet).unwrap();
+    let a = std::fs::read(tmp.path().join("a/metrics.jsonl")).unwrap();
+    let b = std::fs::read(tmp.path().join("b/metrics.jsonl")).unwrap();
+    assert_eq!(a, b);
+    cfg.seed = 4;
+    training::train_at(cfg, &tmp.path().join("c"), &mut quiet).unwrap();
+    let c = std::fs::read(tmp.path().join("c/metrics.jsonl")).unwrap();
+    assert_ne!(a, c, "another seed must give another run");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let dest = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &dest);
+        } else {
+            std::fs::copy(entry.path(), dest).unwrap();
+        }
+    }
+}
+
+#[test]
+fn resume_with_buffer_is_identical_to_an_uninterrupted_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_config(5);
+    cfg.t_max = 3000;
+    cfg.save_model_interval = 1000;
+    cfg.checkpoint_buffer = true;
+    let full = tmp.path().join("full");
+    training::train_at(cfg, &full, &mut quiet).unwrap();
+    let ckpts = checkpoints(&full);
+    assert!(ckpts.len() >= 3, "{ckpts:?}");
+    let last = *ckpts.last().unwrap();
+    // Simulate a kill after the second-to-last checkpoint: drop the last one; metrics.jsonl
+    // still holds lines written after it, which resume must discard and write again.
+    let cut = tmp.path().join("cut");
+    copy_dir(&full, &cut);
+    std::fs::remove_dir_all(cut.join(format!("checkpoints/{last}"))).unwrap();
+    std::fs::create_dir_all(cut.join(format!("checkpoints/.tmp-{last}"))).unwrap(); // a torn save
+    training::resume(&cut, None, &mut quiet).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(full.join("metrics.jsonl")).unwrap(),
+        std::fs::read_to_string(cut.join("metrics.jsonl")).unwrap()
+    );
+    for f in ["agent.bpk", "mixer.bpk", "optimizer.bpk"] {
+        assert_eq!(
+            std::fs::read(full.join(format!("checkpoints/{last}/{f}"))).unwrap(),
+            std::fs::read(cut.join(format!("checkpoints/{last}/{f}"))).unwrap(),
+            "{f} differs after resume"
+        );
+    }
+}
+
+#[test]
+fn resume_without_buffer_continues_deterministically() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_config(6);
+    cfg.t_max = 2000;
+    cfg.save_model_interval = 1000;
+    let first = tmp.path().join("first");
+    training::train_at(cfg, &first, &mut quiet).unwrap();
+    let ckpts = checkpoints(&first);
+    assert!(ckpts.len() >= 2, "{ckpts:?}");
+    let last = *ckpts.last().unwrap();
+    std::fs::remove_dir_all(first.join(format!("checkpoints/{last}"))).unwrap();
+    let second = tmp.path().join("second");
+    copy_dir(&first, &second);
+    training::resume(&first, Some(2500), &mut quiet).unwrap();
+    training::resume(&second, Some(2500), &mut quiet).unwrap();
+    let a = std::fs::read_to_string(first.join("metrics.jsonl")).unwrap();
+    let b = std::fs::read_to_string(second.join("metrics.jsonl")).unwrap();
+    assert_eq!(a, b);
+    let last: Value = serde_json::from_str(a.lines().last().unwrap()).unwrap();
+    assert!(last["t_env"].as_u64().unwrap() >= 2500);
+    // Lines up to the checkpoint are kept, in order.
+    let t: Vec<u64> = a
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["t_env"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert!(t.windows(2).all(|w| w[0] <= w[1]), "{t:?}");
+}
+
+#[test]
+fn eval_of_a_missing_checkpoint_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_config(0);
+    cfg.t_max = 200;
+    let root = tmp.path().join("run");
+    training::train_at(cfg, &root, &mut quiet).unwrap();
+    let err = training::evaluate(&root, Some(123_456), 4).unwrap_err();
+    assert!(err.to_string().contains("no checkpoint"), "{err}");
+}
