@@ -61,28 +61,50 @@ pub enum CheckpointError {
     },
 }
 
+/// f64 as its IEEE bits in JSON: decimal text does not always parse back to the same bits, and
+/// resumed metrics must be byte-identical.
+mod f64_bits {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u64(v.to_bits())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        u64::deserialize(d).map(f64::from_bits)
+    }
+}
+
 /// Running sums for the training-statistics window (saved so resumed log lines are identical).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LogAccum {
     /// Episodes in the window.
     pub episodes: u64,
     /// Σ returns.
+    #[serde(with = "f64_bits")]
     pub return_sum: f64,
     /// Σ battle_won.
+    #[serde(with = "f64_bits")]
     pub won_sum: f64,
     /// Σ episode lengths.
+    #[serde(with = "f64_bits")]
     pub length_sum: f64,
     /// Updates in the window.
     pub updates: u64,
     /// Σ loss_td.
+    #[serde(with = "f64_bits")]
     pub loss_td_sum: f64,
     /// Σ grad_norm.
+    #[serde(with = "f64_bits")]
     pub grad_norm_sum: f64,
     /// Σ td_error_abs.
+    #[serde(with = "f64_bits")]
     pub td_error_abs_sum: f64,
     /// Σ q_taken_mean.
+    #[serde(with = "f64_bits")]
     pub q_taken_sum: f64,
     /// Σ target_mean.
+    #[serde(with = "f64_bits")]
     pub target_sum: f64,
 }
 

@@ -207,7 +207,15 @@ fn resume_with_buffer_is_identical_to_an_uninterrupted_run() {
         std::fs::read_to_string(full.join("metrics.jsonl")).unwrap(),
         std::fs::read_to_string(cut.join("metrics.jsonl")).unwrap()
     );
-    for f in ["agent.bpk", "mixer.bpk", "optimizer.bpk"] {
+    // (optimizer.bpk is not compared byte-wise: burn writes its per-parameter entries in hash
+    // order; the identical metrics and next checkpoints show its state was restored.)
+    for f in [
+        "agent.bpk",
+        "mixer.bpk",
+        "target_agent.bpk",
+        "target_mixer.bpk",
+        "state.json",
+    ] {
         assert_eq!(
             std::fs::read(full.join(format!("checkpoints/{last}/{f}"))).unwrap(),
             std::fs::read(cut.join(format!("checkpoints/{last}/{f}"))).unwrap(),

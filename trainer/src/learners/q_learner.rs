@@ -536,6 +536,60 @@ mod tests {
     }
 
     #[test]
+    fn batch_tensors_index_the_right_actions_and_masks() {
+        // i64 action indices must survive the backend's int dtype (i32 on flex).
+        let shape = EpisodeShape {
+            n_agents: 2,
+            n_actions: 3,
+            obs_dim: 1,
+            state_dim: 1,
+        };
+        let mut e = Episode {
+            len: 2,
+            obs: vec![0.0; 6],
+            state: vec![0.0, 1.0, 2.0],
+            avail: vec![true; 18],
+            actions: vec![2, 1, 0, 2],
+            reward: vec![0.0; 2],
+            terminated: vec![false, true],
+            episode_return: 0.0,
+            battle_won: false,
+        };
+        e.avail[6 + 1] = false; // step 1, agent 0, action 1
+        let batch = EpisodeBatch::from_episodes(shape, &[&e]);
+        let spec = AgentInputSpec {
+            obs_dim: 1,
+            n_agents: 2,
+            n_actions: 3,
+            last_action: true,
+            agent_id: true,
+        };
+        let device = Device::flex();
+        let bt = BatchTensors::new(&batch, &spec, &device, &device.clone().autodiff());
+        // Q[t, b, i, a] = 10 t + 3 i + a, so the gathered value names its index.
+        let q: Vec<f32> = (0..3 * 2 * 3)
+            .map(|k| (10 * (k / 6) + (k % 6)) as f32)
+            .collect();
+        let q = Tensor::<4>::from_data(TensorData::new(q, [3, 1, 2, 3]), &device);
+        let chosen = q.narrow(0, 0, 2).gather(3, bt.actions.clone());
+        let chosen = chosen.into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(chosen, vec![2.0, 4.0, 10.0, 15.0]);
+        let unavail = bt.unavail.into_data().iter::<bool>().collect::<Vec<_>>();
+        assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
+        // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
+        let x1 = bt.inputs_steps[1]
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        assert_eq!(&x1[6..12], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+        assert_eq!(
+            bt.mask.into_data().try_into_vec::<f32>().unwrap(),
+            vec![1.0, 1.0]
+        );
+    }
+
+    #[test]
     fn global_clip_scales_all_grads_together() {
         let device = Device::flex().autodiff();
         let mut rng = crate::components::rng_state::rng_for(0, 0);
