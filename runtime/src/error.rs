@@ -7,7 +7,7 @@
 
 use core::fmt;
 
-use crate::format::{Shape, TensorId};
+use crate::format::{NumericKind, Shape, TensorId};
 
 /// A weights file that [`Policy::from_bytes`](crate::Policy::from_bytes) refused.
 ///
@@ -53,7 +53,7 @@ pub enum LoadError {
     /// The postcard-encoded header could not be decoded (a checksum-valid but ill-formed file,
     /// e.g. from a buggy exporter).
     MalformedHeader,
-    /// The numeric kind is not one this build executes (only `F32` for now).
+    /// The numeric kind is not one this build executes (0 = f32 and 1 = int8 are known).
     UnsupportedNumericKind {
         /// The raw kind byte found in the header.
         found: u8,
@@ -96,6 +96,23 @@ pub enum LoadError {
         tensor: TensorId,
         /// Element index inside the tensor (row-major).
         index: usize,
+    },
+    /// An int8 layer has more columns than its `i32` row sums can hold without overflow.
+    IntegerRange {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Its columns.
+        cols: usize,
+        /// The limit ([`MAX_INT8_COLS`](crate::fixed::MAX_INT8_COLS)).
+        max: usize,
+    },
+    /// An int8 row's requantisation pair is out of range (`m < 0` or `shift ∉ 1..=62`) or its
+    /// padding is not zero.
+    InvalidQuantization {
+        /// Which tensor.
+        tensor: TensorId,
+        /// The row.
+        row: usize,
     },
 }
 
@@ -180,6 +197,14 @@ pub enum ActError {
     /// Every available action has a NaN Q-value (cannot happen with finite weights and
     /// observations unless sums overflow).
     NonFiniteQ,
+    /// The call or the state is for another numeric kind than the policy's (an integer-path
+    /// call on an f32 policy, or a state made for a policy of the other kind).
+    NumericKindMismatch {
+        /// The policy's kind.
+        policy: NumericKind,
+        /// The kind of the call or state.
+        requested: NumericKind,
+    },
 }
 
 impl fmt::Display for Dim {
@@ -250,6 +275,14 @@ impl fmt::Display for LoadError {
             LoadError::NonFiniteWeight { tensor, index } => {
                 write!(f, "non-finite weight in {tensor:?} at element {index}")
             }
+            LoadError::IntegerRange { tensor, cols, max } => write!(
+                f,
+                "int8 tensor {tensor:?} has {cols} columns, at most {max} fit an i32 sum"
+            ),
+            LoadError::InvalidQuantization { tensor, row } => write!(
+                f,
+                "int8 tensor {tensor:?} row {row}: invalid requantisation pair or padding"
+            ),
         }
     }
 }
@@ -295,6 +328,10 @@ impl fmt::Display for ActError {
                 write!(f, "Q buffer has {actual} entries, need {needed}")
             }
             ActError::NonFiniteQ => f.write_str("all available Q-values are NaN"),
+            ActError::NumericKindMismatch { policy, requested } => write!(
+                f,
+                "numeric kind mismatch: policy is {policy:?}, call or state is {requested:?}"
+            ),
         }
     }
 }
@@ -336,6 +373,16 @@ pub enum WriteError {
     HeaderEncoding,
     /// The file would not fit the 32-bit total-length field.
     TooLarge,
+    /// A quantised value does not fit its integer type (a bias beyond ±524 288, a row scale
+    /// too large for a Q31 multiplier with a shift of at least 1).
+    OutOfRange {
+        /// Which tensor.
+        tensor: TensorId,
+        /// Element (bias) or row (scale) index.
+        index: usize,
+    },
+    /// The f32 file given to the quantiser does not load.
+    Source(LoadError),
 }
 
 impl fmt::Display for WriteError {
@@ -362,6 +409,10 @@ impl fmt::Display for WriteError {
             }
             WriteError::HeaderEncoding => f.write_str("header does not encode in 65535 bytes"),
             WriteError::TooLarge => f.write_str("file would exceed 4 GiB"),
+            WriteError::OutOfRange { tensor, index } => {
+                write!(f, "{tensor:?} element/row {index} does not fit its integer type")
+            }
+            WriteError::Source(e) => write!(f, "source f32 file refused: {e}"),
         }
     }
 }

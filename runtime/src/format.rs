@@ -13,7 +13,15 @@
 //! | 12 | 4 | CRC-32 (ISO-HDLC, as zlib) over bytes `0..12` then `16..total`, u32 LE |
 //! | 16 | `L` | [`Header`], postcard encoding |
 //! | 16 + `L` | 0–15 | zero padding to a multiple of 16 |
-//! | `T = align16(16 + L)` | … | tensors in tensor-table order, each `rows × cols` f32 LE, row-major |
+//! | `T = align16(16 + L)` | … | tensors in tensor-table order, row-major; f32 LE for kind 0, the int8 layout below for kind 1 |
+//!
+//! # Int8 tensors (numeric kind 1, [`NumericKind::Int8`])
+//!
+//! Same table, same shapes; only the bytes of each tensor differ ([`NumericKind::tensor_bytes`]):
+//! a weight `[rows][cols]` is `rows` pairs `(m: i32, shift: i32)` (Q31 multiplier and right
+//! shift of the row's requantisation, [`crate::fixed`]), then `rows` rows of `i8` (`i16` for
+//! `W_hh`, id 8), each zero-padded to a multiple of 4 bytes; a bias is `rows` `i32` in Q.12.
+//! Every tensor is a multiple of 4 bytes, so rows stay word aligned.
 //!
 //! # Tensors (row-major `[out][in]`, as PyTorch's `nn.Linear.weight` / `nn.GRUCell`)
 //!
@@ -42,6 +50,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Dim, LoadError};
+use crate::fixed;
 
 /// First four bytes of every weights file.
 pub const MAGIC: [u8; 4] = *b"APSW";
@@ -56,13 +65,15 @@ pub const MAX_DIM: u32 = 4096;
 /// Capacity of the tensor table.
 pub const MAX_TENSORS: usize = 16;
 
-/// Numeric kind of the tensor section. Only `F32` exists now; an int8 kind (per-row scales,
-/// Q-format activations) is planned and will get its own discriminant.
+/// Numeric kind of the tensor section (the header's `numeric_kind` byte).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum NumericKind {
-    /// IEEE-754 binary32, little endian.
+    /// 0: IEEE-754 binary32, little endian.
     F32,
+    /// 1: integer path ([`crate::fixed`]): `i8` weights with per-row requantisation pairs
+    /// (`i16` for the recurrent `W_hh`), `i32` Q.12 biases; Q3.12 activations, Q0.15 state.
+    Int8,
 }
 
 impl NumericKind {
@@ -70,6 +81,7 @@ impl NumericKind {
     pub const fn to_u8(self) -> u8 {
         match self {
             NumericKind::F32 => 0,
+            NumericKind::Int8 => 1,
         }
     }
 
@@ -77,7 +89,33 @@ impl NumericKind {
     pub const fn from_u8(raw: u8) -> Option<Self> {
         match raw {
             0 => Some(NumericKind::F32),
+            1 => Some(NumericKind::Int8),
             _ => None,
+        }
+    }
+
+    /// Bytes per stored weight element of tensor `id` (biases: 4 in both kinds).
+    pub const fn element_bytes(self, id: TensorId) -> usize {
+        match (self, id) {
+            (NumericKind::F32, _) => 4,
+            (NumericKind::Int8, id) if (id as u8) % 2 == 1 => 4,
+            (NumericKind::Int8, TensorId::GruWeightHh) => 2,
+            (NumericKind::Int8, _) => 1,
+        }
+    }
+
+    /// Bytes tensor `id` of `shape` takes in the tensor section: `4 · rows · cols` for f32;
+    /// for int8, a bias is `4 · rows` (`i32`) and a weight `rows · (8 + row_stride)` (one
+    /// `(i32 m, i32 shift)` pair per row, then the rows, each zero-padded to 4 bytes).
+    pub fn tensor_bytes(self, id: TensorId, shape: Shape) -> u64 {
+        let elem = self.element_bytes(id) as u64;
+        match self {
+            NumericKind::F32 => shape.len() * 4,
+            NumericKind::Int8 if id.is_bias() => shape.len() * 4,
+            NumericKind::Int8 => {
+                let stride = (u64::from(shape.cols) * elem).div_ceil(4) * 4;
+                u64::from(shape.rows) * (8 + stride)
+            }
         }
     }
 }
@@ -552,7 +590,10 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
     // All shapes are now the expected ones, so sizes are bounded by MAX_DIM and cannot overflow
     // u64; convert to usize with checks for 16-bit or 32-bit targets.
     let data_start = align_up(header_end, TENSOR_ALIGN).ok_or(LoadError::MalformedHeader)?;
-    let data_bytes: u64 = expected_table.iter().map(|(_, s)| s.len() * 4).sum();
+    let data_bytes: u64 = expected_table
+        .iter()
+        .map(|&(id, s)| numeric_kind.tensor_bytes(id, s))
+        .sum();
     let expected_total = usize::try_from(data_bytes)
         .ok()
         .and_then(|d| d.checked_add(data_start))
@@ -574,14 +615,20 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
     let mut offset = data_start;
     for &(id, shape) in &expected_table {
         // Bounded by `total` (checked above), so the conversions and additions hold.
-        let len = usize::try_from(shape.len() * 4).map_err(|_| LoadError::MalformedHeader)?;
+        let len = usize::try_from(numeric_kind.tensor_bytes(id, shape))
+            .map_err(|_| LoadError::MalformedHeader)?;
         let end = offset.checked_add(len).ok_or(LoadError::MalformedHeader)?;
         let data = bytes.get(offset..end).ok_or(truncated(end))?;
-        if let Some(index) = data
-            .chunks_exact(4)
-            .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite())
-        {
-            return Err(LoadError::NonFiniteWeight { tensor: id, index });
+        match numeric_kind {
+            NumericKind::F32 => {
+                if let Some(index) = data
+                    .chunks_exact(4)
+                    .position(|c| !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite())
+                {
+                    return Err(LoadError::NonFiniteWeight { tensor: id, index });
+                }
+            }
+            NumericKind::Int8 => check_int8_tensor(id, shape, data)?,
         }
         if let Some(slot) = tensors.get_mut(id as usize) {
             *slot = data;
@@ -589,6 +636,42 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
         offset = end;
     }
     Ok(ParsedFile { spec, tensors })
+}
+
+/// Checks an int8 weight tensor: columns within [`fixed::MAX_INT8_COLS`] (for `i8` rows),
+/// every requantisation pair valid (`0 ≤ m`, `1 ≤ shift ≤ 62`) and the row padding zero.
+fn check_int8_tensor(id: TensorId, shape: Shape, data: &[u8]) -> Result<(), LoadError> {
+    if id.is_bias() {
+        return Ok(());
+    }
+    let rows = shape.rows as usize; // <= 3 * MAX_DIM
+    let cols = shape.cols as usize;
+    let elem = NumericKind::Int8.element_bytes(id);
+    if elem == 1 && cols > fixed::MAX_INT8_COLS {
+        return Err(LoadError::IntegerRange {
+            tensor: id,
+            cols,
+            max: fixed::MAX_INT8_COLS,
+        });
+    }
+    let pairs = data.get(..rows * 8).ok_or(LoadError::MalformedHeader)?;
+    for (row, p) in pairs.chunks_exact(8).enumerate() {
+        let m = i32::from_le_bytes([p[0], p[1], p[2], p[3]]);
+        let shift = i32::from_le_bytes([p[4], p[5], p[6], p[7]]);
+        if m < 0 || !(1..=62).contains(&shift) {
+            return Err(LoadError::InvalidQuantization { tensor: id, row });
+        }
+    }
+    let stride = fixed::row_stride(cols, elem);
+    let body = data.get(rows * 8..).unwrap_or(&[]);
+    if stride > cols * elem {
+        for (row, r) in body.chunks_exact(stride).enumerate() {
+            if r.get(cols * elem..).is_some_and(|pad| pad.iter().any(|&b| b != 0)) {
+                return Err(LoadError::InvalidQuantization { tensor: id, row });
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(feature = "std")]
@@ -625,7 +708,7 @@ mod writer {
     }
 
     impl<'t> F32Weights<'t> {
-        fn tensor(&self, id: TensorId) -> Option<&'t [f32]> {
+        pub(crate) fn tensor(&self, id: TensorId) -> Option<&'t [f32]> {
             let (layer, weight) = match id {
                 TensorId::InputEncoderWeight => (self.input_encoder, true),
                 TensorId::InputEncoderBias => (self.input_encoder, false),
@@ -685,14 +768,23 @@ mod writer {
     /// [`WriteError::HeaderEncoding`] when the header does not encode in 65535 bytes, and
     /// [`WriteError::TooLarge`] when the file would exceed 4 GiB.
     pub fn write_raw(header: &Header, tensor_data: &[f32]) -> Result<Vec<u8>, WriteError> {
+        let bytes: Vec<u8> = tensor_data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        write_raw_bytes(header, &bytes)
+    }
+
+    /// [`write_raw`] with the tensor section given as bytes (for the int8 kind, whose elements
+    /// are not all 4 bytes wide).
+    ///
+    /// # Errors
+    /// As [`write_raw`].
+    pub fn write_raw_bytes(header: &Header, tensor_data: &[u8]) -> Result<Vec<u8>, WriteError> {
         let encoded = postcard::to_stdvec(header).map_err(|_| WriteError::HeaderEncoding)?;
         let header_len = u16::try_from(encoded.len()).map_err(|_| WriteError::HeaderEncoding)?;
         let data_start =
             align_up(PREAMBLE_LEN + encoded.len(), TENSOR_ALIGN).ok_or(WriteError::TooLarge)?;
         let total = tensor_data
             .len()
-            .checked_mul(4)
-            .and_then(|d| d.checked_add(data_start))
+            .checked_add(data_start)
             .ok_or(WriteError::TooLarge)?;
         let total_u32 = u32::try_from(total).map_err(|_| WriteError::TooLarge)?;
 
@@ -704,9 +796,7 @@ mod writer {
         out.extend_from_slice(&[0; 4]); // checksum, filled in below
         out.extend_from_slice(&encoded);
         out.resize(data_start, 0);
-        for v in tensor_data {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
+        out.extend_from_slice(tensor_data);
         let crc = file_checksum(&out);
         out[12..16].copy_from_slice(&crc.to_le_bytes());
         Ok(out)
@@ -724,4 +814,8 @@ mod writer {
 }
 
 #[cfg(feature = "std")]
-pub use writer::{reseal, write_f32, write_raw, F32Weights, LinearF32};
+pub use writer::{reseal, write_f32, write_raw, write_raw_bytes, F32Weights, LinearF32};
+#[cfg(feature = "std")]
+pub use crate::quantize::{
+    decode_f32_tensors, quantize_int8, quantize_int8_file, quantize_int8_with, QuantizeOptions,
+};

@@ -10,6 +10,9 @@
 //! - [`state`]: [`AgentState`], the caller-owned per-agent GRU state of compile-time size.
 //! - [`kernels`]: scalar reference kernels (dot, linear, ReLU, sigmoid/tanh via `libm`, the
 //!   PyTorch GRU cell, masked argmax) and their accuracy contract.
+//! - [`fixed`]: the integer path (numeric kind 1): `i8`/`i16` weights with per-row
+//!   requantisation, Q3.12 activations, Q0.15 state, table sigmoid/tanh; no floating point.
+//!   The quantiser is [`format::quantize_int8`] (with `std`).
 //! - `testing` (with `std`): deterministic random models for tests, benches and demos.
 //! - [`error`]: the flat error enums [`LoadError`], [`ActError`] and [`WriteError`].
 //!
@@ -46,13 +49,17 @@
 extern crate std;
 
 pub mod error;
+pub mod fixed;
+mod fixed_table;
 pub mod format;
 pub mod kernels;
 pub mod policy;
+#[cfg(feature = "std")]
+mod quantize;
 pub mod state;
 #[cfg(feature = "std")]
 pub mod testing;
 
 pub use error::{ActError, Dim, LoadError, WriteError};
-pub use policy::{Decision, Policy};
+pub use policy::{Decision, DecisionFixed, Policy};
 pub use state::AgentState;

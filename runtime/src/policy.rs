@@ -14,7 +14,8 @@
 //! one-hot and a dot product over `l`.
 
 use crate::error::{ActError, LoadError};
-use crate::format::{self, ModelSpec, TensorId};
+use crate::fixed::{self, Fc1Inputs, QLinear, QNet};
+use crate::format::{self, ModelSpec, NumericKind, TensorId};
 use crate::kernels::{self, F32Le, GruParams, MatrixLe};
 use crate::state::AgentState;
 
@@ -27,6 +28,32 @@ pub struct Decision {
     pub q_value: f32,
 }
 
+/// A greedy decision of the integer path ([`Policy::act_fixed`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecisionFixed {
+    /// The chosen action: the available one with the largest Q-value (lowest index on ties).
+    pub action: usize,
+    /// Its Q-value in Q.12 (`4096` = 1.0).
+    pub q_value: i32,
+}
+
+/// Largest observation length of an int8 policy (its `fc1` has at most
+/// [`fixed::MAX_INT8_COLS`] columns); sizes the Q3.12 buffer of the f32 entry points.
+pub const MAX_INT8_OBS: usize = fixed::MAX_INT8_COLS;
+
+/// Converts an observation entry to Q3.12 at the input boundary: `round(v · 4096)`, half away
+/// from zero, saturated to `i16` (so to ±8); NaN gives 0.
+pub fn observation_to_q12(v: f32) -> i16 {
+    let scaled = libm::roundf(v * fixed::ACT_ONE as f32);
+    // `as` saturates and maps NaN to 0.
+    scaled as i16
+}
+
+/// A Q.12 value (a Q-value of the integer path) as f32, exact for `|q| < 2^24`.
+pub fn q12_to_f32(q: i32) -> f32 {
+    q as f32 / fixed::ACT_ONE as f32
+}
+
 /// A loaded policy borrowing its weights file (`'a`: flash or a buffer); copies no weights.
 #[derive(Debug, Clone, Copy)]
 pub struct Policy<'a> {
@@ -36,6 +63,18 @@ pub struct Policy<'a> {
     n_agents: usize,
     d_h: usize,
     d_e: usize,
+    weight_bytes: u64,
+    net: Net<'a>,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Net<'a> {
+    F32(F32Net<'a>),
+    Int8(QNet<'a>),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct F32Net<'a> {
     encoder: Option<(Linear<'a>, Linear<'a>)>,
     fc1: Linear<'a>,
     gru: GruParams<'a>,
@@ -48,8 +87,16 @@ struct Linear<'a> {
     b: F32Le<'a>,
 }
 
+/// Where `act` writes Q-values.
+enum QOut<'b> {
+    None,
+    F32(&'b mut [f32]),
+    Fixed(&'b mut [i32]),
+}
+
 impl<'a> Policy<'a> {
-    /// Validates a weights file (see [`LoadError`] for the checks) and borrows its tensors.
+    /// Validates a weights file of either numeric kind (see [`LoadError`] for the checks) and
+    /// borrows its tensors.
     ///
     /// # Errors
     /// The first failed check; nothing is used before every check passed.
@@ -65,37 +112,74 @@ impl<'a> Policy<'a> {
             dim(spec.d_e),
         );
         let d_x = usize::try_from(spec.input_dim()).map_err(|_| LoadError::MalformedHeader)?;
+        let bytes_of = |id: TensorId| parsed.tensors.get(id as usize).copied().unwrap_or(&[]);
+        let weight_bytes = spec
+            .tensor_table()
+            .iter()
+            .map(|&(id, s)| spec.numeric_kind.tensor_bytes(id, s))
+            .sum();
         // `parse` checked every shape, so these views always build; map a failure to an error
         // anyway rather than trusting that.
-        let bytes_of = |id: TensorId| parsed.tensors.get(id as usize).copied().unwrap_or(&[]);
-        let linear = |w: TensorId, b: TensorId, rows: usize, cols: usize| {
-            Some(Linear {
-                w: MatrixLe::new(bytes_of(w), rows, cols)?,
-                b: F32Le::new(bytes_of(b)).filter(|b| b.len() == rows)?,
-            })
-        };
         let internal = LoadError::MalformedHeader;
-        let encoder = if spec.features.intention_encoder {
-            Some((
-                linear(
-                    TensorId::InputEncoderWeight,
-                    TensorId::InputEncoderBias,
-                    d_e,
-                    obs_dim,
-                )
-                .ok_or(internal)?,
-                linear(TensorId::IntentionWeight, TensorId::IntentionBias, d_e, d_e)
-                    .ok_or(internal)?,
-            ))
-        } else {
-            None
+        let encoder_ids = [
+            (TensorId::InputEncoderWeight, TensorId::InputEncoderBias, d_e, obs_dim),
+            (TensorId::IntentionWeight, TensorId::IntentionBias, d_e, d_e),
+        ];
+        let layers = [
+            (TensorId::Fc1Weight, TensorId::Fc1Bias, d_h, d_x),
+            (TensorId::GruWeightIh, TensorId::GruBiasIh, 3 * d_h, d_h),
+            (TensorId::GruWeightHh, TensorId::GruBiasHh, 3 * d_h, d_h),
+            (TensorId::Fc2Weight, TensorId::Fc2Bias, n_actions, d_h),
+        ];
+        let net = match spec.numeric_kind {
+            NumericKind::Int8 => {
+                let q = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
+                    let elem = NumericKind::Int8.element_bytes(w);
+                    QLinear::new(bytes_of(w), bytes_of(b), rows, cols, elem).ok_or(internal)
+                };
+                let encoder = if spec.features.intention_encoder {
+                    Some((q(encoder_ids[0])?, q(encoder_ids[1])?))
+                } else {
+                    None
+                };
+                let [fc1, gru_ih, gru_hh, fc2] = layers;
+                Net::Int8(QNet {
+                    encoder,
+                    fc1: q(fc1)?,
+                    gru_ih: q(gru_ih)?,
+                    gru_hh: q(gru_hh)?,
+                    fc2: q(fc2)?,
+                })
+            }
+            _ => {
+                let linear = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
+                    Ok(Linear {
+                        w: MatrixLe::new(bytes_of(w), rows, cols).ok_or(internal)?,
+                        b: F32Le::new(bytes_of(b))
+                            .filter(|b| b.len() == rows)
+                            .ok_or(internal)?,
+                    })
+                };
+                let encoder = if spec.features.intention_encoder {
+                    Some((linear(encoder_ids[0])?, linear(encoder_ids[1])?))
+                } else {
+                    None
+                };
+                let [fc1, ih, hh, fc2] = layers;
+                let (ih, hh) = (linear(ih)?, linear(hh)?);
+                Net::F32(F32Net {
+                    encoder,
+                    fc1: linear(fc1)?,
+                    gru: GruParams {
+                        w_ih: ih.w,
+                        b_ih: ih.b,
+                        w_hh: hh.w,
+                        b_hh: hh.b,
+                    },
+                    fc2: linear(fc2)?,
+                })
+            }
         };
-        let fc1 = linear(TensorId::Fc1Weight, TensorId::Fc1Bias, d_h, d_x).ok_or(internal)?;
-        let ih =
-            linear(TensorId::GruWeightIh, TensorId::GruBiasIh, 3 * d_h, d_h).ok_or(internal)?;
-        let hh =
-            linear(TensorId::GruWeightHh, TensorId::GruBiasHh, 3 * d_h, d_h).ok_or(internal)?;
-        let fc2 = linear(TensorId::Fc2Weight, TensorId::Fc2Bias, n_actions, d_h).ok_or(internal)?;
         Ok(Policy {
             spec,
             obs_dim,
@@ -103,15 +187,8 @@ impl<'a> Policy<'a> {
             n_agents,
             d_h,
             d_e,
-            encoder,
-            fc1,
-            gru: GruParams {
-                w_ih: ih.w,
-                b_ih: ih.b,
-                w_hh: hh.w,
-                b_hh: hh.b,
-            },
-            fc2,
+            weight_bytes,
+            net,
         })
     }
 
@@ -125,12 +202,21 @@ impl<'a> Policy<'a> {
         self.spec.macs_per_decision()
     }
 
-    /// Bytes of the tensor section (parameters × 4 for f32).
+    /// Bytes of the tensor section (parameters × 4 for f32; see
+    /// [`NumericKind::tensor_bytes`] for int8).
     pub fn weight_bytes(&self) -> u64 {
-        self.spec.parameter_count().saturating_mul(4)
+        self.weight_bytes
     }
 
-    /// One greedy decision for agent `agent_id`; advances `state` to `h'`.
+    /// The numeric kind of the weights (which path `act` runs).
+    pub fn numeric_kind(&self) -> NumericKind {
+        self.spec.numeric_kind
+    }
+
+    /// One greedy decision for agent `agent_id`; advances `state` to `h'`. Runs either kind:
+    /// for an int8 policy the observation is converted to Q3.12 at this boundary
+    /// ([`observation_to_q12`]) and the Q-value back ([`q12_to_f32`]); the network itself runs
+    /// in integers ([`act_fixed`](Self::act_fixed) skips both conversions).
     ///
     /// `obs` has `d_o` finite entries, `avail` one entry per action (at least one `true`),
     /// `last_action` is the previous action or `None` at the first step (then its one-hot is
@@ -148,7 +234,7 @@ impl<'a> Policy<'a> {
         avail: &[bool],
         last_action: Option<usize>,
     ) -> Result<Decision, ActError> {
-        self.decide(state, agent_id, obs, avail, last_action, None)
+        self.decide(state, agent_id, obs, avail, last_action, QOut::None)
     }
 
     /// [`act`](Self::act), also writing every action's Q-value (available or not) to
@@ -165,25 +251,58 @@ impl<'a> Policy<'a> {
         last_action: Option<usize>,
         q_values: &mut [f32],
     ) -> Result<Decision, ActError> {
-        self.decide(state, agent_id, obs, avail, last_action, Some(q_values))
+        self.decide(state, agent_id, obs, avail, last_action, QOut::F32(q_values))
+    }
+
+    /// The integer path's decision on an already-quantised Q3.12 observation (`4096` = 1.0);
+    /// no floating point runs. Only for int8 policies.
+    ///
+    /// # Errors
+    /// As [`act`](Self::act) (no finiteness check: every `i16` is valid), and
+    /// [`ActError::NumericKindMismatch`] for an f32 policy.
+    pub fn act_fixed<const H: usize>(
+        &self,
+        state: &mut AgentState<H>,
+        agent_id: usize,
+        obs_q12: &[i16],
+        avail: &[bool],
+        last_action: Option<usize>,
+    ) -> Result<DecisionFixed, ActError> {
+        self.decide_fixed(state, agent_id, obs_q12, avail, last_action, QOut::None)
+    }
+
+    /// [`act_fixed`](Self::act_fixed), also writing every action's Q.12 Q-value to
+    /// `q_values[..n_actions]`.
+    ///
+    /// # Errors
+    /// As [`act_fixed`](Self::act_fixed), and [`ActError::QBufferTooShort`].
+    pub fn act_fixed_with_q_values<const H: usize>(
+        &self,
+        state: &mut AgentState<H>,
+        agent_id: usize,
+        obs_q12: &[i16],
+        avail: &[bool],
+        last_action: Option<usize>,
+        q_values: &mut [i32],
+    ) -> Result<DecisionFixed, ActError> {
+        let out = QOut::Fixed(q_values);
+        self.decide_fixed(state, agent_id, obs_q12, avail, last_action, out)
     }
 
     fn check<const H: usize>(
         &self,
         state: &AgentState<H>,
         agent_id: usize,
-        obs: &[f32],
+        obs_len: usize,
         avail: &[bool],
         last_action: Option<usize>,
+        q_len: Option<usize>,
     ) -> Result<(), ActError> {
-        if obs.len() != self.obs_dim {
+        if obs_len != self.obs_dim {
             return Err(ActError::ObservationLength {
                 expected: self.obs_dim,
-                actual: obs.len(),
+                actual: obs_len,
             });
-        }
-        if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-            return Err(ActError::NonFiniteObservation { index });
         }
         if avail.len() != self.n_actions {
             return Err(ActError::MaskLength {
@@ -212,14 +331,96 @@ impl<'a> Policy<'a> {
                 actual: state.width(),
             });
         }
-        if self.encoder.is_some() && self.d_e > H {
+        if state.numeric_kind() != self.spec.numeric_kind {
+            return Err(ActError::NumericKindMismatch {
+                policy: self.spec.numeric_kind,
+                requested: state.numeric_kind(),
+            });
+        }
+        if self.spec.features.intention_encoder && self.d_e > H {
             return Err(ActError::StateCapacity {
                 dim: crate::error::Dim::Embed,
                 needed: self.d_e,
                 capacity: H,
             });
         }
+        if self.d_h > H {
+            return Err(ActError::StateCapacity {
+                dim: crate::error::Dim::Hidden,
+                needed: self.d_h,
+                capacity: H,
+            });
+        }
+        if let Some(actual) = q_len.filter(|&n| n < self.n_actions) {
+            return Err(ActError::QBufferTooShort {
+                needed: self.n_actions,
+                actual,
+            });
+        }
         Ok(())
+    }
+
+    fn decide_fixed<const H: usize>(
+        &self,
+        state: &mut AgentState<H>,
+        agent_id: usize,
+        obs_q12: &[i16],
+        avail: &[bool],
+        last_action: Option<usize>,
+        q_values: QOut<'_>,
+    ) -> Result<DecisionFixed, ActError> {
+        let Net::Int8(net) = &self.net else {
+            return Err(ActError::NumericKindMismatch {
+                policy: self.spec.numeric_kind,
+                requested: NumericKind::Int8,
+            });
+        };
+        let q_len = match &q_values {
+            QOut::None => None,
+            QOut::F32(q) => Some(q.len()),
+            QOut::Fixed(q) => Some(q.len()),
+        };
+        let obs_len = obs_q12.len();
+        self.check(state, agent_id, obs_len, avail, last_action, q_len)?;
+        let features = self.spec.features;
+        let action_col = self.obs_dim;
+        let agent_col = action_col + if features.last_action { self.n_actions } else { 0 };
+        let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
+        let inputs = Fc1Inputs {
+            obs_dim: self.obs_dim,
+            action_col: last_action
+                .filter(|_| features.last_action)
+                .map(|a| action_col + a),
+            agent_col: features.agent_id.then_some(agent_col + agent_id),
+            intention_col,
+        };
+        net.step::<H>(obs_q12, inputs, state.hidden_q15_mut());
+        let h = state.hidden_q15();
+        let q = (0..self.n_actions).map(|a| net.q_value(a, h));
+        let mut best: Option<(usize, i32)> = None;
+        let mut consider = |a: usize, v: i32| {
+            if avail.get(a).copied().unwrap_or(false) && best.is_none_or(|(_, b)| v > b) {
+                best = Some((a, v));
+            }
+        };
+        match q_values {
+            QOut::None => q.enumerate().for_each(|(a, v)| consider(a, v)),
+            QOut::F32(out) => {
+                for (a, (slot, v)) in out.iter_mut().zip(q).enumerate() {
+                    *slot = q12_to_f32(v);
+                    consider(a, v);
+                }
+            }
+            QOut::Fixed(out) => {
+                for (a, (slot, v)) in out.iter_mut().zip(q).enumerate() {
+                    *slot = v;
+                    consider(a, v);
+                }
+            }
+        }
+        // `check` guaranteed an available action, and every i32 compares.
+        best.map(|(action, q_value)| DecisionFixed { action, q_value })
+            .ok_or(ActError::NoAvailableAction)
     }
 
     fn decide<const H: usize>(
@@ -229,23 +430,47 @@ impl<'a> Policy<'a> {
         obs: &[f32],
         avail: &[bool],
         last_action: Option<usize>,
-        q_values: Option<&mut [f32]>,
+        q_values: QOut<'_>,
     ) -> Result<Decision, ActError> {
-        self.check(state, agent_id, obs, avail, last_action)?;
-        if let Some(q) = &q_values {
-            if q.len() < self.n_actions {
-                return Err(ActError::QBufferTooShort {
-                    needed: self.n_actions,
-                    actual: q.len(),
-                });
+        if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
+            if obs.len() == self.obs_dim {
+                return Err(ActError::NonFiniteObservation { index });
             }
         }
+        let net = match &self.net {
+            Net::F32(net) => net,
+            Net::Int8(_) => {
+                // Input boundary: Q3.12 observation, then the integer network.
+                let mut obs_q = [0i16; MAX_INT8_OBS];
+                if obs.len() > MAX_INT8_OBS {
+                    return Err(ActError::ObservationLength {
+                        expected: self.obs_dim,
+                        actual: obs.len(),
+                    });
+                }
+                for (q, &v) in obs_q.iter_mut().zip(obs) {
+                    *q = observation_to_q12(v);
+                }
+                let obs_q = obs_q.get(..obs.len()).unwrap_or(&[]);
+                let d = self.decide_fixed(state, agent_id, obs_q, avail, last_action, q_values)?;
+                return Ok(Decision {
+                    action: d.action,
+                    q_value: q12_to_f32(d.q_value),
+                });
+            }
+        };
+        let q_len = match &q_values {
+            QOut::None => None,
+            QOut::F32(q) => Some(q.len()),
+            QOut::Fixed(q) => Some(q.len()),
+        };
+        self.check(state, agent_id, obs.len(), avail, last_action, q_len)?;
         let features = self.spec.features;
 
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
         let mut embed = [0.0f32; H]; // [d_e]
         let mut intention = [0.0f32; H]; // [d_e]
-        let intention = match &self.encoder {
+        let intention = match &net.encoder {
             Some((f_xi, f_phi)) => {
                 let embed = embed.get_mut(..self.d_e).unwrap_or(&mut []);
                 kernels::linear(f_xi.w, f_xi.b, obs, embed);
@@ -268,11 +493,11 @@ impl<'a> Policy<'a> {
         let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
         let mut y = [0.0f32; H]; // [d_h]
         let y = y.get_mut(..self.d_h).unwrap_or(&mut []);
-        let d_x = self.fc1.w.cols();
-        let segment = |r: usize, start: usize, end: usize| self.fc1.w.row(r).slice(start, end);
+        let d_x = net.fc1.w.cols();
+        let segment = |r: usize, start: usize, end: usize| net.fc1.w.row(r).slice(start, end);
         // Adds the one-hot columns and the bias to row r's sums, in a fixed order.
         let finish = |r: usize, obs_sum: f32, intention_sum: Option<f32>| -> f32 {
-            let row = self.fc1.w.row(r);
+            let row = net.fc1.w.row(r);
             let mut acc = obs_sum;
             if features.last_action {
                 if let Some(a) = last_action {
@@ -285,7 +510,7 @@ impl<'a> Policy<'a> {
             if let Some(s) = intention_sum {
                 acc += s;
             }
-            kernels::relu(acc + self.fc1.b.get(r).unwrap_or(0.0))
+            kernels::relu(acc + net.fc1.b.get(r).unwrap_or(0.0))
         };
         let has_intention = !intention.is_empty();
         let mut blocks = y.chunks_exact_mut(4);
@@ -314,7 +539,7 @@ impl<'a> Policy<'a> {
         // h' = GRUCell(y, h).
         let mut h_new = [0.0f32; H]; // [d_h]
         let h_new = h_new.get_mut(..self.d_h).unwrap_or(&mut []);
-        kernels::gru_cell(&self.gru, y, state.hidden(), h_new);
+        kernels::gru_cell(&net.gru, y, state.hidden(), h_new);
         for (h, &v) in state.hidden_mut().iter_mut().zip(h_new.iter()) {
             *h = v;
         }
@@ -322,16 +547,17 @@ impl<'a> Policy<'a> {
         // Q = fc2(h'), greedy over the available actions.
         let h = state.hidden();
         let q = (0..self.n_actions)
-            .zip(self.fc2.b.iter())
-            .map(|(a, b)| kernels::dot(self.fc2.w.row(a), h) + b);
+            .zip(net.fc2.b.iter())
+            .map(|(a, b)| kernels::dot(net.fc2.w.row(a), h) + b);
         let best = match q_values {
-            Some(out) => {
+            QOut::F32(out) => {
                 for (slot, v) in out.iter_mut().zip(q) {
                     *slot = v;
                 }
                 kernels::argmax_masked(out.iter().copied(), avail)
             }
-            None => kernels::argmax_masked(q, avail),
+            // `Fixed` is only built by the integer entry points.
+            QOut::None | QOut::Fixed(_) => kernels::argmax_masked(q, avail),
         };
         best.map(|(action, q_value)| Decision { action, q_value })
             .ok_or(ActError::NonFiniteQ)

@@ -1,0 +1,446 @@
+//! The integer path (numeric kind 1): scalar reference kernels and the agent network, with no
+//! floating point anywhere in this module (`tests/fixed.rs` fails if this file names a float
+//! type).
+//!
+//! # Number formats
+//!
+//! | quantity | type | format | range |
+//! | --- | --- | --- | --- |
+//! | observation, `f_ξ`/`f_φ`/`fc1` outputs (`x`, `l`, `y`) | `i16` | Q3.12 (`4096` = 1.0) | ±8, saturating |
+//! | hidden state `h` | `i16` | Q0.15 (`32768` = 1.0) | (−1, 1) |
+//! | pre-activations, gate sums, Q-values | `i32` | Q.12 (12 fraction bits) | ±524 288 |
+//! | gates `r`, `z`, `n` | `i32` | Q.15 | `[0, 32768]`, `[−32768, 32768]` |
+//! | weights, all but `W_hh` | `i8` | symmetric, per-row scale `s_r = max_j |w_rj| / 127` | ±127 |
+//! | `W_hh` (recurrent) | `i16` | symmetric, per-row scale `s_r = max_j |w_rj| / 32767` | ±32767 |
+//! | biases | `i32` | Q.12 of the layer output | |
+//!
+//! A row's sum `acc = Σ_j q_rj · x_j` (an `i32` for `i8` rows, exact while `cols ≤`
+//! [`MAX_INT8_COLS`]; an `i64` for the `i16` recurrent rows) becomes Q.12 through the row's
+//! requantisation pair `(m, shift)`: `out = round(acc · m / 2^shift)` (half rounded towards
+//! +∞), `m` a Q31 multiplier in `[2^30, 2^31)` (or 0 for an all-zero row) and `1 ≤ shift ≤ 62`,
+//! so that `m / 2^shift ≈ s_r · 2^(12 − f_in)` with `f_in` the input's fraction bits (12, or 15
+//! for layers reading `h`). Then the bias is added (saturating).
+//!
+//! # Activations
+//! - ReLU: `max(v, 0)`; then saturated to `i16`.
+//! - σ: [`sigmoid_q15`], linear interpolation in [`SIGMOID_Q15`] (513 entries over
+//!   `|x| ∈ [0, 16]`, step 1/32), symmetry `σ(−x) = 1 − σ(x)`, 1.0 beyond 16. Error against
+//!   the exact `round(σ(x) · 32768)`: at most **1 LSB** of Q0.15 (3.05e-5) for every `i32`
+//!   input (tested exhaustively on ±20 in Q.12 steps plus the extremes, `tests/fixed.rs`).
+//! - tanh: [`tanh_q15`] `= 2 σ(2x) − 1` from the same table: at most **2 LSB** (6.1e-5).
+//!
+//! # GRU (PyTorch semantics, reset after the hidden matmul)
+//! `r = σ(gi_r + gh_r)`, `z = σ(gi_z + gh_z)`, `n = tanh(gi_n + ⌊r · gh_n / 2^15⌉)`,
+//! `h' = n + ⌊z · (h − n) / 2^15⌉` (the same as `(1 − z) n + z h`), saturated to `i16`; `gi`,
+//! `gh` are the requantised input/hidden sums with their own biases, so `b_hn` stays inside
+//! `r ⊙ (W_hn h + b_hn)`.
+//!
+//! Every operation is integer arithmetic with a fixed order and defined overflow (wrapping
+//! sums, saturating stores), so results are bit-identical on every target.
+
+pub use crate::fixed_table::SIGMOID_Q15;
+
+/// Fraction bits of activations and pre-activations (Q3.12 / Q.12).
+pub const ACT_FRAC_BITS: u32 = 12;
+/// Fraction bits of the hidden state and gates (Q0.15 / Q.15).
+pub const STATE_FRAC_BITS: u32 = 15;
+/// 1.0 in Q3.12 (the value of a one-hot entry).
+pub const ACT_ONE: i32 = 1 << ACT_FRAC_BITS;
+/// 1.0 in Q0.15 / Q.15.
+pub const STATE_ONE: i32 = 1 << STATE_FRAC_BITS;
+/// Largest column count of an `i8` layer for which the `i32` row sum cannot overflow:
+/// `511 · 128 · 32768 < 2^31`.
+pub const MAX_INT8_COLS: usize = 511;
+/// Table steps per unit of `x` (`1 / 32` per step), as a shift of Q.12: one step is `2^7`.
+const STEP_SHIFT: u32 = ACT_FRAC_BITS - 5;
+/// Last table index (`x = 16`).
+const TABLE_LAST: usize = 512;
+
+/// σ(x) for `x` in Q.12, result in Q0.15 (`0..=32768`). At most 1 LSB from
+/// `round(σ(x) · 32768)` (see the module doc).
+pub fn sigmoid_q15(x: i32) -> i32 {
+    let ax = x.unsigned_abs();
+    let i = (ax >> STEP_SHIFT) as usize;
+    let y = if i >= TABLE_LAST {
+        STATE_ONE
+    } else {
+        let at = |k: usize| i32::from(SIGMOID_Q15.get(k).copied().unwrap_or(32768));
+        let (a, b) = (at(i), at(i + 1));
+        let f = (ax & ((1 << STEP_SHIFT) - 1)) as i32;
+        a + (((b - a) * f + (1 << (STEP_SHIFT - 1))) >> STEP_SHIFT)
+    };
+    if x < 0 {
+        STATE_ONE - y
+    } else {
+        y
+    }
+}
+
+/// tanh(x) for `x` in Q.12, result in Q.15 (`−32768..=32768`), as `2 σ(2x) − 1`. At most
+/// 2 LSB from `round(tanh(x) · 32768)`.
+pub fn tanh_q15(x: i32) -> i32 {
+    2 * sigmoid_q15(x.saturating_mul(2)) - STATE_ONE
+}
+
+/// `round(acc · m / 2^shift)`, half towards +∞, saturated to `i32`, for an `i8` layer's `i32`
+/// sum. `shift` outside `1..=62` (refused on load) gives 0.
+pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
+    if !(1..=62).contains(&shift) {
+        return 0;
+    }
+    // |acc · m| < 2^62, plus the rounding half < 2^61: no overflow.
+    let p = i64::from(acc) * i64::from(m) + (1i64 << (shift - 1));
+    saturate_i32(p >> shift)
+}
+
+/// [`requantize`] for the `i16` recurrent layer's `i64` sum (the product needs 128 bits).
+pub fn requantize_wide(acc: i64, m: i32, shift: u32) -> i32 {
+    if !(1..=62).contains(&shift) {
+        return 0;
+    }
+    let p = i128::from(acc) * i128::from(m) + (1i128 << (shift - 1));
+    let v = p >> shift;
+    if v > i128::from(i32::MAX) {
+        i32::MAX
+    } else if v < i128::from(i32::MIN) {
+        i32::MIN
+    } else {
+        v as i32
+    }
+}
+
+fn saturate_i32(v: i64) -> i32 {
+    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+}
+
+/// Saturates to `i16`.
+pub fn saturate_i16(v: i32) -> i16 {
+    v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
+}
+
+/// `⌊a · b / 2^15⌉` (half towards +∞) for Q.15 × Q.n → Q.n, saturated to `i32`.
+pub fn mul_q15(a: i32, b: i32) -> i32 {
+    saturate_i32((i64::from(a) * i64::from(b) + (1 << 14)) >> STATE_FRAC_BITS)
+}
+
+/// `Σ_j w[j] · x[j]` over the common prefix, in index order, wrapping on overflow (which
+/// cannot happen for `len ≤` [`MAX_INT8_COLS`]).
+pub fn dot_i8(w: &[i8], x: &[i16]) -> i32 {
+    w.iter().zip(x).fold(0i32, |acc, (&wj, &xj)| {
+        acc.wrapping_add(i32::from(wj) * i32::from(xj))
+    })
+}
+
+/// Four rows of [`dot_i8`] against one pass over `x`; each sum in index order, so each result
+/// equals [`dot_i8`] of that row (`tests/fixed.rs`).
+pub fn dot4_i8(w: [&[i8]; 4], x: &[i16]) -> [i32; 4] {
+    let [a, b, c, d] = w;
+    let mut acc = [0i32; 4];
+    for ((((&wa, &wb), &wc), &wd), &xj) in a.iter().zip(b).zip(c).zip(d).zip(x) {
+        let xj = i32::from(xj);
+        acc[0] = acc[0].wrapping_add(i32::from(wa) * xj);
+        acc[1] = acc[1].wrapping_add(i32::from(wb) * xj);
+        acc[2] = acc[2].wrapping_add(i32::from(wc) * xj);
+        acc[3] = acc[3].wrapping_add(i32::from(wd) * xj);
+    }
+    acc
+}
+
+/// `Σ_j w[j] · x[j]` of `i16` weights and `i16` values in an `i64` (each product fits `i32`).
+pub fn dot_i16(w: I16Le<'_>, x: &[i16]) -> i64 {
+    match w.aligned() {
+        Some(w) => w.iter().zip(x).fold(0i64, |acc, (&wj, &xj)| {
+            acc.wrapping_add(i64::from(i32::from(wj) * i32::from(xj)))
+        }),
+        None => w.iter().zip(x).fold(0i64, |acc, (wj, &xj)| {
+            acc.wrapping_add(i64::from(i32::from(wj) * i32::from(xj)))
+        }),
+    }
+}
+
+/// A vector of little-endian `i16` stored in bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct I16Le<'a> {
+    bytes: &'a [u8],
+}
+
+impl<'a> I16Le<'a> {
+    /// The first `len` elements of `bytes` (fewer when `bytes` is shorter).
+    pub fn new(bytes: &'a [u8], len: usize) -> Self {
+        let n = len.saturating_mul(2).min(bytes.len() & !1);
+        I16Le {
+            bytes: bytes.get(..n).unwrap_or(&[]),
+        }
+    }
+
+    /// Elements in order.
+    pub fn iter(&self) -> impl Iterator<Item = i16> + 'a {
+        self.bytes
+            .chunks_exact(2)
+            .map(|c| i16::from_le_bytes([c[0], c[1]]))
+    }
+
+    /// Native view when 2-byte aligned on a little-endian target (same values).
+    fn aligned(&self) -> Option<&'a [i16]> {
+        #[cfg(target_endian = "little")]
+        {
+            bytemuck::try_cast_slice(self.bytes).ok()
+        }
+        #[cfg(not(target_endian = "little"))]
+        {
+            None
+        }
+    }
+}
+
+fn i32_at(bytes: &[u8], i: usize) -> i32 {
+    let at = i.saturating_mul(4);
+    match bytes.get(at..at.saturating_add(4)) {
+        Some(b) => i32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+        None => 0,
+    }
+}
+
+/// Bytes of one stored row of `cols` elements of `elem_bytes` each: padded to 4.
+pub const fn row_stride(cols: usize, elem_bytes: usize) -> usize {
+    (cols * elem_bytes).div_ceil(4) * 4
+}
+
+/// A quantised linear layer read in place: `rows` requantisation pairs `(m: i32, shift: i32)`,
+/// then `rows` rows of `cols` elements (`i8`, or `i16` for the recurrent layer), each row
+/// zero-padded to a multiple of 4 bytes, and the `i32` Q.12 biases.
+#[derive(Debug, Clone, Copy)]
+pub struct QLinear<'a> {
+    rows: usize,
+    cols: usize,
+    elem_bytes: usize,
+    requant: &'a [u8],
+    weights: &'a [u8],
+    bias: &'a [u8],
+}
+
+impl<'a> QLinear<'a> {
+    /// A view of a weight tensor's bytes and its bias tensor's bytes, or `None` when the
+    /// lengths do not match `rows × cols` of `elem_bytes` (1 or 2).
+    pub fn new(
+        weight: &'a [u8],
+        bias: &'a [u8],
+        rows: usize,
+        cols: usize,
+        elem_bytes: usize,
+    ) -> Option<Self> {
+        if elem_bytes != 1 && elem_bytes != 2 {
+            return None;
+        }
+        let stride = cols.checked_mul(elem_bytes)?.checked_add(3)? / 4 * 4;
+        let pairs = rows.checked_mul(8)?;
+        let total = pairs.checked_add(rows.checked_mul(stride)?)?;
+        if weight.len() != total || bias.len() != rows.checked_mul(4)? {
+            return None;
+        }
+        let (requant, weights) = weight.split_at(pairs);
+        Some(QLinear {
+            rows,
+            cols,
+            elem_bytes,
+            requant,
+            weights,
+            bias,
+        })
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Number of columns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    fn row_bytes(&self, r: usize) -> &'a [u8] {
+        let stride = row_stride(self.cols, self.elem_bytes);
+        let start = r.saturating_mul(stride);
+        self.weights
+            .get(start..start.saturating_add(self.cols.saturating_mul(self.elem_bytes)))
+            .unwrap_or(&[])
+    }
+
+    /// Row `r` of an `i8` layer (empty when out of range).
+    pub fn row_i8(&self, r: usize) -> &'a [i8] {
+        bytemuck::cast_slice(self.row_bytes(r))
+    }
+
+    /// Row `r` of an `i16` layer.
+    pub fn row_i16(&self, r: usize) -> I16Le<'a> {
+        I16Le::new(self.row_bytes(r), self.cols)
+    }
+
+    /// Row `r`'s requantisation pair `(m, shift)`.
+    pub fn requant(&self, r: usize) -> (i32, u32) {
+        let m = i32_at(self.requant, 2 * r);
+        let shift = u32::try_from(i32_at(self.requant, 2 * r + 1)).unwrap_or(0);
+        (m, shift)
+    }
+
+    /// Row `r`'s bias in Q.12.
+    pub fn bias(&self, r: usize) -> i32 {
+        i32_at(self.bias, r)
+    }
+
+    /// Row `r`'s requantised `i8` sum `acc` plus its bias, in Q.12.
+    pub fn finish(&self, r: usize, acc: i32) -> i32 {
+        let (m, shift) = self.requant(r);
+        requantize(acc, m, shift).saturating_add(self.bias(r))
+    }
+
+    /// `out[r] = requant(Σ_j q_rj x_j) + b_r` (Q.12) for an `i8` layer, four rows per pass.
+    pub fn forward_i8(&self, x: &[i16], out: &mut [i32]) {
+        let rows = out.len().min(self.rows);
+        let out = out.get_mut(..rows).unwrap_or(&mut []);
+        let mut blocks = out.chunks_exact_mut(4);
+        let mut r = 0;
+        for block in &mut blocks {
+            let sums = dot4_i8(
+                [
+                    self.row_i8(r),
+                    self.row_i8(r + 1),
+                    self.row_i8(r + 2),
+                    self.row_i8(r + 3),
+                ],
+                x,
+            );
+            for (k, (o, s)) in block.iter_mut().zip(sums).enumerate() {
+                *o = self.finish(r + k, s);
+            }
+            r += 4;
+        }
+        for (k, o) in blocks.into_remainder().iter_mut().enumerate() {
+            *o = self.finish(r + k, dot_i8(self.row_i8(r + k), x));
+        }
+    }
+}
+
+/// The integer network's layers (see [`crate::format`] for the byte layout).
+#[derive(Debug, Clone, Copy)]
+pub struct QNet<'a> {
+    /// `f_ξ` and `f_φ`, when the intention encoder is present.
+    pub encoder: Option<(QLinear<'a>, QLinear<'a>)>,
+    /// `fc1`, `[d_h][d_x]`.
+    pub fc1: QLinear<'a>,
+    /// GRU input side, `i8`, `[3 d_h][d_h]`.
+    pub gru_ih: QLinear<'a>,
+    /// GRU hidden side, `i16`, `[3 d_h][d_h]`.
+    pub gru_hh: QLinear<'a>,
+    /// `fc2`, `[n_actions][d_h]`.
+    pub fc2: QLinear<'a>,
+}
+
+/// Where the one-hot and intention columns of `fc1` start, and the chosen entries.
+#[derive(Debug, Clone, Copy)]
+pub struct Fc1Inputs {
+    /// Observation length (the observation columns are `0..obs_dim`).
+    pub obs_dim: usize,
+    /// Column of the previous action's one-hot entry, if any.
+    pub action_col: Option<usize>,
+    /// Column of the agent id's one-hot entry, if any.
+    pub agent_col: Option<usize>,
+    /// First intention column (`d_x` when there is none).
+    pub intention_col: usize,
+}
+
+/// `ReLU` then saturation to a Q3.12 `i16`.
+fn relu_i16(v: i32) -> i16 {
+    saturate_i16(v.max(0))
+}
+
+impl QNet<'_> {
+    /// One step up to the new hidden state: reads `h` (Q0.15) and writes `h'` into it; `obs`
+    /// is Q3.12. `H` bounds `d_h` and `d_e` (the caller has checked every length; mismatched
+    /// lengths use common prefixes and never panic). Q-values then come from
+    /// [`q_value`](Self::q_value).
+    pub fn step<const H: usize>(&self, obs: &[i16], inputs: Fc1Inputs, h: &mut [i16]) {
+        // Intention encoder: l = f_φ(ReLU(f_ξ(o))), both Q3.12.
+        let mut acc = [0i32; H];
+        let mut embed = [0i16; H];
+        let mut l = [0i16; H];
+        let l: &[i16] = match &self.encoder {
+            Some((f_xi, f_phi)) => {
+                let d_e = f_xi.rows().min(H);
+                let acc = acc.get_mut(..d_e).unwrap_or(&mut []);
+                f_xi.forward_i8(obs, acc);
+                let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
+                for (e, &a) in embed.iter_mut().zip(acc.iter()) {
+                    *e = relu_i16(a);
+                }
+                f_phi.forward_i8(embed, acc);
+                let l = l.get_mut(..d_e).unwrap_or(&mut []);
+                for (v, &a) in l.iter_mut().zip(acc.iter()) {
+                    *v = saturate_i16(a);
+                }
+                l
+            }
+            None => &[],
+        };
+
+        // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
+        let d_h = self.fc1.rows().min(H).min(h.len());
+        let mut y = [0i16; H];
+        let y = y.get_mut(..d_h).unwrap_or(&mut []);
+        let d_x = self.fc1.cols();
+        let one_hot = |row: &[i8], col: Option<usize>| -> i32 {
+            col.and_then(|c| row.get(c))
+                .map_or(0, |&w| i32::from(w) * ACT_ONE)
+        };
+        for (r, y_r) in y.iter_mut().enumerate() {
+            let row = self.fc1.row_i8(r);
+            let mut acc = dot_i8(row.get(..inputs.obs_dim).unwrap_or(&[]), obs);
+            acc = acc.wrapping_add(one_hot(row, inputs.action_col));
+            acc = acc.wrapping_add(one_hot(row, inputs.agent_col));
+            acc = acc.wrapping_add(dot_i8(row.get(inputs.intention_col..d_x).unwrap_or(&[]), l));
+            *y_r = relu_i16(self.fc1.finish(r, acc));
+        }
+
+        // h' = GRUCell(y, h).
+        let mut h_new = [0i16; H];
+        let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+        for (j, out) in h_new.iter_mut().enumerate() {
+            let (rr, zr, nr) = (j, d_h + j, 2 * d_h + j);
+            let i_part = |r: usize| self.gru_ih.finish(r, dot_i8(self.gru_ih.row_i8(r), y));
+            let h_part = |r: usize| {
+                let (m, shift) = self.gru_hh.requant(r);
+                requantize_wide(dot_i16(self.gru_hh.row_i16(r), h), m, shift)
+                    .saturating_add(self.gru_hh.bias(r))
+            };
+            let r = sigmoid_q15(i_part(rr).saturating_add(h_part(rr)));
+            let z = sigmoid_q15(i_part(zr).saturating_add(h_part(zr)));
+            let n = tanh_q15(i_part(nr).saturating_add(mul_q15(r, h_part(nr))));
+            let h_j = i32::from(h.get(j).copied().unwrap_or(0));
+            *out = saturate_i16(n.saturating_add(mul_q15(z, h_j - n)));
+        }
+        for (v, &n) in h.iter_mut().zip(h_new.iter()) {
+            *v = n;
+        }
+    }
+
+    /// `Q[a] = fc2(h)[a]` in Q.12 (0 for an action out of range).
+    pub fn q_value(&self, a: usize, h: &[i16]) -> i32 {
+        if a >= self.fc2.rows() {
+            return 0;
+        }
+        self.fc2.finish(a, dot_i8(self.fc2.row_i8(a), h))
+    }
+}
+
+/// Index and value of the largest `q[a]` with `avail[a]`; ties go to the lowest index. `None`
+/// when nothing is available.
+pub fn argmax_masked_i32(q: &[i32], avail: &[bool]) -> Option<(usize, i32)> {
+    let mut best: Option<(usize, i32)> = None;
+    for (a, (&v, &ok)) in q.iter().zip(avail).enumerate() {
+        if ok && best.is_none_or(|(_, b)| v > b) {
+            best = Some((a, v));
+        }
+    }
+    best
+}

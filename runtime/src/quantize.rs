@@ -1,0 +1,209 @@
+//! The quantiser (with `std`): f32 weights → a numeric-kind-1 (int8) weights file.
+//!
+//! Deterministic: computed in f64 with round-half-away-from-zero (`f64::round`) everywhere, so
+//! the same f32 weights always give the same bytes on every host.
+//!
+//! Per weight row `r` with `b`-bit levels `L = 2^(b−1) − 1` (127 for `i8`; 32767 for the `i16`
+//! recurrent `W_hh`, or fewer levels with [`QuantizeOptions::recurrent_bits`]):
+//! `s_r = max_j |w_rj| / L`, `q_rj = round(w_rj / s_r)`, and the requantisation pair
+//! `(m, shift)` of `M_r = s_r · 2^(12 − f_in)` (`f_in` = 12 for layers reading Q3.12, 15 for
+//! those reading the Q0.15 state): `M_r = f · 2^e` with `f ∈ [0.5, 1)`, `m = round(f · 2^31)`,
+//! `shift = 31 − e` (halving `m` while `shift > 62`). Biases: `round(b · 4096)`.
+
+use std::vec::Vec;
+
+use crate::error::WriteError;
+use crate::fixed::{self, ACT_FRAC_BITS, STATE_FRAC_BITS};
+use crate::format::{
+    self, write_raw_bytes, F32Weights, LinearF32, ModelSpec, NumericKind, ParsedFile, TensorId,
+};
+use crate::LoadError;
+
+/// Choices of the quantiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QuantizeOptions {
+    /// Bits of the recurrent weights `W_hh` (stored as `i16` in every case), clamped to
+    /// `2..=16`. 16 (the default) uses the full `i16` range; 8 reproduces an all-`i8` model
+    /// (levels `q · 256`) for comparison.
+    pub recurrent_bits: u32,
+}
+
+impl Default for QuantizeOptions {
+    fn default() -> Self {
+        QuantizeOptions { recurrent_bits: 16 }
+    }
+}
+
+/// Quantises an f32 model to the int8 kind with the default options ([`quantize_int8_with`]).
+///
+/// # Errors
+/// As [`quantize_int8_with`].
+pub fn quantize_int8(spec: &ModelSpec, weights: &F32Weights<'_>) -> Result<Vec<u8>, WriteError> {
+    quantize_int8_with(spec, weights, &QuantizeOptions::default())
+}
+
+/// Quantises an f32 model (`spec`'s numeric kind is ignored) to a numeric-kind-1 file.
+///
+/// # Errors
+/// Every check of [`format::write_f32`]; [`WriteError::Spec`] with
+/// [`LoadError::IntegerRange`] when an `i8` layer has more than
+/// [`fixed::MAX_INT8_COLS`] columns; [`WriteError::OutOfRange`] for a bias beyond ±524 288 or
+/// a row scale too large for the requantisation pair.
+pub fn quantize_int8_with(
+    spec: &ModelSpec,
+    weights: &F32Weights<'_>,
+    options: &QuantizeOptions,
+) -> Result<Vec<u8>, WriteError> {
+    let f32_spec = ModelSpec {
+        numeric_kind: NumericKind::F32,
+        ..*spec
+    };
+    // Every length, presence and finiteness check of the f32 writer.
+    format::write_f32(&f32_spec, weights)?;
+    let int_spec = ModelSpec {
+        numeric_kind: NumericKind::Int8,
+        ..*spec
+    };
+    let recurrent_bits = options.recurrent_bits.clamp(2, 16);
+    let mut data = Vec::new();
+    for &(id, shape) in &int_spec.tensor_table() {
+        let tensor = weights.tensor(id).unwrap_or(&[]);
+        if id.is_bias() {
+            for (index, &b) in tensor.iter().enumerate() {
+                let v = (f64::from(b) * f64::from(fixed::ACT_ONE)).round();
+                if v.abs() > f64::from(i32::MAX) {
+                    return Err(WriteError::OutOfRange { tensor: id, index });
+                }
+                data.extend_from_slice(&(v as i32).to_le_bytes());
+            }
+            continue;
+        }
+        let (rows, cols) = (shape.rows as usize, shape.cols as usize);
+        let elem = NumericKind::Int8.element_bytes(id);
+        if elem == 1 && cols > fixed::MAX_INT8_COLS {
+            return Err(WriteError::Spec(LoadError::IntegerRange {
+                tensor: id,
+                cols,
+                max: fixed::MAX_INT8_COLS,
+            }));
+        }
+        let in_frac = match id {
+            TensorId::GruWeightHh | TensorId::Fc2Weight => STATE_FRAC_BITS,
+            _ => ACT_FRAC_BITS,
+        };
+        let bits = if elem == 2 { recurrent_bits } else { 8 };
+        let levels = f64::from((1u32 << (bits - 1)) - 1);
+        // i16 storage of fewer bits: levels spaced 2^(16 - bits) apart.
+        let spread = if elem == 2 { 1i32 << (16 - bits) } else { 1 };
+        let mut pairs = Vec::with_capacity(rows * 8);
+        let mut body = Vec::with_capacity(rows * fixed::row_stride(cols, elem));
+        for r in 0..rows {
+            let row = tensor.get(r * cols..(r + 1) * cols).unwrap_or(&[]);
+            let max = row.iter().fold(0.0f64, |m, &w| m.max(f64::from(w).abs()));
+            let scale = if max > 0.0 { max / levels } else { 0.0 };
+            let stored_scale = scale / f64::from(spread);
+            let real = stored_scale * libm::exp2(f64::from(ACT_FRAC_BITS) - f64::from(in_frac));
+            let (m, shift) =
+                multiplier(real).ok_or(WriteError::OutOfRange { tensor: id, index: r })?;
+            pairs.extend_from_slice(&m.to_le_bytes());
+            pairs.extend_from_slice(&shift.to_le_bytes());
+            let start = body.len();
+            for &w in row {
+                let q = if scale > 0.0 {
+                    (f64::from(w) / scale).round().clamp(-levels, levels) as i32
+                } else {
+                    0
+                };
+                if elem == 1 {
+                    body.push(q as i8 as u8);
+                } else {
+                    body.extend_from_slice(&((q * spread) as i16).to_le_bytes());
+                }
+            }
+            body.resize(start + fixed::row_stride(cols, elem), 0);
+        }
+        data.extend_from_slice(&pairs);
+        data.extend_from_slice(&body);
+    }
+    write_raw_bytes(&int_spec.header(), &data)
+}
+
+/// The Q31 multiplier and right shift of a positive real multiplier (see the module doc);
+/// `(0, 31)` for 0, `None` when it would need a shift below 1.
+fn multiplier(real: f64) -> Option<(i32, i32)> {
+    if real <= 0.0 {
+        return Some((0, 31));
+    }
+    let (frac, exp) = libm::frexp(real);
+    let mut m = (frac * libm::exp2(31.0)).round() as i64;
+    let mut exp = exp;
+    if m == 1i64 << 31 {
+        m = 1 << 30;
+        exp += 1;
+    }
+    let mut shift = 31 - exp;
+    if shift < 1 {
+        return None;
+    }
+    while shift > 62 {
+        m = (m + 1) >> 1;
+        shift -= 1;
+    }
+    Some((i32::try_from(m).ok()?, shift))
+}
+
+/// Every tensor of an f32 file as `f32` values, in table order; `None` for another kind.
+pub fn decode_f32_tensors(parsed: &ParsedFile<'_>) -> Option<Vec<(TensorId, Vec<f32>)>> {
+    if parsed.spec.numeric_kind != NumericKind::F32 {
+        return None;
+    }
+    Some(
+        parsed
+            .spec
+            .tensor_table()
+            .iter()
+            .map(|&(id, _)| {
+                let bytes = parsed.tensors.get(id as usize).copied().unwrap_or(&[]);
+                let values = bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                (id, values)
+            })
+            .collect(),
+    )
+}
+
+/// Quantises an f32 weights file (as an exporter's `--quantize int8` would).
+///
+/// # Errors
+/// [`WriteError::Source`] when the file does not load, [`WriteError::NumericKind`] when it
+/// is not f32, otherwise as [`quantize_int8_with`].
+pub fn quantize_int8_file(
+    f32_file: &[u8],
+    options: &QuantizeOptions,
+) -> Result<Vec<u8>, WriteError> {
+    let parsed = format::parse(f32_file).map_err(WriteError::Source)?;
+    let tensors = decode_f32_tensors(&parsed).ok_or(WriteError::NumericKind)?;
+    let get = |id: TensorId| -> &[f32] {
+        tensors
+            .iter()
+            .find(|(t, _)| *t == id)
+            .map_or(&[][..], |(_, v)| v.as_slice())
+    };
+    let lin = |w, b| LinearF32 {
+        weight: get(w),
+        bias: get(b),
+    };
+    let encoder = parsed.spec.features.intention_encoder;
+    let weights = F32Weights {
+        input_encoder: encoder
+            .then(|| lin(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
+        intention: encoder.then(|| lin(TensorId::IntentionWeight, TensorId::IntentionBias)),
+        fc1: lin(TensorId::Fc1Weight, TensorId::Fc1Bias),
+        gru_ih: lin(TensorId::GruWeightIh, TensorId::GruBiasIh),
+        gru_hh: lin(TensorId::GruWeightHh, TensorId::GruBiasHh),
+        fc2: lin(TensorId::Fc2Weight, TensorId::Fc2Bias),
+    };
+    quantize_int8_with(&parsed.spec, &weights, options)
+}
