@@ -23,11 +23,13 @@
 //!
 //! # Activations
 //! - ReLU: `max(v, 0)`; then saturated to `i16`.
-//! - σ: [`sigmoid_q15`], linear interpolation in [`SIGMOID_Q15`] (513 entries over
-//!   `|x| ∈ [0, 16]`, step 1/32), symmetry `σ(−x) = 1 − σ(x)`, 1.0 beyond 16. Error against
-//!   the exact `round(σ(x) · 32768)`: at most **1 LSB** of Q0.15 (3.05e-5) for every `i32`
-//!   input (tested exhaustively on ±20 in Q.12 steps plus the extremes, `tests/fixed.rs`).
-//! - tanh: [`tanh_q15`] `= 2 σ(2x) − 1` from the same table: at most **2 LSB** (6.1e-5).
+//! - σ: [`sigmoid_q15`], linear interpolation in [`SIGMOID_Q24`] (513 `u32` entries in Q0.24
+//!   over `|x| ∈ [0, 16]`, step 1/32, 2 KB), symmetry `σ(−x) = 1 − σ(x)`, 1.0 beyond 16, one
+//!   rounding to Q0.15 at the end. Error against the exact real `σ(x) · 32768`: at most
+//!   **1 LSB** of Q0.15 (3.05e-5; measured 0.88) for every `i32` input (tested exhaustively on
+//!   ±20 in Q.12 steps plus the extremes, `tests/fixed.rs`).
+//! - tanh: [`tanh_q15`] `= 2 σ(2x) − 1` from the same table, in Q0.24 before the one rounding:
+//!   at most **1.5 LSB** (4.6e-5; measured 1.26).
 //!
 //! # GRU (PyTorch semantics, reset after the hidden matmul)
 //! `r = σ(gi_r + gh_r)`, `z = σ(gi_z + gh_z)`, `n = tanh(gi_n + ⌊r · gh_n / 2^15⌉)`,
@@ -38,7 +40,7 @@
 //! Every operation is integer arithmetic with a fixed order and defined overflow (wrapping
 //! sums, saturating stores), so results are bit-identical on every target.
 
-pub use crate::fixed_table::SIGMOID_Q15;
+pub use crate::fixed_table::SIGMOID_Q24;
 
 /// Fraction bits of activations and pre-activations (Q3.12 / Q.12).
 pub const ACT_FRAC_BITS: u32 = 12;
@@ -55,31 +57,48 @@ pub const MAX_INT8_COLS: usize = 511;
 const STEP_SHIFT: u32 = ACT_FRAC_BITS - 5;
 /// Last table index (`x = 16`).
 const TABLE_LAST: usize = 512;
+/// 1.0 in the table's Q0.24.
+const Q24_ONE: i32 = 1 << 24;
+/// Right shift from Q0.24 to Q0.15.
+const Q24_TO_Q15: u32 = 24 - STATE_FRAC_BITS;
 
-/// σ(x) for `x` in Q.12, result in Q0.15 (`0..=32768`). At most 1 LSB from
-/// `round(σ(x) · 32768)` (see the module doc).
-pub fn sigmoid_q15(x: i32) -> i32 {
+/// σ(|x|) in Q0.24 for `x` in Q.12: linear interpolation between table entries, 1.0 beyond 16.
+fn sigmoid_abs_q24(x: i32) -> i32 {
     let ax = x.unsigned_abs();
     let i = (ax >> STEP_SHIFT) as usize;
-    let y = if i >= TABLE_LAST {
-        STATE_ONE
-    } else {
-        let at = |k: usize| i32::from(SIGMOID_Q15.get(k).copied().unwrap_or(32768));
-        let (a, b) = (at(i), at(i + 1));
-        let f = (ax & ((1 << STEP_SHIFT) - 1)) as i32;
-        a + (((b - a) * f + (1 << (STEP_SHIFT - 1))) >> STEP_SHIFT)
-    };
+    if i >= TABLE_LAST {
+        return Q24_ONE;
+    }
+    let at = |k: usize| SIGMOID_Q24.get(k).map_or(Q24_ONE, |&v| v as i32);
+    let (a, b) = (at(i), at(i + 1));
+    let f = (ax & ((1 << STEP_SHIFT) - 1)) as i32;
+    // Adjacent entries differ by at most 2^24 / 128, so the product fits i32.
+    a + (((b - a) * f + (1 << (STEP_SHIFT - 1))) >> STEP_SHIFT)
+}
+
+/// σ(x) for `x` in Q.12, result in Q0.15 (`0..=32768`): the table value interpolated in Q0.24
+/// and rounded once. At most 1 LSB from the exact σ(x) · 32768 (see the module doc).
+pub fn sigmoid_q15(x: i32) -> i32 {
+    let s = (sigmoid_abs_q24(x) + (1 << (Q24_TO_Q15 - 1))) >> Q24_TO_Q15;
+    // Symmetry after the rounding, so σ(x) + σ(−x) = 1 exactly.
     if x < 0 {
-        STATE_ONE - y
+        STATE_ONE - s
     } else {
-        y
+        s
     }
 }
 
-/// tanh(x) for `x` in Q.12, result in Q.15 (`−32768..=32768`), as `2 σ(2x) − 1`. At most
-/// 2 LSB from `round(tanh(x) · 32768)`.
+/// tanh(x) for `x` in Q.12, result in Q.15 (`−32768..=32768`), as `2 σ(2x) − 1` from the same
+/// table in Q0.24, rounded once. At most 1.5 LSB from the exact tanh(x) · 32768.
 pub fn tanh_q15(x: i32) -> i32 {
-    2 * sigmoid_q15(x.saturating_mul(2)) - STATE_ONE
+    let s = sigmoid_abs_q24(x.saturating_mul(2));
+    let t = 2 * s - Q24_ONE; // tanh(|x|) in Q0.24, in [0, 2^24]
+    let t = (t + (1 << (Q24_TO_Q15 - 1))) >> Q24_TO_Q15;
+    if x < 0 {
+        -t
+    } else {
+        t
+    }
 }
 
 /// `round(acc · m / 2^shift)`, half towards +∞, saturated to `i32`, for an `i8` layer's `i32`

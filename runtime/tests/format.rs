@@ -7,8 +7,8 @@ mod common;
 
 use common::{bless, golden_path, tiny_bytes, tiny_spec};
 use runtime::format::{
-    self, parse, reseal, write_raw, Crc32, Header, Shape, TensorEntry, TensorId, FORMAT_VERSION,
-    MAGIC,
+    self, parse, reseal, write_raw, Crc32, Header, ModelSpec, NumericKind, Shape, TensorEntry,
+    TensorId, FORMAT_VERSION, MAGIC,
 };
 use runtime::{Dim, LoadError, Policy, WriteError};
 
@@ -260,11 +260,11 @@ fn a_tensor_section_of_the_wrong_size_is_a_size_mismatch() {
 #[test]
 fn an_unknown_numeric_kind_is_refused() {
     let mut header = tiny_header();
-    header.numeric_kind = 1; // reserved for the int8 kind
+    header.numeric_kind = 2; // 0 = f32 and 1 = int8 are the known kinds
     let bytes = write_raw(&header, &tiny_data(0)).unwrap();
     assert_eq!(
         parse(&bytes).unwrap_err(),
-        LoadError::UnsupportedNumericKind { found: 1 }
+        LoadError::UnsupportedNumericKind { found: 2 }
     );
 }
 
@@ -378,4 +378,161 @@ fn counts_of_hand_built_invalid_specs_saturate_instead_of_overflowing() {
     assert_eq!(huge.macs_per_decision(), u64::MAX);
     assert_eq!(huge.parameter_count(), u64::MAX);
     assert!(huge.tensor_table().len() == 12);
+}
+
+// ---- numeric kind 1 (int8) ----
+
+fn tiny_int8_bytes() -> Vec<u8> {
+    format::quantize_int8_file(&tiny_bytes(), &Default::default()).unwrap()
+}
+
+/// Byte offset of each tensor of the tiny int8 file (table order) and its length.
+fn tiny_int8_layout() -> Vec<(TensorId, usize, usize)> {
+    let spec = ModelSpec {
+        numeric_kind: NumericKind::Int8,
+        ..tiny_spec()
+    };
+    let mut at = 64;
+    spec.tensor_table()
+        .iter()
+        .map(|&(id, shape)| {
+            let len = NumericKind::Int8.tensor_bytes(id, shape) as usize;
+            at += len;
+            (id, at - len, len)
+        })
+        .collect()
+}
+
+#[test]
+fn golden_bytes_pin_the_int8_format() {
+    let bytes = tiny_int8_bytes();
+    let path = golden_path("tiny_v1_int8.bin");
+    if bless() {
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    let golden = std::fs::read(&path).expect("golden file (APS_BLESS=1 regenerates it)");
+    assert_eq!(bytes, golden, "int8 format changed: re-bless deliberately");
+
+    // Same preamble layout, format version 1, header identical but for the kind byte.
+    assert_eq!(&bytes[4..6], &1u16.to_le_bytes());
+    assert_eq!(&bytes[6..8], &46u16.to_le_bytes());
+    assert_eq!(bytes[16], 1, "numeric kind 1");
+    assert_eq!(&bytes[17..62], &TINY_HEADER[1..]);
+    // f_ξ weight [2][2]: 2 pairs (m, shift), then 2 rows of 2 i8 padded to 4 bytes.
+    let layout = tiny_int8_layout();
+    assert_eq!(layout[0], (TensorId::InputEncoderWeight, 64, 2 * 8 + 2 * 4));
+    // Row 0 of f_ξ is [-0.5, -0.4375]: scale 0.5/127, q = [-127, -111]; padding zero.
+    assert_eq!(&bytes[80..84], &[(-127i8) as u8, (-111i8) as u8, 0, 0]);
+    // Its multiplier: M = (0.5/127) · 2^0 = 0.0039370… = 0.50394 · 2^-7 → shift 38.
+    let m = i32::from_le_bytes(bytes[64..68].try_into().unwrap());
+    let shift = i32::from_le_bytes(bytes[68..72].try_into().unwrap());
+    assert_eq!(shift, 38);
+    assert_eq!(m, (0.5f64 / 127.0 * 2f64.powi(38)).round() as i32);
+    // f_ξ bias [2] follows as i32 Q.12: parameters 4, 5 = -0.25, -0.1875.
+    assert_eq!(layout[1], (TensorId::InputEncoderBias, 88, 8));
+    assert_eq!(&bytes[88..92], &(-1024i32).to_le_bytes());
+    assert_eq!(&bytes[92..96], &(-768i32).to_le_bytes());
+    // W_hh (id 8) is i16: [6][2] → 6 pairs + 6 rows of 4 bytes.
+    let hh = layout.iter().find(|l| l.0 == TensorId::GruWeightHh).unwrap();
+    assert_eq!(hh.2, 6 * 8 + 6 * 4);
+    assert_eq!(bytes.len(), layout.last().map(|l| l.1 + l.2).unwrap());
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.numeric_kind(), NumericKind::Int8);
+    assert_eq!(policy.weight_bytes() as usize, bytes.len() - 64);
+}
+
+#[test]
+fn every_truncation_and_bit_flip_of_the_int8_file_is_refused() {
+    let bytes = tiny_int8_bytes();
+    for n in 0..bytes.len() {
+        assert!(matches!(
+            parse(&bytes[..n]).unwrap_err(),
+            LoadError::Truncated { .. }
+        ));
+    }
+    for byte in 0..bytes.len() {
+        for bit in 0..8 {
+            let mut b = bytes.clone();
+            b[byte] ^= 1 << bit;
+            assert!(parse(&b).is_err(), "byte {byte} bit {bit}");
+        }
+    }
+}
+
+/// Patches a sealed int8 file and reseals it, so the check after the checksum sees the patch.
+fn patched(at: usize, value: &[u8]) -> Vec<u8> {
+    let mut b = tiny_int8_bytes();
+    b[at..at + value.len()].copy_from_slice(value);
+    reseal(&mut b);
+    b
+}
+
+#[test]
+fn bad_requantisation_pairs_and_padding_are_refused() {
+    let bad = LoadError::InvalidQuantization {
+        tensor: TensorId::InputEncoderWeight,
+        row: 1,
+    };
+    // Row 1's pair is at 72..80: a negative multiplier, shift 0, shift 63.
+    assert_eq!(parse(&patched(72, &(-1i32).to_le_bytes())).unwrap_err(), bad);
+    assert_eq!(parse(&patched(76, &0i32.to_le_bytes())).unwrap_err(), bad);
+    assert_eq!(parse(&patched(76, &63i32.to_le_bytes())).unwrap_err(), bad);
+    // Row 1's padding (bytes 86, 87).
+    assert_eq!(parse(&patched(87, &[1])).unwrap_err(), bad);
+    // A weight byte itself may be anything (-128 included).
+    assert!(parse(&patched(84, &[0x80])).is_ok());
+}
+
+#[test]
+fn int8_layers_wider_than_the_accumulator_bound_are_refused() {
+    let spec = ModelSpec {
+        obs_dim: 600,
+        ..tiny_spec()
+    };
+    let f32_file = runtime::testing::random_model(&spec, 1).unwrap();
+    assert_eq!(
+        format::quantize_int8_file(&f32_file, &Default::default()).unwrap_err(),
+        WriteError::Spec(LoadError::IntegerRange {
+            tensor: TensorId::InputEncoderWeight,
+            cols: 600,
+            max: 511
+        })
+    );
+    // A hand-made file with such a layer: sizes right, so the range check is what refuses it.
+    let int_spec = ModelSpec {
+        numeric_kind: NumericKind::Int8,
+        ..spec
+    };
+    let size: u64 = int_spec
+        .tensor_table()
+        .iter()
+        .map(|&(id, s)| NumericKind::Int8.tensor_bytes(id, s))
+        .sum();
+    let mut data = vec![0u8; size as usize];
+    for pair in data[..2 * 8].chunks_exact_mut(8) {
+        pair[4] = 31; // shift 31 for every f_ξ row
+    }
+    let bytes = format::write_raw_bytes(&int_spec.header(), &data).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::IntegerRange {
+            tensor: TensorId::InputEncoderWeight,
+            cols: 600,
+            max: 511
+        }
+    );
+}
+
+#[test]
+fn a_quantised_bias_out_of_range_is_refused() {
+    let mut tensors = common::tiny_tensors();
+    tensors[1].1[0] = 1.0e6; // f_ξ bias · 4096 > 2^31
+    let f32_file = runtime::testing::write_tensors(&tiny_spec(), &tensors).unwrap();
+    assert_eq!(
+        format::quantize_int8_file(&f32_file, &Default::default()).unwrap_err(),
+        WriteError::OutOfRange {
+            tensor: TensorId::InputEncoderBias,
+            index: 0
+        }
+    );
 }

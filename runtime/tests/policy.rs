@@ -324,3 +324,43 @@ fn golden_decisions_of_the_tiny_model() {
     let golden = std::fs::read_to_string(&path).expect("golden decisions (APS_BLESS=1)");
     assert_eq!(out, golden);
 }
+
+/// Bit-exact decisions of the golden model quantised to int8 (kind 1): actions and Q.12
+/// values, and the Q0.15 hidden state, over the same sequence.
+#[test]
+fn golden_decisions_of_the_tiny_int8_model() {
+    let bytes = runtime::format::quantize_int8_file(&tiny_bytes(), &Default::default()).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let mut out = String::new();
+    let mut states = [
+        AgentState::<2>::new(&policy).unwrap(),
+        AgentState::<2>::new(&policy).unwrap(),
+    ];
+    let mut last = [None, None];
+    for step in 0..6 {
+        for (agent, state) in states.iter_mut().enumerate() {
+            let obs = [
+                (step as i16) * 2048 - 4096,
+                if agent == 0 { 3072 } else { -1024 },
+            ];
+            let avail = [step % 3 != 0, true, step % 2 == 0];
+            let mut q = [0i32; 3];
+            let d = policy
+                .act_fixed_with_q_values(state, agent, &obs, &avail, last[agent], &mut q)
+                .unwrap();
+            last[agent] = Some(d.action);
+            out += &format!(
+                "{step} {agent} {} {:?} {:?}\n",
+                d.action,
+                q,
+                state.hidden_q15()
+            );
+        }
+    }
+    let path = golden_path("tiny_v1_int8.decisions.txt");
+    if bless() {
+        std::fs::write(&path, &out).unwrap();
+    }
+    let golden = std::fs::read_to_string(&path).expect("golden decisions (APS_BLESS=1)");
+    assert_eq!(out, golden);
+}
