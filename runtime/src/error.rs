@@ -410,7 +410,10 @@ impl fmt::Display for WriteError {
             WriteError::HeaderEncoding => f.write_str("header does not encode in 65535 bytes"),
             WriteError::TooLarge => f.write_str("file would exceed 4 GiB"),
             WriteError::OutOfRange { tensor, index } => {
-                write!(f, "{tensor:?} element/row {index} does not fit its integer type")
+                write!(
+                    f,
+                    "{tensor:?} element/row {index} does not fit its integer type"
+                )
             }
             WriteError::Source(e) => write!(f, "source f32 file refused: {e}"),
         }

@@ -666,7 +666,9 @@ fn check_int8_tensor(id: TensorId, shape: Shape, data: &[u8]) -> Result<(), Load
     let body = data.get(rows * 8..).unwrap_or(&[]);
     if stride > cols * elem {
         for (row, r) in body.chunks_exact(stride).enumerate() {
-            if r.get(cols * elem..).is_some_and(|pad| pad.iter().any(|&b| b != 0)) {
+            if r.get(cols * elem..)
+                .is_some_and(|pad| pad.iter().any(|&b| b != 0))
+            {
                 return Err(LoadError::InvalidQuantization { tensor: id, row });
             }
         }
@@ -814,8 +816,8 @@ mod writer {
 }
 
 #[cfg(feature = "std")]
-pub use writer::{reseal, write_f32, write_raw, write_raw_bytes, F32Weights, LinearF32};
-#[cfg(feature = "std")]
 pub use crate::quantize::{
     decode_f32_tensors, quantize_int8, quantize_int8_file, quantize_int8_with, QuantizeOptions,
 };
+#[cfg(feature = "std")]
+pub use writer::{reseal, write_f32, write_raw, write_raw_bytes, F32Weights, LinearF32};

@@ -122,7 +122,12 @@ impl<'a> Policy<'a> {
         // anyway rather than trusting that.
         let internal = LoadError::MalformedHeader;
         let encoder_ids = [
-            (TensorId::InputEncoderWeight, TensorId::InputEncoderBias, d_e, obs_dim),
+            (
+                TensorId::InputEncoderWeight,
+                TensorId::InputEncoderBias,
+                d_e,
+                obs_dim,
+            ),
             (TensorId::IntentionWeight, TensorId::IntentionBias, d_e, d_e),
         ];
         let layers = [
@@ -251,7 +256,14 @@ impl<'a> Policy<'a> {
         last_action: Option<usize>,
         q_values: &mut [f32],
     ) -> Result<Decision, ActError> {
-        self.decide(state, agent_id, obs, avail, last_action, QOut::F32(q_values))
+        self.decide(
+            state,
+            agent_id,
+            obs,
+            avail,
+            last_action,
+            QOut::F32(q_values),
+        )
     }
 
     /// The integer path's decision on an already-quantised Q3.12 observation (`4096` = 1.0);
@@ -384,7 +396,12 @@ impl<'a> Policy<'a> {
         self.check(state, agent_id, obs_len, avail, last_action, q_len)?;
         let features = self.spec.features;
         let action_col = self.obs_dim;
-        let agent_col = action_col + if features.last_action { self.n_actions } else { 0 };
+        let agent_col = action_col
+            + if features.last_action {
+                self.n_actions
+            } else {
+                0
+            };
         let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
         let inputs = Fc1Inputs {
             obs_dim: self.obs_dim,

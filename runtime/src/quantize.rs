@@ -103,8 +103,10 @@ pub fn quantize_int8_with(
             let scale = if max > 0.0 { max / levels } else { 0.0 };
             let stored_scale = scale / f64::from(spread);
             let real = stored_scale * libm::exp2(f64::from(ACT_FRAC_BITS) - f64::from(in_frac));
-            let (m, shift) =
-                multiplier(real).ok_or(WriteError::OutOfRange { tensor: id, index: r })?;
+            let (m, shift) = multiplier(real).ok_or(WriteError::OutOfRange {
+                tensor: id,
+                index: r,
+            })?;
             pairs.extend_from_slice(&m.to_le_bytes());
             pairs.extend_from_slice(&shift.to_le_bytes());
             let start = body.len();

@@ -72,7 +72,11 @@ fn requantize_rounds_half_up_and_saturates() {
     assert_eq!(fixed::requantize(3, 1 << 30, 31), 2);
     assert_eq!(fixed::requantize(-3, 1 << 30, 31), -1);
     assert_eq!(fixed::requantize(i32::MAX, i32::MAX, 1), i32::MAX);
-    assert_eq!(fixed::requantize(5, 1, 0), 0, "shift 0 is refused on load and gives 0");
+    assert_eq!(
+        fixed::requantize(5, 1, 0),
+        0,
+        "shift 0 is refused on load and gives 0"
+    );
     assert_eq!(fixed::requantize_wide(3, 1 << 30, 31), 2);
     assert_eq!(fixed::requantize_wide(i64::MAX, i32::MAX, 1), i32::MAX);
     assert_eq!(fixed::requantize_wide(i64::MIN, i32::MAX, 1), i32::MIN);
@@ -136,7 +140,13 @@ struct Agreement {
 }
 
 /// Runs the f32 and int8 policies side by side (the f32 policy's actions fed back).
-fn compare(f32_file: &[u8], int_file: &[u8], episodes: usize, steps: usize, seed: u64) -> Agreement {
+fn compare(
+    f32_file: &[u8],
+    int_file: &[u8],
+    episodes: usize,
+    steps: usize,
+    seed: u64,
+) -> Agreement {
     let pf = Policy::from_bytes(f32_file).unwrap();
     let pq = Policy::from_bytes(int_file).unwrap();
     let spec = *pf.spec();
@@ -213,7 +223,13 @@ fn int16_recurrent_weights_drift_less_than_int8_ones() {
     let spec = common::spec(75, 8, 3, 64, 64);
     let f32_file = random_model(&spec, 2026).unwrap();
     let drift = |bits| {
-        let q = quantize_int8_file(&f32_file, &QuantizeOptions { recurrent_bits: bits }).unwrap();
+        let q = quantize_int8_file(
+            &f32_file,
+            &QuantizeOptions {
+                recurrent_bits: bits,
+            },
+        )
+        .unwrap();
         compare(&f32_file, &q, 4, 60, 99).max_dh
     };
     let (d16, d8) = (drift(16), drift(8));
@@ -224,18 +240,23 @@ fn int16_recurrent_weights_drift_less_than_int8_ones() {
 #[test]
 fn fixed_entry_point_equals_the_f32_boundary_conversion() {
     let spec = common::spec(75, 8, 3, 64, 64);
-    let int_file = quantize_int8_file(&random_model(&spec, 5).unwrap(), &Default::default())
-        .unwrap();
+    let int_file =
+        quantize_int8_file(&random_model(&spec, 5).unwrap(), &Default::default()).unwrap();
     let p = Policy::from_bytes(&int_file).unwrap();
     let mut a = AgentState::<64>::new(&p).unwrap();
     let mut b = AgentState::<64>::new(&p).unwrap();
     let mut rng = SplitMix64::new(3);
     for t in 0..20 {
         let (obs, avail) = synthetic_step(&mut rng, 75, 8, 1, t);
-        let obs_q: Vec<i16> = obs.iter().map(|&v| runtime::policy::observation_to_q12(v)).collect();
+        let obs_q: Vec<i16> = obs
+            .iter()
+            .map(|&v| runtime::policy::observation_to_q12(v))
+            .collect();
         let mut q = [0i32; 8];
         let d1 = p.act(&mut a, 1, &obs, &avail, None).unwrap();
-        let d2 = p.act_fixed_with_q_values(&mut b, 1, &obs_q, &avail, None, &mut q).unwrap();
+        let d2 = p
+            .act_fixed_with_q_values(&mut b, 1, &obs_q, &avail, None, &mut q)
+            .unwrap();
         assert_eq!(d1.action, d2.action);
         assert_eq!(d1.q_value, runtime::policy::q12_to_f32(d2.q_value));
         assert_eq!(q[d2.action], d2.q_value);
@@ -266,7 +287,10 @@ fn kinds_do_not_mix() {
         Err(ActError::NumericKindMismatch { .. })
     ));
     assert!(pq.act_fixed(&mut sq, 0, &[0; 5], &avail, None).is_ok());
-    assert!(sf.hidden().iter().all(|&v| v == 0.0), "refused calls leave the state");
+    assert!(
+        sf.hidden().iter().all(|&v| v == 0.0),
+        "refused calls leave the state"
+    );
 }
 
 #[test]

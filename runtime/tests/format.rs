@@ -433,7 +433,10 @@ fn golden_bytes_pin_the_int8_format() {
     assert_eq!(&bytes[88..92], &(-1024i32).to_le_bytes());
     assert_eq!(&bytes[92..96], &(-768i32).to_le_bytes());
     // W_hh (id 8) is i16: [6][2] → 6 pairs + 6 rows of 4 bytes.
-    let hh = layout.iter().find(|l| l.0 == TensorId::GruWeightHh).unwrap();
+    let hh = layout
+        .iter()
+        .find(|l| l.0 == TensorId::GruWeightHh)
+        .unwrap();
     assert_eq!(hh.2, 6 * 8 + 6 * 4);
     assert_eq!(bytes.len(), layout.last().map(|l| l.1 + l.2).unwrap());
     let policy = Policy::from_bytes(&bytes).unwrap();
@@ -474,7 +477,10 @@ fn bad_requantisation_pairs_and_padding_are_refused() {
         row: 1,
     };
     // Row 1's pair is at 72..80: a negative multiplier, shift 0, shift 63.
-    assert_eq!(parse(&patched(72, &(-1i32).to_le_bytes())).unwrap_err(), bad);
+    assert_eq!(
+        parse(&patched(72, &(-1i32).to_le_bytes())).unwrap_err(),
+        bad
+    );
     assert_eq!(parse(&patched(76, &0i32.to_le_bytes())).unwrap_err(), bad);
     assert_eq!(parse(&patched(76, &63i32.to_le_bytes())).unwrap_err(), bad);
     // Row 1's padding (bytes 86, 87).

@@ -10,7 +10,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
-use runtime::format::{reseal, write_raw, InputFeatures, ModelSpec, NumericKind, TensorEntry};
+use runtime::format::{
+    quantize_int8_file, reseal, write_raw, InputFeatures, ModelSpec, NumericKind, TensorEntry,
+};
 use runtime::{AgentState, Policy};
 
 fn cases() -> u32 {
@@ -68,9 +70,22 @@ fn exercise(bytes: &[u8]) -> bool {
     // (inf - inf); the fuzzer found such files, which is why `ActError::NonFiniteQ` exists.
     match policy.act(&mut state, 0, &obs, &avail, Some(0)) {
         Ok(d) => assert!(d.action < avail.len()),
-        Err(e) => assert_eq!(e, runtime::ActError::NonFiniteQ),
+        Err(e) => {
+            // Integer arithmetic saturates: an int8 policy always decides.
+            assert_eq!(policy.numeric_kind(), NumericKind::F32, "{e:?}");
+            assert_eq!(e, runtime::ActError::NonFiniteQ);
+        }
     }
     let _ = policy.act(&mut state, usize::MAX, &obs, &avail, Some(usize::MAX));
+    if policy.numeric_kind() == NumericKind::Int8 {
+        for extreme in [i16::MAX, i16::MIN] {
+            let obs_q = vec![extreme; spec.obs_dim as usize];
+            let d = policy
+                .act_fixed(&mut state, 0, &obs_q, &avail, Some(0))
+                .unwrap();
+            assert!(d.action < avail.len());
+        }
+    }
     true
 }
 
@@ -132,9 +147,12 @@ fn mutation() -> impl Strategy<Value = Mutation> {
 fn mutated_valid_files_never_panic() {
     let mut no_encoder = common::spec(4, 3, 2, 3, 0);
     no_encoder.features.intention_encoder = false;
+    let no_encoder_f32 = runtime::testing::random_model(&no_encoder, 3).unwrap();
     let bases = [
         common::tiny_bytes(),
-        runtime::testing::random_model(&no_encoder, 3).unwrap(),
+        quantize_int8_file(&common::tiny_bytes(), &Default::default()).unwrap(),
+        quantize_int8_file(&no_encoder_f32, &Default::default()).unwrap(),
+        no_encoder_f32,
     ];
     let strategy = (
         0..bases.len(),
@@ -260,6 +278,118 @@ fn random_act_arguments_never_panic() {
             let results = [
                 policy.act(&mut state, agent, &obs, &avail, last),
                 policy.act_with_q_values(&mut state, agent, &obs, &avail, last, &mut q),
+            ];
+            let mut decided = false;
+            for d in results.into_iter().flatten() {
+                assert!(avail[d.action]);
+                decided = true;
+            }
+            decided
+        },
+    );
+}
+
+/// Int8 files whose every requantisation pair, weight and bias is replaced by random or extreme
+/// values (valid pairs, zero padding kept): the integer arithmetic saturates or wraps, never
+/// panics, and always decides.
+#[test]
+fn int8_files_with_extreme_values_never_panic() {
+    let spec = common::spec(6, 4, 3, 5, 3);
+    let base = quantize_int8_file(
+        &runtime::testing::random_model(&spec, 8).unwrap(),
+        &Default::default(),
+    )
+    .unwrap();
+    let int_spec = ModelSpec {
+        numeric_kind: NumericKind::Int8,
+        ..spec
+    };
+    let layout: Vec<_> = {
+        let mut at = base.len()
+            - int_spec
+                .tensor_table()
+                .iter()
+                .map(|&(id, s)| NumericKind::Int8.tensor_bytes(id, s) as usize)
+                .sum::<usize>();
+        int_spec
+            .tensor_table()
+            .iter()
+            .map(|&(id, s)| {
+                let len = NumericKind::Int8.tensor_bytes(id, s) as usize;
+                at += len;
+                (id, s, at - len)
+            })
+            .collect()
+    };
+    let word = || prop_oneof![Just(i32::MAX), Just(i32::MIN), Just(0), any::<i32>()];
+    let strategy = (
+        proptest::collection::vec((word(), 1i32..=62), 64),
+        proptest::collection::vec(any::<u8>(), 64),
+        proptest::collection::vec(word(), 64),
+    );
+    fuzz(
+        "int8 extreme values",
+        LOADED,
+        strategy,
+        |(pairs, weights, biases)| {
+            let mut b = base.clone();
+            let (mut p, mut w, mut q) = (
+                pairs.iter().cycle(),
+                weights.iter().cycle(),
+                biases.iter().cycle(),
+            );
+            for &(id, shape, at) in &layout {
+                let (rows, cols) = (shape.rows as usize, shape.cols as usize);
+                if id.is_bias() {
+                    for r in 0..rows {
+                        let v = q.next().unwrap().to_le_bytes();
+                        b[at + 4 * r..at + 4 * r + 4].copy_from_slice(&v);
+                    }
+                    continue;
+                }
+                let elem = NumericKind::Int8.element_bytes(id);
+                let stride = (cols * elem).div_ceil(4) * 4;
+                for r in 0..rows {
+                    let &(m, shift) = p.next().unwrap();
+                    let m = m.checked_abs().unwrap_or(i32::MAX);
+                    b[at + 8 * r..at + 8 * r + 4].copy_from_slice(&m.to_le_bytes());
+                    b[at + 8 * r + 4..at + 8 * r + 8].copy_from_slice(&shift.to_le_bytes());
+                    let row = at + 8 * rows + r * stride;
+                    for k in 0..cols * elem {
+                        b[row + k] = *w.next().unwrap();
+                    }
+                }
+            }
+            reseal(&mut b);
+            assert!(exercise(&b), "valid pairs and padding must load");
+            true
+        },
+    );
+}
+
+/// Random arguments to the integer entry points of an int8 policy.
+#[test]
+fn random_fixed_act_arguments_never_panic() {
+    let bytes = quantize_int8_file(&common::tiny_bytes(), &Default::default()).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    use proptest::collection::vec;
+    let strategy = (
+        prop_oneof![3 => vec(any::<i16>(), 2..=2), 1 => vec(any::<i16>(), 0..4)],
+        prop_oneof![3 => vec(any::<bool>(), 3..=3), 1 => vec(any::<bool>(), 0..5)],
+        0usize..3,
+        proptest::option::of(0usize..4),
+        0usize..5,
+    );
+    fuzz(
+        "fixed act arguments",
+        "gave a decision",
+        strategy,
+        |(obs, avail, agent, last, q_len)| {
+            let mut state = AgentState::<2>::new(&policy).unwrap();
+            let mut q = vec![0; q_len];
+            let results = [
+                policy.act_fixed(&mut state, agent, &obs, &avail, last),
+                policy.act_fixed_with_q_values(&mut state, agent, &obs, &avail, last, &mut q),
             ];
             let mut decided = false;
             for d in results.into_iter().flatten() {
