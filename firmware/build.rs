@@ -9,4 +9,6 @@ fn main() {
     println!("cargo:rerun-if-changed=memory.x");
     println!("cargo:rerun-if-changed=data/weights.bin");
     println!("cargo:rerun-if-changed=data/episode.bin");
+    println!("cargo:rerun-if-changed=data/weights_int8.bin");
+    println!("cargo:rerun-if-changed=data/episode_int8.bin");
 }

@@ -2,6 +2,9 @@
 # Builds the firmware example and runs it under QEMU (MPS2 AN386, Cortex-M4F), then prints its
 # flash/RAM sizes. Exit status: the firmware's (0 = actions and Q bits identical to the host).
 #
+#   firmware/run-qemu.sh         f32 variant (data/weights.bin)
+#   firmware/run-qemu.sh int8    integer variant (data/weights_int8.bin, feature `int8`)
+#
 # Installs nothing. Needs:
 #   rustup target add thumbv7em-none-eabihf
 #   apt-get install -y qemu-system-arm binutils-arm-none-eabi
@@ -20,7 +23,13 @@ if ! rustup target list --installed 2>/dev/null | grep -x thumbv7em-none-eabihf 
   exit 2
 fi
 
-cargo build --release
+case "${1:-f32}" in
+  f32) features=() ;;
+  int8) features=(--features int8) ;;
+  *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32 or int8)" >&2; exit 2 ;;
+esac
+echo "run-qemu.sh: variant ${1:-f32}"
+cargo build --release "${features[@]}"
 elf=target/thumbv7em-none-eabihf/release/aps-firmware-demo
 
 if command -v arm-none-eabi-size >/dev/null 2>&1; then size_tool=arm-none-eabi-size

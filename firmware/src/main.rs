@@ -2,6 +2,11 @@
 //! prints the actions and instruction counts over semihosting, compares them (and a CRC-32 of
 //! every Q-value's bits) with the host's, and exits 0 on agreement, 1 otherwise.
 //!
+//! Two variants: the default runs the f32 `data/weights.bin` on `data/episode.bin`; feature
+//! `int8` runs the integer path (`data/weights_int8.bin`, numeric kind 1) on
+//! `data/episode_int8.bin` (Q3.12 observations) through `Policy::act_fixed_with_q_values`, so
+//! no floating point runs in a decision, and checks a CRC-32 of every Q.12 value.
+//!
 //! Instruction counts: QEMU runs with `-icount shift=5`, so SysTick (core clock) advances a fixed
 //! number of ticks per instruction; the ratio is calibrated against `cortex_m::asm::delay(n)`,
 //! whose loop (`subs; bne`, cortex-m 0.7.10) executes `2 (n + 1)` instructions.
@@ -23,8 +28,84 @@ use runtime::{AgentState, Policy};
 #[repr(C, align(16))]
 struct Aligned<T: ?Sized>(T);
 
-static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights.bin"));
-static EPISODE: &[u8] = include_bytes!("../data/episode.bin");
+/// What differs between the f32 and the integer firmware.
+#[cfg(not(feature = "int8"))]
+mod variant {
+    use super::Aligned;
+    use runtime::{ActError, AgentState, Policy};
+
+    pub const NAME: &str = "f32";
+    pub static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights.bin"));
+    pub static EPISODE: &[u8] = include_bytes!("../data/episode.bin");
+    pub const MAGIC: &[u8; 4] = b"APSE";
+    pub const OBS_BYTES: usize = 4;
+    pub type Obs = f32;
+    pub type Q = f32;
+    pub const ZERO_OBS: Obs = 0.0;
+    pub const ZERO_Q: Q = 0.0;
+
+    pub fn decode(c: &[u8]) -> Obs {
+        f32::from_le_bytes([c[0], c[1], c[2], c[3]])
+    }
+
+    pub fn q_bytes(v: Q) -> [u8; 4] {
+        v.to_le_bytes()
+    }
+
+    pub fn act<const H: usize>(
+        policy: &Policy<'_>,
+        state: &mut AgentState<H>,
+        agent: usize,
+        obs: &[Obs],
+        avail: &[bool],
+        last: Option<usize>,
+        q: &mut [Q],
+    ) -> Result<usize, ActError> {
+        policy
+            .act_with_q_values(state, agent, obs, avail, last, q)
+            .map(|d| d.action)
+    }
+}
+
+#[cfg(feature = "int8")]
+mod variant {
+    use super::Aligned;
+    use runtime::{ActError, AgentState, Policy};
+
+    pub const NAME: &str = "int8";
+    pub static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights_int8.bin"));
+    pub static EPISODE: &[u8] = include_bytes!("../data/episode_int8.bin");
+    pub const MAGIC: &[u8; 4] = b"APSQ";
+    pub const OBS_BYTES: usize = 2;
+    pub type Obs = i16;
+    pub type Q = i32;
+    pub const ZERO_OBS: Obs = 0;
+    pub const ZERO_Q: Q = 0;
+
+    pub fn decode(c: &[u8]) -> Obs {
+        i16::from_le_bytes([c[0], c[1]])
+    }
+
+    pub fn q_bytes(v: Q) -> [u8; 4] {
+        v.to_le_bytes()
+    }
+
+    pub fn act<const H: usize>(
+        policy: &Policy<'_>,
+        state: &mut AgentState<H>,
+        agent: usize,
+        obs: &[Obs],
+        avail: &[bool],
+        last: Option<usize>,
+        q: &mut [Q],
+    ) -> Result<usize, ActError> {
+        policy
+            .act_fixed_with_q_values(state, agent, obs, avail, last, q)
+            .map(|d| d.action)
+    }
+}
+
+use variant::{EPISODE, OBS_BYTES, WEIGHTS, ZERO_OBS, ZERO_Q};
 
 /// State capacity: the largest d_h / d_e this firmware serves.
 const H: usize = 64;
@@ -138,7 +219,8 @@ fn main() -> ! {
     );
 
     // Episode header.
-    if EPISODE.get(..4) != Some(b"APSE".as_slice()) {
+    hprintln!("variant: {}", variant::NAME);
+    if EPISODE.get(..4) != Some(variant::MAGIC.as_slice()) {
         fail("episode.bin: bad magic");
     }
     let field = |i: usize| u32_at(EPISODE, 4 + 4 * i).map(|v| v as usize);
@@ -150,7 +232,7 @@ fn main() -> ! {
     if agents > MAX_AGENTS || obs_dim > MAX_OBS || n_actions > MAX_ACTIONS {
         fail("episode.bin: dimensions above this firmware's buffers");
     }
-    let record = obs_dim * 4 + n_actions + 1;
+    let record = obs_dim * OBS_BYTES + n_actions + 1;
 
     let mut states: [Option<AgentState<H>>; MAX_AGENTS] = [const { None }; MAX_AGENTS];
     for slot in states.iter_mut().take(agents) {
@@ -173,14 +255,14 @@ fn main() -> ! {
                 .get(at..at + record)
                 .unwrap_or_else(|| fail("episode.bin: truncated record"));
             at += record;
-            let mut obs = [0.0f32; MAX_OBS];
-            for (o, c) in obs.iter_mut().zip(rec.chunks_exact(4).take(obs_dim)) {
-                *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            let mut obs = [ZERO_OBS; MAX_OBS];
+            for (o, c) in obs.iter_mut().zip(rec.chunks_exact(OBS_BYTES).take(obs_dim)) {
+                *o = variant::decode(c);
             }
             let mut avail = [false; MAX_ACTIONS];
             for (a, &b) in avail
                 .iter_mut()
-                .zip(&rec[obs_dim * 4..obs_dim * 4 + n_actions])
+                .zip(&rec[obs_dim * OBS_BYTES..obs_dim * OBS_BYTES + n_actions])
             {
                 *a = b != 0;
             }
@@ -188,10 +270,11 @@ fn main() -> ! {
             let Some(state) = slot.as_mut() else {
                 fail("no state")
             };
-            let mut q = [0.0f32; MAX_ACTIONS];
+            let mut q = [ZERO_Q; MAX_ACTIONS];
 
             let t = SYST::get_current();
-            let decision = policy.act_with_q_values(
+            let decision = variant::act(
+                &policy,
                 state,
                 agent,
                 &obs[..obs_dim],
@@ -205,19 +288,19 @@ fn main() -> ! {
                 hprintln!("\nact error: {}", e);
                 fail("act refused the recorded input")
             });
-            for v in &q[..n_actions] {
-                crc.update(&v.to_le_bytes());
+            for &v in &q[..n_actions] {
+                crc.update(&variant::q_bytes(v));
             }
             total_ticks += u64::from(ticks);
             min_ticks = min_ticks.min(ticks);
             max_ticks = max_ticks.max(ticks);
             decisions += 1;
-            *last_action = Some(decision.action);
-            if decision.action == expected {
-                hprint!(" {}", decision.action);
+            *last_action = Some(decision);
+            if decision == expected {
+                hprint!(" {}", decision);
             } else {
                 mismatches += 1;
-                hprint!(" {}(host {})", decision.action, expected);
+                hprint!(" {}(host {})", decision, expected);
             }
         }
         hprintln!("");
@@ -236,18 +319,19 @@ fn main() -> ! {
 
     // Stack of one `act` call alone: repaint, decide once on the first record, scan.
     let mut state = AgentState::<H>::new(&policy).unwrap_or_else(|_| fail("state capacity"));
-    let mut obs = [0.0f32; MAX_OBS];
+    let mut obs = [ZERO_OBS; MAX_OBS];
     for (o, c) in obs
         .iter_mut()
-        .zip(EPISODE[20..].chunks_exact(4).take(obs_dim))
+        .zip(EPISODE[20..].chunks_exact(OBS_BYTES).take(obs_dim))
     {
-        *o = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        *o = variant::decode(c);
     }
     let avail = [true; MAX_ACTIONS];
     repaint_free_stack();
     let caller_sp = cortex_m::register::msp::read() as usize;
-    let mut q = [0.0f32; MAX_ACTIONS];
-    let d = policy.act_with_q_values(
+    let mut q = [ZERO_Q; MAX_ACTIONS];
+    let d = variant::act(
+        &policy,
         &mut state,
         0,
         &obs[..obs_dim],

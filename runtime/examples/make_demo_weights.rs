@@ -13,10 +13,18 @@
 //!   (0/1), one byte expected action; then u32 CRC-32 of every Q-value's bits in decision order.
 //!   The observations are synthetic (smooth per-agent signals in [-1, 1], 3m-sized) and the
 //!   masks random with at least one action available; last actions are fed back as in a rollout.
+//! - `weights_int8.bin`: `weights.bin` quantised to numeric kind 1
+//!   (`runtime::format::quantize_int8_file`, default options).
+//! - `episode_int8.bin`: the same layout with magic `b"APSQ"`, observations as `i16` Q3.12
+//!   (the same synthetic values through `runtime::policy::observation_to_q12`), the same masks,
+//!   the int8 policy's own actions (its closed loop), then a CRC-32 of every Q.12 `i32`.
 
 use std::path::PathBuf;
 
-use runtime::format::{Crc32, InputFeatures, ModelSpec, NumericKind};
+use runtime::format::{
+    quantize_int8_file, Crc32, InputFeatures, ModelSpec, NumericKind, QuantizeOptions,
+};
+use runtime::policy::observation_to_q12;
 use runtime::testing::{random_model, SplitMix64};
 use runtime::{AgentState, Policy};
 
@@ -44,12 +52,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let weights = random_model(&spec, SEED)?;
     let policy = Policy::from_bytes(&weights)?;
+    let weights_int8 = quantize_int8_file(&weights, &QuantizeOptions::default())?;
+    let policy_int8 = Policy::from_bytes(&weights_int8)?;
 
     let (n_agents, obs_dim, n_actions) = (3usize, 75usize, 8usize);
     let mut episode = b"APSE".to_vec();
+    let mut episode_int8 = b"APSQ".to_vec();
     for v in [STEPS, spec.n_agents, spec.obs_dim, spec.n_actions] {
         episode.extend_from_slice(&v.to_le_bytes());
+        episode_int8.extend_from_slice(&v.to_le_bytes());
     }
+    let mut states_int8: Vec<AgentState<64>> = (0..n_agents)
+        .map(|_| AgentState::new(&policy_int8))
+        .collect::<Result<_, _>>()?;
+    let mut last_int8 = vec![None; n_agents];
+    let mut crc_int8 = Crc32::new();
+    let mut actions_int8 = String::new();
     let mut rng = SplitMix64::new(SEED + 1);
     let mut states: Vec<AgentState<64>> = (0..n_agents)
         .map(|_| AgentState::new(&policy))
@@ -88,15 +106,41 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             episode.extend(avail.iter().map(|&a| u8::from(a)));
             episode.push(u8::try_from(d.action)?);
             actions += &d.action.to_string();
+
+            let obs_q: Vec<i16> = obs.iter().map(|&v| observation_to_q12(v)).collect();
+            let mut q = vec![0i32; n_actions];
+            let d = policy_int8.act_fixed_with_q_values(
+                &mut states_int8[agent],
+                agent,
+                &obs_q,
+                &avail,
+                last_int8[agent],
+                &mut q,
+            )?;
+            for v in &q {
+                crc_int8.update(&v.to_le_bytes());
+            }
+            last_int8[agent] = Some(d.action);
+            for v in &obs_q {
+                episode_int8.extend_from_slice(&v.to_le_bytes());
+            }
+            episode_int8.extend(avail.iter().map(|&a| u8::from(a)));
+            episode_int8.push(u8::try_from(d.action)?);
+            actions_int8 += &d.action.to_string();
         }
         actions.push(' ');
+        actions_int8.push(' ');
     }
     let q_crc = crc.finish();
     episode.extend_from_slice(&q_crc.to_le_bytes());
+    let q_crc_int8 = crc_int8.finish();
+    episode_int8.extend_from_slice(&q_crc_int8.to_le_bytes());
 
     std::fs::create_dir_all(&out)?;
     std::fs::write(out.join("weights.bin"), &weights)?;
     std::fs::write(out.join("episode.bin"), &episode)?;
+    std::fs::write(out.join("weights_int8.bin"), &weights_int8)?;
+    std::fs::write(out.join("episode_int8.bin"), &episode_int8)?;
     println!(
         "wrote {} ({} bytes, {} of weights, {} MACs per decision) and {} ({} bytes)",
         out.join("weights.bin").display(),
@@ -108,6 +152,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("host actions per step (agents 0..3): {actions}");
     println!("host Q-bits CRC-32: {q_crc:#010x}");
+    println!(
+        "int8: wrote {} ({} bytes, {} of weights) and {}",
+        out.join("weights_int8.bin").display(),
+        weights_int8.len(),
+        policy_int8.weight_bytes(),
+        out.join("episode_int8.bin").display()
+    );
+    println!("int8 host actions per step: {actions_int8}");
+    println!("int8 host Q.12 CRC-32: {q_crc_int8:#010x}");
     println!(
         "per-agent state: {} bytes (AgentState<64> on this host)",
         std::mem::size_of::<AgentState<64>>()

@@ -372,6 +372,37 @@ impl<'a> Policy<'a> {
         Ok(())
     }
 
+    /// The f32 entry points on an int8 policy: the Q3.12 conversion at the input boundary, then
+    /// the integer network. Not inlined, so its observation buffer stays out of the f32 path's
+    /// stack frame.
+    #[inline(never)]
+    fn decide_int8_from_f32<const H: usize>(
+        &self,
+        state: &mut AgentState<H>,
+        agent_id: usize,
+        obs: &[f32],
+        avail: &[bool],
+        last_action: Option<usize>,
+        q_values: QOut<'_>,
+    ) -> Result<Decision, ActError> {
+        if obs.len() > MAX_INT8_OBS {
+            return Err(ActError::ObservationLength {
+                expected: self.obs_dim,
+                actual: obs.len(),
+            });
+        }
+        let mut obs_q = [0i16; MAX_INT8_OBS];
+        for (q, &v) in obs_q.iter_mut().zip(obs) {
+            *q = observation_to_q12(v);
+        }
+        let obs_q = obs_q.get(..obs.len()).unwrap_or(&[]);
+        let d = self.decide_fixed(state, agent_id, obs_q, avail, last_action, q_values)?;
+        Ok(Decision {
+            action: d.action,
+            q_value: q12_to_f32(d.q_value),
+        })
+    }
+
     fn decide_fixed<const H: usize>(
         &self,
         state: &mut AgentState<H>,
@@ -457,23 +488,14 @@ impl<'a> Policy<'a> {
         let net = match &self.net {
             Net::F32(net) => net,
             Net::Int8(_) => {
-                // Input boundary: Q3.12 observation, then the integer network.
-                let mut obs_q = [0i16; MAX_INT8_OBS];
-                if obs.len() > MAX_INT8_OBS {
-                    return Err(ActError::ObservationLength {
-                        expected: self.obs_dim,
-                        actual: obs.len(),
-                    });
-                }
-                for (q, &v) in obs_q.iter_mut().zip(obs) {
-                    *q = observation_to_q12(v);
-                }
-                let obs_q = obs_q.get(..obs.len()).unwrap_or(&[]);
-                let d = self.decide_fixed(state, agent_id, obs_q, avail, last_action, q_values)?;
-                return Ok(Decision {
-                    action: d.action,
-                    q_value: q12_to_f32(d.q_value),
-                });
+                return self.decide_int8_from_f32(
+                    state,
+                    agent_id,
+                    obs,
+                    avail,
+                    last_action,
+                    q_values,
+                )
             }
         };
         let q_len = match &q_values {
