@@ -1,0 +1,145 @@
+/*
+ * Loads a weights.bin (f32 or int8) through the C interface, replays a recorded episode
+ * (firmware/data/episode.bin: f32 observations, or episode_int8.bin: Q3.12 observations) in a
+ * closed loop, prints one line per decision and checks every action against the one the Rust
+ * host recorded. Exit status: 0 when all match, 1 on a mismatch, 2 on an error.
+ *
+ * Output lines: "<step> <agent> <action> <q...>" with f32 Q-values as their 8 hex bit digits
+ * or Q.12 integers, the same format as `cargo run -p aps-runtime-ffi --example expected`.
+ *
+ *   gcc -std=c99 -Wall -Wextra -Werror -I runtime-ffi/include runtime-ffi/examples/c/main.c \
+ *       target/release/libaps_runtime.a -lpthread -ldl -lm -o aps_demo
+ *   ./aps_demo firmware/data/weights.bin firmware/data/episode.bin
+ */
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "aps_runtime.h"
+
+#define MAX_AGENTS 16
+#define MAX_OBS 512
+#define MAX_Q 256
+
+static uint8_t *read_file(const char *path, size_t *len) {
+    FILE *f = fopen(path, "rb");
+    if (!f) return NULL;
+    if (fseek(f, 0, SEEK_END) != 0) { fclose(f); return NULL; }
+    long n = ftell(f);
+    if (n < 0 || fseek(f, 0, SEEK_SET) != 0) { fclose(f); return NULL; }
+    uint8_t *buf = malloc((size_t)n + 1);
+    if (buf && fread(buf, 1, (size_t)n, f) != (size_t)n) { free(buf); buf = NULL; }
+    fclose(f);
+    *len = (size_t)n;
+    return buf;
+}
+
+static uint32_t u32_le(const uint8_t *p) {
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+int main(int argc, char **argv) {
+    if (argc != 3) {
+        fprintf(stderr, "usage: %s WEIGHTS.bin EPISODE.bin\n", argv[0]);
+        return 2;
+    }
+    size_t wlen = 0, elen = 0;
+    uint8_t *weights = read_file(argv[1], &wlen);
+    uint8_t *ep = read_file(argv[2], &elen);
+    if (!weights || !ep) {
+        fprintf(stderr, "cannot read %s or %s\n", argv[1], argv[2]);
+        return 2;
+    }
+
+    /* Caller-owned storage: the policy borrows `weights`, which stays alive until exit. */
+    ApsPolicy policy;
+    ApsStatus st = aps_policy_load(weights, wlen, &policy);
+    if (st != APS_STATUS_OK) {
+        fprintf(stderr, "aps_policy_load: %s (%d)\n", aps_status_str(st), (int)st);
+        return 2;
+    }
+    ApsPolicyInfo info;
+    aps_policy_info(&policy, &info);
+
+    if (elen < 20) { fprintf(stderr, "episode too short\n"); return 2; }
+    int fixed = memcmp(ep, "APSQ", 4) == 0;
+    if (!fixed && memcmp(ep, "APSE", 4) != 0) { fprintf(stderr, "bad episode magic\n"); return 2; }
+    uint32_t steps = u32_le(ep + 4), agents = u32_le(ep + 8);
+    uint32_t obs_dim = u32_le(ep + 12), n_actions = u32_le(ep + 16);
+    if (agents > MAX_AGENTS || obs_dim > MAX_OBS || n_actions > MAX_Q ||
+        obs_dim != info.obs_dim || n_actions != info.n_actions) {
+        fprintf(stderr, "episode does not fit this model or this program's buffers\n");
+        return 2;
+    }
+    size_t obs_bytes = fixed ? 2 : 4;
+    size_t record = obs_dim * obs_bytes + n_actions + 1;
+    if (elen < 20 + (size_t)steps * agents * record) { fprintf(stderr, "episode truncated\n"); return 2; }
+    fprintf(stderr, "policy: kind %u, d_o %u, %u actions, %u agents, d_h %u, d_e %u; "
+            "ApsPolicy %zu bytes, ApsAgentState %zu bytes\n",
+            info.numeric_kind, info.obs_dim, info.n_actions, info.n_agents, info.d_h, info.d_e,
+            aps_policy_storage_size(), aps_agent_state_size());
+
+    ApsAgentState states[MAX_AGENTS];
+    int32_t last[MAX_AGENTS];
+    for (uint32_t a = 0; a < agents; a++) {
+        st = aps_agent_state_init(&policy, &states[a]);
+        if (st != APS_STATUS_OK) { fprintf(stderr, "state init: %s\n", aps_status_str(st)); return 2; }
+        last[a] = -1;
+    }
+
+    unsigned mismatches = 0;
+    const uint8_t *rec = ep + 20;
+    for (uint32_t t = 0; t < steps; t++) {
+        for (uint32_t a = 0; a < agents; a++, rec += record) {
+            const uint8_t *avail = rec + obs_dim * obs_bytes;
+            unsigned expected = rec[record - 1];
+            uint32_t action = 0;
+            printf("%u %u", t, a);
+            if (fixed) {
+                int16_t obs[MAX_OBS];
+                int32_t q[MAX_Q];
+                for (uint32_t k = 0; k < obs_dim; k++)
+                    obs[k] = (int16_t)(uint16_t)(rec[2 * k] | rec[2 * k + 1] << 8);
+                st = aps_act_fixed(&policy, &states[a], a, obs, obs_dim, avail, n_actions, last[a],
+                                   q, n_actions, &action);
+                printf(" %u", action);
+                for (uint32_t k = 0; k < n_actions && st == APS_STATUS_OK; k++) printf(" %d", (int)q[k]);
+            } else {
+                float obs[MAX_OBS], q[MAX_Q];
+                for (uint32_t k = 0; k < obs_dim; k++) {
+                    uint32_t bits = u32_le(rec + 4 * k);
+                    memcpy(&obs[k], &bits, 4);
+                }
+                st = aps_act(&policy, &states[a], a, obs, obs_dim, avail, n_actions, last[a], q,
+                             n_actions, &action);
+                printf(" %u", action);
+                for (uint32_t k = 0; k < n_actions && st == APS_STATUS_OK; k++) {
+                    uint32_t bits;
+                    memcpy(&bits, &q[k], 4);
+                    printf(" %08x", bits);
+                }
+            }
+            printf("\n");
+            if (st != APS_STATUS_OK) {
+                fprintf(stderr, "step %u agent %u: %s\n", t, a, aps_status_str(st));
+                return 2;
+            }
+            if (action != expected) mismatches++;
+            last[a] = (int32_t)action;
+        }
+    }
+
+    /* A refused call reports a status and leaves the state alone. */
+    uint32_t action = 0;
+    st = aps_act(&policy, &states[0], 0, NULL, 0, NULL, 0, -1, NULL, 0, &action);
+    if (st != APS_STATUS_OBSERVATION_LENGTH && st != APS_STATUS_NUMERIC_KIND_MISMATCH) {
+        fprintf(stderr, "expected a refusal, got %s\n", aps_status_str(st));
+        return 2;
+    }
+    fprintf(stderr, "%u decisions, %u action mismatches against the recorded host actions\n",
+            steps * agents, mismatches);
+    free(weights);
+    free(ep);
+    return mismatches ? 1 : 0;
+}

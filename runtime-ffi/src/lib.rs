@@ -1,0 +1,574 @@
+//! C interface to the APS runtime (`aps-runtime`): load a weights file of either numeric kind
+//! (f32 or int8) into caller-owned storage, keep per-agent GRU state in caller-owned storage,
+//! and take decisions; every function returns an [`ApsStatus`].
+//!
+//! # Storage (nothing is allocated)
+//! - [`ApsPolicy`]: an opaque block of [`APS_POLICY_STORAGE_WORDS`] `u64` words (512 bytes,
+//!   8-byte aligned as any `uint64_t` array), filled by [`aps_policy_load`]. The policy
+//!   **borrows the weights bytes**: they must stay valid and unchanged while the policy is
+//!   used (flash, a static array or a buffer the caller keeps).
+//! - [`ApsAgentState`]: one agent's hidden state, [`APS_AGENT_STATE_WORDS`] words (552
+//!   bytes), for models with `d_h`, `d_e` ≤ [`APS_MAX_HIDDEN`]; filled by
+//!   [`aps_agent_state_init`]. Plain memory: it may be copied or saved.
+//!
+//! Both begin with a tag word that [`aps_policy_load`] / [`aps_agent_state_init`] write, so a
+//! zeroed or never-initialised block gives [`ApsStatus::BadStorage`] instead of undefined
+//! behaviour in the common case (garbage that happens to match the tag cannot be detected).
+//!
+//! # Panics
+//! None reach C: the runtime does not panic on any input, and every entry point also runs
+//! inside `catch_unwind` ([`ApsStatus::Panic`]).
+
+use std::ffi::c_char;
+use std::mem::{align_of, size_of};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use runtime::format::NumericKind;
+use runtime::{ActError, AgentState, LoadError, Policy};
+
+/// Largest `d_h` and `d_e` an [`ApsAgentState`] serves (its capacity `H`).
+pub const APS_MAX_HIDDEN: usize = 128;
+/// Largest number of actions [`aps_act`] accepts (its mask buffer).
+pub const APS_MAX_ACTIONS: usize = 256;
+/// Size of [`ApsPolicy`] in `u64` words (512 bytes).
+pub const APS_POLICY_STORAGE_WORDS: usize = 64;
+/// Size of [`ApsAgentState`] in `u64` words (552 bytes).
+pub const APS_AGENT_STATE_WORDS: usize = 69;
+
+const POLICY_TAG: u64 = 0x4150_5350_4f4c_3031; // "APSPOL01"
+const STATE_TAG: u64 = 0x4150_5353_5441_3031; // "APSSTA01"
+
+/// Caller-owned storage of a loaded policy (opaque; see the crate doc).
+#[repr(C)]
+#[derive(Debug)]
+pub struct ApsPolicy {
+    words: [u64; APS_POLICY_STORAGE_WORDS],
+}
+
+/// Caller-owned storage of one agent's hidden state (opaque; see the crate doc).
+#[repr(C)]
+#[derive(Debug)]
+pub struct ApsAgentState {
+    words: [u64; APS_AGENT_STATE_WORDS],
+}
+
+/// What is stored in an [`ApsPolicy`].
+#[repr(C)]
+struct PolicyCell {
+    tag: u64,
+    // The lifetime is the caller's promise that the weights outlive the storage.
+    policy: Policy<'static>,
+}
+
+/// What is stored in an [`ApsAgentState`].
+#[repr(C)]
+struct StateCell {
+    tag: u64,
+    state: AgentState<APS_MAX_HIDDEN>,
+}
+
+const _: () = assert!(size_of::<PolicyCell>() <= size_of::<ApsPolicy>());
+const _: () = assert!(align_of::<PolicyCell>() <= align_of::<ApsPolicy>());
+const _: () = assert!(size_of::<StateCell>() <= size_of::<ApsAgentState>());
+const _: () = assert!(align_of::<StateCell>() <= align_of::<ApsAgentState>());
+
+/// Model dimensions, from [`aps_policy_info`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ApsPolicyInfo {
+    /// 0 = f32, 1 = int8 (integer path).
+    pub numeric_kind: u32,
+    /// Observation length `d_o`.
+    pub obs_dim: u32,
+    /// Number of actions.
+    pub n_actions: u32,
+    /// Number of agents.
+    pub n_agents: u32,
+    /// GRU hidden width.
+    pub d_h: u32,
+    /// Intention-embedding width (0 without the intention encoder).
+    pub d_e: u32,
+}
+
+/// Result of every function: `APS_STATUS_OK` (0) or the reason for refusing. Codes 10–29 are
+/// the runtime's load errors, 30–49 its decision errors (same names as `LoadError` /
+/// `ActError` in the Rust API).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ApsStatus {
+    /// Success.
+    Ok = 0,
+    /// A required pointer is NULL.
+    NullPointer = 1,
+    /// The policy or state storage was not initialised by `aps_policy_load` /
+    /// `aps_agent_state_init`.
+    BadStorage = 2,
+    /// A pointer is misaligned for its type, or more than `APS_MAX_ACTIONS` mask entries.
+    InvalidArgument = 3,
+    /// A Rust panic was caught (a bug: report it).
+    Panic = 4,
+    /// The weights end before the length the file declares.
+    Truncated = 10,
+    /// More bytes than the file declares.
+    TrailingBytes = 11,
+    /// Not a weights file (magic).
+    BadMagic = 12,
+    /// Unsupported format version.
+    UnsupportedVersion = 13,
+    /// CRC-32 mismatch.
+    BadChecksum = 14,
+    /// The header does not decode.
+    MalformedHeader = 15,
+    /// Unknown numeric kind.
+    UnsupportedNumericKind = 16,
+    /// A dimension is zero or too large.
+    InvalidDimension = 17,
+    /// The tensor table lists an unexpected tensor.
+    UnexpectedTensor = 18,
+    /// A tensor's shape disagrees with the dimensions.
+    ShapeMismatch = 19,
+    /// The tensor section's size is wrong.
+    SizeMismatch = 20,
+    /// A NaN or infinite f32 weight.
+    NonFiniteWeight = 21,
+    /// An int8 layer wider than its `i32` sums allow.
+    IntegerRange = 22,
+    /// An int8 requantisation pair or row padding is invalid.
+    InvalidQuantization = 23,
+    /// Another load error (a newer runtime's).
+    LoadOther = 29,
+    /// Wrong observation length.
+    ObservationLength = 30,
+    /// A NaN or infinite observation entry.
+    NonFiniteObservation = 31,
+    /// Wrong mask length.
+    MaskLength = 32,
+    /// No action is available.
+    NoAvailableAction = 33,
+    /// Agent id not below the number of agents.
+    AgentIdOutOfRange = 34,
+    /// Last action not below the number of actions.
+    LastActionOutOfRange = 35,
+    /// The state was made for another policy's hidden width.
+    StateMismatch = 36,
+    /// The model is wider than `APS_MAX_HIDDEN`.
+    StateCapacity = 37,
+    /// The Q-value buffer is shorter than the number of actions.
+    QBufferTooShort = 38,
+    /// Every available Q-value is NaN.
+    NonFiniteQ = 39,
+    /// f32 call or state on an int8 policy, or the reverse.
+    NumericKindMismatch = 40,
+    /// Another decision error (a newer runtime's).
+    ActOther = 49,
+}
+
+impl From<LoadError> for ApsStatus {
+    fn from(e: LoadError) -> Self {
+        match e {
+            LoadError::Truncated { .. } => ApsStatus::Truncated,
+            LoadError::TrailingBytes { .. } => ApsStatus::TrailingBytes,
+            LoadError::BadMagic { .. } => ApsStatus::BadMagic,
+            LoadError::UnsupportedVersion { .. } => ApsStatus::UnsupportedVersion,
+            LoadError::BadChecksum { .. } => ApsStatus::BadChecksum,
+            LoadError::MalformedHeader => ApsStatus::MalformedHeader,
+            LoadError::UnsupportedNumericKind { .. } => ApsStatus::UnsupportedNumericKind,
+            LoadError::InvalidDimension { .. } => ApsStatus::InvalidDimension,
+            LoadError::UnexpectedTensor { .. } => ApsStatus::UnexpectedTensor,
+            LoadError::ShapeMismatch { .. } => ApsStatus::ShapeMismatch,
+            LoadError::SizeMismatch { .. } => ApsStatus::SizeMismatch,
+            LoadError::NonFiniteWeight { .. } => ApsStatus::NonFiniteWeight,
+            LoadError::IntegerRange { .. } => ApsStatus::IntegerRange,
+            LoadError::InvalidQuantization { .. } => ApsStatus::InvalidQuantization,
+            _ => ApsStatus::LoadOther,
+        }
+    }
+}
+
+impl From<ActError> for ApsStatus {
+    fn from(e: ActError) -> Self {
+        match e {
+            ActError::ObservationLength { .. } => ApsStatus::ObservationLength,
+            ActError::NonFiniteObservation { .. } => ApsStatus::NonFiniteObservation,
+            ActError::MaskLength { .. } => ApsStatus::MaskLength,
+            ActError::NoAvailableAction => ApsStatus::NoAvailableAction,
+            ActError::AgentIdOutOfRange { .. } => ApsStatus::AgentIdOutOfRange,
+            ActError::LastActionOutOfRange { .. } => ApsStatus::LastActionOutOfRange,
+            ActError::StateMismatch { .. } => ApsStatus::StateMismatch,
+            ActError::StateCapacity { .. } => ApsStatus::StateCapacity,
+            ActError::QBufferTooShort { .. } => ApsStatus::QBufferTooShort,
+            ActError::NonFiniteQ => ApsStatus::NonFiniteQ,
+            ActError::NumericKindMismatch { .. } => ApsStatus::NumericKindMismatch,
+            _ => ApsStatus::ActOther,
+        }
+    }
+}
+
+/// Runs `f`, mapping a panic (none is expected) to [`ApsStatus::Panic`].
+fn guarded(f: impl FnOnce() -> Result<(), ApsStatus>) -> ApsStatus {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(())) => ApsStatus::Ok,
+        Ok(Err(status)) => status,
+        Err(_) => ApsStatus::Panic,
+    }
+}
+
+/// A slice from a C pointer and length: NULL is allowed only with length 0.
+///
+/// # Safety
+/// A non-NULL `ptr` must point to `len` readable, initialised `T` that stay valid and are not
+/// written during `'a`.
+unsafe fn slice_in<'a, T>(ptr: *const T, len: usize) -> Result<&'a [T], ApsStatus> {
+    if ptr.is_null() {
+        return if len == 0 {
+            Ok(&[])
+        } else {
+            Err(ApsStatus::NullPointer)
+        };
+    }
+    if !ptr.is_aligned() {
+        return Err(ApsStatus::InvalidArgument);
+    }
+    // SAFETY: non-NULL and aligned (checked); validity for `len` elements is the caller's
+    // contract (function doc).
+    Ok(unsafe { std::slice::from_raw_parts(ptr, len) })
+}
+
+/// A mutable slice from a C pointer and length; NULL gives `None`.
+///
+/// # Safety
+/// A non-NULL `ptr` must point to `len` writable `T`, not aliased during `'a`.
+unsafe fn slice_out<'a, T>(ptr: *mut T, len: usize) -> Result<Option<&'a mut [T]>, ApsStatus> {
+    if ptr.is_null() {
+        return Ok(None);
+    }
+    if !ptr.is_aligned() {
+        return Err(ApsStatus::InvalidArgument);
+    }
+    // SAFETY: non-NULL and aligned (checked); validity and exclusivity are the caller's
+    // contract (function doc).
+    Ok(Some(unsafe { std::slice::from_raw_parts_mut(ptr, len) }))
+}
+
+/// The policy in initialised storage.
+///
+/// # Safety
+/// `p` is NULL or points to an `ApsPolicy` (any contents).
+unsafe fn policy_ref<'a>(p: *const ApsPolicy) -> Result<&'a Policy<'static>, ApsStatus> {
+    if p.is_null() {
+        return Err(ApsStatus::NullPointer);
+    }
+    if !p.is_aligned() {
+        return Err(ApsStatus::InvalidArgument);
+    }
+    // SAFETY: `p` is non-NULL, aligned and points to an `ApsPolicy`, whose first word is
+    // always readable as a `u64`.
+    let tag = unsafe { std::ptr::read(p.cast::<u64>()) };
+    if tag != POLICY_TAG {
+        return Err(ApsStatus::BadStorage);
+    }
+    // SAFETY: the tag says `aps_policy_load` wrote a `PolicyCell` here (size and alignment
+    // fit, asserted at compile time).
+    Ok(unsafe { &(*p.cast::<PolicyCell>()).policy })
+}
+
+/// The agent state in initialised storage.
+///
+/// # Safety
+/// `s` is NULL or points to an `ApsAgentState` not aliased during `'a`.
+unsafe fn state_mut<'a>(
+    s: *mut ApsAgentState,
+) -> Result<&'a mut AgentState<APS_MAX_HIDDEN>, ApsStatus> {
+    if s.is_null() {
+        return Err(ApsStatus::NullPointer);
+    }
+    if !s.is_aligned() {
+        return Err(ApsStatus::InvalidArgument);
+    }
+    // SAFETY: non-NULL, aligned, points to an `ApsAgentState`; the first word is a `u64`.
+    let tag = unsafe { std::ptr::read(s.cast::<u64>()) };
+    if tag != STATE_TAG {
+        return Err(ApsStatus::BadStorage);
+    }
+    // SAFETY: the tag says `aps_agent_state_init` wrote a `StateCell` here; exclusive access
+    // is the caller's contract.
+    Ok(unsafe { &mut (*s.cast::<StateCell>()).state })
+}
+
+/// Bytes of [`ApsPolicy`] (512), for callers that allocate it dynamically.
+#[no_mangle]
+pub extern "C" fn aps_policy_storage_size() -> usize {
+    size_of::<ApsPolicy>()
+}
+
+/// Bytes of [`ApsAgentState`] (552).
+#[no_mangle]
+pub extern "C" fn aps_agent_state_size() -> usize {
+    size_of::<ApsAgentState>()
+}
+
+/// Validates a weights file (f32 or int8) and writes the loaded policy to `out`. The policy
+/// borrows `bytes`: keep them valid and unchanged while `out` is used. On failure `out` is
+/// marked uninitialised.
+///
+/// # Safety
+/// `bytes` points to `len` readable bytes; `out` points to writable `ApsPolicy` storage.
+#[no_mangle]
+pub unsafe extern "C" fn aps_policy_load(
+    bytes: *const u8,
+    len: usize,
+    out: *mut ApsPolicy,
+) -> ApsStatus {
+    guarded(|| {
+        if out.is_null() || bytes.is_null() {
+            return Err(ApsStatus::NullPointer);
+        }
+        if !out.is_aligned() {
+            return Err(ApsStatus::InvalidArgument);
+        }
+        // SAFETY: `out` is non-NULL and aligned; writing the tag word marks it uninitialised
+        // until a policy is stored.
+        unsafe { std::ptr::write(out.cast::<u64>(), 0) };
+        // SAFETY: `bytes` points to `len` readable bytes (contract); the caller keeps them
+        // alive as long as the policy, which is what the `'static` stands for.
+        let file: &'static [u8] = unsafe { slice_in(bytes, len)? };
+        let policy = Policy::from_bytes(file)?;
+        let cell = PolicyCell {
+            tag: POLICY_TAG,
+            policy,
+        };
+        // SAFETY: `out` is valid for writes of an `ApsPolicy`, which is at least as large and
+        // as aligned as a `PolicyCell` (compile-time asserts).
+        unsafe { std::ptr::write(out.cast::<PolicyCell>(), cell) };
+        Ok(())
+    })
+}
+
+/// Writes the policy's dimensions to `out`.
+///
+/// # Safety
+/// `policy` points to `ApsPolicy` storage; `out` to a writable `ApsPolicyInfo`.
+#[no_mangle]
+pub unsafe extern "C" fn aps_policy_info(
+    policy: *const ApsPolicy,
+    out: *mut ApsPolicyInfo,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        let p = unsafe { policy_ref(policy)? };
+        // SAFETY: contract of this function.
+        let out = unsafe { slice_out(out, 1)? }.ok_or(ApsStatus::NullPointer)?;
+        let s = p.spec();
+        out[0] = ApsPolicyInfo {
+            numeric_kind: u32::from(s.numeric_kind.to_u8()),
+            obs_dim: s.obs_dim,
+            n_actions: s.n_actions,
+            n_agents: s.n_agents,
+            d_h: s.d_h,
+            d_e: if s.features.intention_encoder {
+                s.d_e
+            } else {
+                0
+            },
+        };
+        Ok(())
+    })
+}
+
+/// Writes a zero hidden state for `policy` (episode start) to `out`.
+///
+/// # Safety
+/// `policy` points to `ApsPolicy` storage; `out` to writable `ApsAgentState` storage.
+#[no_mangle]
+pub unsafe extern "C" fn aps_agent_state_init(
+    policy: *const ApsPolicy,
+    out: *mut ApsAgentState,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        let p = unsafe { policy_ref(policy)? };
+        if out.is_null() {
+            return Err(ApsStatus::NullPointer);
+        }
+        if !out.is_aligned() {
+            return Err(ApsStatus::InvalidArgument);
+        }
+        let state = AgentState::<APS_MAX_HIDDEN>::new(p)?;
+        let cell = StateCell {
+            tag: STATE_TAG,
+            state,
+        };
+        // SAFETY: `out` is valid for writes of an `ApsAgentState`, at least as large and as
+        // aligned as a `StateCell` (compile-time asserts).
+        unsafe { std::ptr::write(out.cast::<StateCell>(), cell) };
+        Ok(())
+    })
+}
+
+/// Zeroes an initialised state (start of an episode).
+///
+/// # Safety
+/// `state` points to `ApsAgentState` storage.
+#[no_mangle]
+pub unsafe extern "C" fn aps_agent_state_reset(state: *mut ApsAgentState) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        unsafe { state_mut(state)? }.reset();
+        Ok(())
+    })
+}
+
+fn last_action(raw: i32) -> Option<usize> {
+    usize::try_from(raw).ok()
+}
+
+/// Converts a C mask (0 = unavailable, anything else = available) into `buf`.
+fn mask<'b>(avail: &[u8], buf: &'b mut [bool; APS_MAX_ACTIONS]) -> Result<&'b [bool], ApsStatus> {
+    if avail.len() > APS_MAX_ACTIONS {
+        return Err(ApsStatus::InvalidArgument);
+    }
+    for (b, &a) in buf.iter_mut().zip(avail) {
+        *b = a != 0;
+    }
+    Ok(buf.get(..avail.len()).unwrap_or(&[]))
+}
+
+/// One greedy decision with an f32 observation, for a policy of either kind (an int8 policy
+/// converts the observation to Q3.12 at this boundary). `last_action < 0` means the first
+/// step. `q_out` may be NULL; otherwise it gets `n_actions` Q-values (`q_len` ≥ `n_actions`).
+/// The chosen action goes to `*action_out`. On error the state is unchanged.
+///
+/// # Safety
+/// `policy`/`state` point to initialised storage (`state` not used elsewhere during the call);
+/// `obs` to `obs_len` floats; `avail` to `avail_len` bytes; `q_out` (if not NULL) to `q_len`
+/// writable floats; `action_out` to a writable `uint32_t`.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn aps_act(
+    policy: *const ApsPolicy,
+    state: *mut ApsAgentState,
+    agent_id: u32,
+    obs: *const f32,
+    obs_len: usize,
+    avail: *const u8,
+    avail_len: usize,
+    last_action_or_negative: i32,
+    q_out: *mut f32,
+    q_len: usize,
+    action_out: *mut u32,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function (each pointer as documented).
+        let (p, s, obs, avail, q, action) = unsafe {
+            (
+                policy_ref(policy)?,
+                state_mut(state)?,
+                slice_in(obs, obs_len)?,
+                slice_in(avail, avail_len)?,
+                slice_out(q_out, q_len)?,
+                slice_out(action_out, 1)?.ok_or(ApsStatus::NullPointer)?,
+            )
+        };
+        let mut buf = [false; APS_MAX_ACTIONS];
+        let avail = mask(avail, &mut buf)?;
+        let agent = agent_id as usize;
+        let last = last_action(last_action_or_negative);
+        let d = match q {
+            Some(q) => p.act_with_q_values(s, agent, obs, avail, last, q)?,
+            None => p.act(s, agent, obs, avail, last)?,
+        };
+        action[0] = u32::try_from(d.action).map_err(|_| ApsStatus::ActOther)?;
+        Ok(())
+    })
+}
+
+/// [`aps_act`] for int8 policies with an already-quantised Q3.12 observation (`4096` = 1.0)
+/// and Q.12 Q-values: no floating point runs. An f32 policy gives
+/// `APS_STATUS_NUMERIC_KIND_MISMATCH`.
+///
+/// # Safety
+/// As [`aps_act`], with `obs` pointing to `obs_len` `int16_t` and `q_out` to `q_len`
+/// `int32_t`.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn aps_act_fixed(
+    policy: *const ApsPolicy,
+    state: *mut ApsAgentState,
+    agent_id: u32,
+    obs_q12: *const i16,
+    obs_len: usize,
+    avail: *const u8,
+    avail_len: usize,
+    last_action_or_negative: i32,
+    q_out: *mut i32,
+    q_len: usize,
+    action_out: *mut u32,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function (each pointer as documented).
+        let (p, s, obs, avail, q, action) = unsafe {
+            (
+                policy_ref(policy)?,
+                state_mut(state)?,
+                slice_in(obs_q12, obs_len)?,
+                slice_in(avail, avail_len)?,
+                slice_out(q_out, q_len)?,
+                slice_out(action_out, 1)?.ok_or(ApsStatus::NullPointer)?,
+            )
+        };
+        let mut buf = [false; APS_MAX_ACTIONS];
+        let avail = mask(avail, &mut buf)?;
+        let agent = agent_id as usize;
+        let last = last_action(last_action_or_negative);
+        if p.numeric_kind() != NumericKind::Int8 {
+            return Err(ApsStatus::NumericKindMismatch);
+        }
+        let d = match q {
+            Some(q) => p.act_fixed_with_q_values(s, agent, obs, avail, last, q)?,
+            None => p.act_fixed(s, agent, obs, avail, last)?,
+        };
+        action[0] = u32::try_from(d.action).map_err(|_| ApsStatus::ActOther)?;
+        Ok(())
+    })
+}
+
+/// A static, NUL-terminated English name of a status (never NULL).
+#[no_mangle]
+pub extern "C" fn aps_status_str(status: ApsStatus) -> *const c_char {
+    // Byte strings with an explicit NUL (cbindgen's parser predates `c"..."` literals).
+    let s: &'static [u8] = match status {
+        ApsStatus::Ok => b"ok\0",
+        ApsStatus::NullPointer => b"null pointer\0",
+        ApsStatus::BadStorage => b"storage not initialised\0",
+        ApsStatus::InvalidArgument => b"invalid argument\0",
+        ApsStatus::Panic => b"internal panic\0",
+        ApsStatus::Truncated => b"truncated weights\0",
+        ApsStatus::TrailingBytes => b"trailing bytes\0",
+        ApsStatus::BadMagic => b"bad magic\0",
+        ApsStatus::UnsupportedVersion => b"unsupported format version\0",
+        ApsStatus::BadChecksum => b"bad checksum\0",
+        ApsStatus::MalformedHeader => b"malformed header\0",
+        ApsStatus::UnsupportedNumericKind => b"unsupported numeric kind\0",
+        ApsStatus::InvalidDimension => b"invalid dimension\0",
+        ApsStatus::UnexpectedTensor => b"unexpected tensor\0",
+        ApsStatus::ShapeMismatch => b"shape mismatch\0",
+        ApsStatus::SizeMismatch => b"size mismatch\0",
+        ApsStatus::NonFiniteWeight => b"non-finite weight\0",
+        ApsStatus::IntegerRange => b"int8 layer too wide\0",
+        ApsStatus::InvalidQuantization => b"invalid int8 quantisation\0",
+        ApsStatus::LoadOther => b"load error\0",
+        ApsStatus::ObservationLength => b"wrong observation length\0",
+        ApsStatus::NonFiniteObservation => b"non-finite observation\0",
+        ApsStatus::MaskLength => b"wrong mask length\0",
+        ApsStatus::NoAvailableAction => b"no available action\0",
+        ApsStatus::AgentIdOutOfRange => b"agent id out of range\0",
+        ApsStatus::LastActionOutOfRange => b"last action out of range\0",
+        ApsStatus::StateMismatch => b"state made for another policy\0",
+        ApsStatus::StateCapacity => b"model wider than APS_MAX_HIDDEN\0",
+        ApsStatus::QBufferTooShort => b"Q buffer too short\0",
+        ApsStatus::NonFiniteQ => b"all available Q-values NaN\0",
+        ApsStatus::NumericKindMismatch => b"numeric kind mismatch\0",
+        ApsStatus::ActOther => b"decision error\0",
+    };
+    s.as_ptr().cast::<c_char>()
+}
