@@ -165,6 +165,43 @@ pub fn dot4_i8(w: [&[i8]; 4], x: &[i16]) -> [i32; 4] {
     acc
 }
 
+/// Three rows of [`dot_i8`] against one pass over `x` (the r, z, n rows of a GRU unit); each
+/// equals [`dot_i8`] of that row over the common prefix.
+pub fn dot3_i8(w: [&[i8]; 3], x: &[i16]) -> [i32; 3] {
+    let [a, b, c] = w;
+    let mut acc = [0i32; 3];
+    for (((&wa, &wb), &wc), &xj) in a.iter().zip(b).zip(c).zip(x) {
+        let xj = i32::from(xj);
+        acc[0] = acc[0].wrapping_add(i32::from(wa) * xj);
+        acc[1] = acc[1].wrapping_add(i32::from(wb) * xj);
+        acc[2] = acc[2].wrapping_add(i32::from(wc) * xj);
+    }
+    acc
+}
+
+/// Three rows of [`dot_i16`] against one pass over `x`; each equals [`dot_i16`] of that row
+/// over the common prefix.
+pub fn dot3_i16(w: [I16Le<'_>; 3], x: &[i16]) -> [i64; 3] {
+    let [a, b, c] = w;
+    match (a.aligned(), b.aligned(), c.aligned()) {
+        (Some(a), Some(b), Some(c)) => {
+            let mut acc = [0i64; 3];
+            for (((&wa, &wb), &wc), &xj) in a.iter().zip(b).zip(c).zip(x) {
+                let xj = i32::from(xj);
+                acc[0] = acc[0].wrapping_add(i64::from(i32::from(wa) * xj));
+                acc[1] = acc[1].wrapping_add(i64::from(i32::from(wb) * xj));
+                acc[2] = acc[2].wrapping_add(i64::from(i32::from(wc) * xj));
+            }
+            acc
+        }
+        _ => {
+            let n = x.len().min(a.len()).min(b.len()).min(c.len());
+            let x = x.get(..n).unwrap_or(&[]);
+            [dot_i16(a, x), dot_i16(b, x), dot_i16(c, x)]
+        }
+    }
+}
+
 /// `Σ_j w[j] · x[j]` of `i16` weights and `i16` values in an `i64` (each product fits `i32`).
 pub fn dot_i16(w: I16Le<'_>, x: &[i16]) -> i64 {
     match w.aligned() {
@@ -185,11 +222,22 @@ pub struct I16Le<'a> {
 
 impl<'a> I16Le<'a> {
     /// The first `len` elements of `bytes` (fewer when `bytes` is shorter).
+#[inline]
     pub fn new(bytes: &'a [u8], len: usize) -> Self {
         let n = len.saturating_mul(2).min(bytes.len() & !1);
         I16Le {
             bytes: bytes.get(..n).unwrap_or(&[]),
         }
+    }
+
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.bytes.len() / 2
+    }
+
+    /// Whether there are no elements.
+    pub fn is_empty(&self) -> bool {
+        self.bytes.is_empty()
     }
 
     /// Elements in order.
@@ -200,6 +248,7 @@ impl<'a> I16Le<'a> {
     }
 
     /// Native view when 2-byte aligned on a little-endian target (same values).
+#[inline]
     fn aligned(&self) -> Option<&'a [i16]> {
         #[cfg(target_endian = "little")]
         {
@@ -212,6 +261,7 @@ impl<'a> I16Le<'a> {
     }
 }
 
+#[inline]
 fn i32_at(bytes: &[u8], i: usize) -> i32 {
     let at = i.saturating_mul(4);
     match bytes.get(at..at.saturating_add(4)) {
@@ -278,6 +328,7 @@ impl<'a> QLinear<'a> {
         self.cols
     }
 
+#[inline]
     fn row_bytes(&self, r: usize) -> &'a [u8] {
         let stride = row_stride(self.cols, self.elem_bytes);
         let start = r.saturating_mul(stride);
@@ -287,16 +338,19 @@ impl<'a> QLinear<'a> {
     }
 
     /// Row `r` of an `i8` layer (empty when out of range).
+#[inline]
     pub fn row_i8(&self, r: usize) -> &'a [i8] {
         bytemuck::cast_slice(self.row_bytes(r))
     }
 
     /// Row `r` of an `i16` layer.
+#[inline]
     pub fn row_i16(&self, r: usize) -> I16Le<'a> {
         I16Le::new(self.row_bytes(r), self.cols)
     }
 
     /// Row `r`'s requantisation pair `(m, shift)`.
+#[inline]
     pub fn requant(&self, r: usize) -> (i32, u32) {
         let m = i32_at(self.requant, 2 * r);
         let shift = u32::try_from(i32_at(self.requant, 2 * r + 1)).unwrap_or(0);
@@ -304,11 +358,13 @@ impl<'a> QLinear<'a> {
     }
 
     /// Row `r`'s bias in Q.12.
+#[inline]
     pub fn bias(&self, r: usize) -> i32 {
         i32_at(self.bias, r)
     }
 
     /// Row `r`'s requantised `i8` sum `acc` plus its bias, in Q.12.
+#[inline]
     pub fn finish(&self, r: usize, acc: i32) -> i32 {
         let (m, shift) = self.requant(r);
         requantize(acc, m, shift).saturating_add(self.bias(r))
@@ -412,29 +468,56 @@ impl QNet<'_> {
             col.and_then(|c| row.get(c))
                 .map_or(0, |&w| i32::from(w) * ACT_ONE)
         };
-        for (r, y_r) in y.iter_mut().enumerate() {
+        let segment = |r: usize, start: usize, end: usize| -> &[i8] {
+            self.fc1.row_i8(r).get(start..end).unwrap_or(&[])
+        };
+        // Adds the one-hot columns to row r's sums, in a fixed order, then bias and ReLU.
+        let finish = |r: usize, obs_sum: i32, intention_sum: i32| -> i16 {
             let row = self.fc1.row_i8(r);
-            let mut acc = dot_i8(row.get(..inputs.obs_dim).unwrap_or(&[]), obs);
-            acc = acc.wrapping_add(one_hot(row, inputs.action_col));
-            acc = acc.wrapping_add(one_hot(row, inputs.agent_col));
-            acc = acc.wrapping_add(dot_i8(row.get(inputs.intention_col..d_x).unwrap_or(&[]), l));
-            *y_r = relu_i16(self.fc1.finish(r, acc));
+            let acc = obs_sum
+                .wrapping_add(one_hot(row, inputs.action_col))
+                .wrapping_add(one_hot(row, inputs.agent_col))
+                .wrapping_add(intention_sum);
+            relu_i16(self.fc1.finish(r, acc))
+        };
+        let (o_end, l_start) = (inputs.obs_dim, inputs.intention_col);
+        let mut blocks = y.chunks_exact_mut(4);
+        let mut r = 0;
+        for block in &mut blocks {
+            let rows = [r, r + 1, r + 2, r + 3];
+            let obs_sums = dot4_i8(rows.map(|r| segment(r, 0, o_end)), obs);
+            let l_sums = if l.is_empty() {
+                [0; 4]
+            } else {
+                dot4_i8(rows.map(|r| segment(r, l_start, d_x)), l)
+            };
+            for (k, y_k) in block.iter_mut().enumerate() {
+                *y_k = finish(r + k, obs_sums[k], l_sums[k]);
+            }
+            r += 4;
+        }
+        for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
+            let row = r + k;
+            let l_sum = dot_i8(segment(row, l_start, d_x), l);
+            *y_k = finish(row, dot_i8(segment(row, 0, o_end), obs), l_sum);
         }
 
         // h' = GRUCell(y, h).
         let mut h_new = [0i16; H];
         let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+        let (ih, hh) = (&self.gru_ih, &self.gru_hh);
         for (j, out) in h_new.iter_mut().enumerate() {
-            let (rr, zr, nr) = (j, d_h + j, 2 * d_h + j);
-            let i_part = |r: usize| self.gru_ih.finish(r, dot_i8(self.gru_ih.row_i8(r), y));
-            let h_part = |r: usize| {
-                let (m, shift) = self.gru_hh.requant(r);
-                requantize_wide(dot_i16(self.gru_hh.row_i16(r), h), m, shift)
-                    .saturating_add(self.gru_hh.bias(r))
+            let rows = [j, d_h + j, 2 * d_h + j];
+            let gi = dot3_i8(rows.map(|r| ih.row_i8(r)), y);
+            let gh = dot3_i16(rows.map(|r| hh.row_i16(r)), h);
+            let i_part = |k: usize| ih.finish(rows[k], gi[k]);
+            let h_part = |k: usize| {
+                let (m, shift) = hh.requant(rows[k]);
+                requantize_wide(gh[k], m, shift).saturating_add(hh.bias(rows[k]))
             };
-            let r = sigmoid_q15(i_part(rr).saturating_add(h_part(rr)));
-            let z = sigmoid_q15(i_part(zr).saturating_add(h_part(zr)));
-            let n = tanh_q15(i_part(nr).saturating_add(mul_q15(r, h_part(nr))));
+            let r = sigmoid_q15(i_part(0).saturating_add(h_part(0)));
+            let z = sigmoid_q15(i_part(1).saturating_add(h_part(1)));
+            let n = tanh_q15(i_part(2).saturating_add(mul_q15(r, h_part(2))));
             let h_j = i32::from(h.get(j).copied().unwrap_or(0));
             *out = saturate_i16(n.saturating_add(mul_q15(z, h_j - n)));
         }

@@ -108,6 +108,37 @@ proptest! {
         for k in 0..4 {
             prop_assert_eq!(four[k], dot_i8(&w[k][..n], &x));
         }
+        let three = fixed::dot3_i8([w[0], w[1], w[2]], &x);
+        let n3 = w[..3].iter().map(|r| r.len()).min().unwrap_or(0);
+        for k in 0..3 {
+            prop_assert_eq!(three[k], dot_i8(&w[k][..n3], &x));
+        }
+    }
+
+    /// The three-row `i16` kernel equals one `dot_i16` per row, on aligned and unaligned
+    /// byte views (the native-load path and the byte-decoding path).
+    #[test]
+    fn dot3_i16_equals_three_dots(
+        rows in proptest::collection::vec(proptest::collection::vec(any::<i16>(), 0..40), 3),
+        x in proptest::collection::vec(any::<i16>(), 0..40),
+        offset in 0usize..2,
+    ) {
+        let n = rows.iter().map(Vec::len).min().unwrap_or(0).min(x.len());
+        let bytes: Vec<Vec<u8>> = rows
+            .iter()
+            .map(|r| {
+                let mut b = vec![0u8; offset];
+                b.extend(r[..n].iter().flat_map(|v| v.to_le_bytes()));
+                b
+            })
+            .collect();
+        let views = [0, 1, 2].map(|k| fixed::I16Le::new(&bytes[k][offset..], n));
+        let three = fixed::dot3_i16(views, &x);
+        for k in 0..3 {
+            let want: i64 = rows[k][..n].iter().zip(&x).map(|(&a, &b)| i64::from(a) * i64::from(b)).sum();
+            prop_assert_eq!(three[k], want);
+            prop_assert_eq!(fixed::dot_i16(views[k], &x), want);
+        }
     }
 }
 
