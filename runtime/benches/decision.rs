@@ -1,5 +1,6 @@
 //! Host nanoseconds per agent decision (`Policy::act`) and per load (`Policy::from_bytes`,
-//! which checksums and validates the whole file).
+//! which checksums and validates the whole file), for the f32 file and its int8 quantisation
+//! (`decision_int8/…`: `Policy::act_fixed` on a Q3.12 observation, no floating point).
 //!
 //! `cargo bench -p aps-runtime --bench decision`
 
@@ -7,7 +8,8 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use runtime::format::{InputFeatures, ModelSpec, NumericKind};
+use runtime::format::{quantize_int8_file, InputFeatures, ModelSpec, NumericKind};
+use runtime::policy::observation_to_q12;
 use runtime::testing::random_model;
 use runtime::{AgentState, Policy};
 
@@ -67,6 +69,37 @@ fn bench(c: &mut Criterion) {
         });
         c.bench_function(&format!("load/{name}"), |b| {
             b.iter(|| Policy::from_bytes(black_box(&bytes)).expect("valid file"))
+        });
+
+        let int8 = quantize_int8_file(&bytes, &Default::default()).expect("quantisable");
+        let policy = Policy::from_bytes(&int8).expect("valid int8 file");
+        println!(
+            "{name} int8: {} weight bytes, file {} bytes",
+            policy.weight_bytes(),
+            int8.len()
+        );
+        let obs_q: Vec<i16> = obs.iter().map(|&v| observation_to_q12(v)).collect();
+        let mut states: Vec<AgentState<64>> = (0..n_agents)
+            .map(|_| AgentState::new(&policy).expect("capacity"))
+            .collect();
+        c.bench_function(&format!("decision_int8/{name}"), |b| {
+            b.iter(|| {
+                agent = (agent + 1) % n_agents;
+                let d = policy
+                    .act_fixed(
+                        &mut states[agent],
+                        black_box(agent),
+                        black_box(&obs_q),
+                        black_box(&avail),
+                        last,
+                    )
+                    .expect("valid input");
+                last = Some(d.action);
+                d
+            })
+        });
+        c.bench_function(&format!("load_int8/{name}"), |b| {
+            b.iter(|| Policy::from_bytes(black_box(&int8)).expect("valid file"))
         });
     }
 }

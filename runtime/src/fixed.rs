@@ -222,7 +222,7 @@ pub struct I16Le<'a> {
 
 impl<'a> I16Le<'a> {
     /// The first `len` elements of `bytes` (fewer when `bytes` is shorter).
-#[inline]
+    #[inline]
     pub fn new(bytes: &'a [u8], len: usize) -> Self {
         let n = len.saturating_mul(2).min(bytes.len() & !1);
         I16Le {
@@ -248,7 +248,7 @@ impl<'a> I16Le<'a> {
     }
 
     /// Native view when 2-byte aligned on a little-endian target (same values).
-#[inline]
+    #[inline]
     fn aligned(&self) -> Option<&'a [i16]> {
         #[cfg(target_endian = "little")]
         {
@@ -328,7 +328,7 @@ impl<'a> QLinear<'a> {
         self.cols
     }
 
-#[inline]
+    #[inline]
     fn row_bytes(&self, r: usize) -> &'a [u8] {
         let stride = row_stride(self.cols, self.elem_bytes);
         let start = r.saturating_mul(stride);
@@ -338,19 +338,19 @@ impl<'a> QLinear<'a> {
     }
 
     /// Row `r` of an `i8` layer (empty when out of range).
-#[inline]
+    #[inline]
     pub fn row_i8(&self, r: usize) -> &'a [i8] {
         bytemuck::cast_slice(self.row_bytes(r))
     }
 
     /// Row `r` of an `i16` layer.
-#[inline]
+    #[inline]
     pub fn row_i16(&self, r: usize) -> I16Le<'a> {
         I16Le::new(self.row_bytes(r), self.cols)
     }
 
     /// Row `r`'s requantisation pair `(m, shift)`.
-#[inline]
+    #[inline]
     pub fn requant(&self, r: usize) -> (i32, u32) {
         let m = i32_at(self.requant, 2 * r);
         let shift = u32::try_from(i32_at(self.requant, 2 * r + 1)).unwrap_or(0);
@@ -358,13 +358,13 @@ impl<'a> QLinear<'a> {
     }
 
     /// Row `r`'s bias in Q.12.
-#[inline]
+    #[inline]
     pub fn bias(&self, r: usize) -> i32 {
         i32_at(self.bias, r)
     }
 
     /// Row `r`'s requantised `i8` sum `acc` plus its bias, in Q.12.
-#[inline]
+    #[inline]
     pub fn finish(&self, r: usize, acc: i32) -> i32 {
         let (m, shift) = self.requant(r);
         requantize(acc, m, shift).saturating_add(self.bias(r))
