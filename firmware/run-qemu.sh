@@ -44,6 +44,16 @@ if [ -n "$size_tool" ]; then
     END{printf "firmware size: flash %d bytes, static RAM %d bytes\n", flash, ram}'
 fi
 
+# The integer firmware must contain no floating-point instruction at all (not only in act).
+if [ "${1:-f32}" = int8 ] && command -v arm-none-eabi-objdump >/dev/null 2>&1; then
+  vfp=$(arm-none-eabi-objdump -d "$elf" | grep -cE $'\tv[a-z]' || true)
+  echo "int8 firmware: $vfp floating-point (VFP) instructions in the whole binary"
+  if [ "$vfp" -ne 0 ]; then
+    echo "run-qemu.sh: ERROR: the int8 firmware uses floating point" >&2
+    exit 1
+  fi
+fi
+
 # A hang (no semihosting exit) must fail, not block CI.
 timeout 120 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic -icount shift=5 \
   -semihosting-config enable=on,target=native -kernel "$elf"

@@ -87,11 +87,10 @@ struct Linear<'a> {
     b: F32Le<'a>,
 }
 
-/// Where `act` writes Q-values.
+/// Where the f32 entry points write Q-values.
 enum QOut<'b> {
     None,
     F32(&'b mut [f32]),
-    Fixed(&'b mut [i32]),
 }
 
 impl<'a> Policy<'a> {
@@ -280,7 +279,15 @@ impl<'a> Policy<'a> {
         avail: &[bool],
         last_action: Option<usize>,
     ) -> Result<DecisionFixed, ActError> {
-        self.decide_fixed(state, agent_id, obs_q12, avail, last_action, QOut::None)
+        self.decide_fixed(
+            state,
+            agent_id,
+            obs_q12,
+            avail,
+            last_action,
+            None,
+            |_, _| {},
+        )
     }
 
     /// [`act_fixed`](Self::act_fixed), also writing every action's Q.12 Q-value to
@@ -297,8 +304,13 @@ impl<'a> Policy<'a> {
         last_action: Option<usize>,
         q_values: &mut [i32],
     ) -> Result<DecisionFixed, ActError> {
-        let out = QOut::Fixed(q_values);
-        self.decide_fixed(state, agent_id, obs_q12, avail, last_action, out)
+        let q_len = Some(q_values.len());
+        let sink = |a: usize, v: i32| {
+            if let Some(slot) = q_values.get_mut(a) {
+                *slot = v;
+            }
+        };
+        self.decide_fixed(state, agent_id, obs_q12, avail, last_action, q_len, sink)
     }
 
     fn check<const H: usize>(
@@ -396,13 +408,29 @@ impl<'a> Policy<'a> {
             *q = observation_to_q12(v);
         }
         let obs_q = obs_q.get(..obs.len()).unwrap_or(&[]);
-        let d = self.decide_fixed(state, agent_id, obs_q, avail, last_action, q_values)?;
+        let d = match q_values {
+            QOut::F32(out) => {
+                let q_len = Some(out.len());
+                let sink = |a: usize, v: i32| {
+                    if let Some(slot) = out.get_mut(a) {
+                        *slot = q12_to_f32(v);
+                    }
+                };
+                self.decide_fixed(state, agent_id, obs_q, avail, last_action, q_len, sink)?
+            }
+            QOut::None => {
+                self.decide_fixed(state, agent_id, obs_q, avail, last_action, None, |_, _| {})?
+            }
+        };
         Ok(Decision {
             action: d.action,
             q_value: q12_to_f32(d.q_value),
         })
     }
 
+    /// The integer path; `sink(a, q)` receives every Q.12 value (monomorphised per caller,
+    /// so the integer entry points contain no floating point at all).
+    #[allow(clippy::too_many_arguments)]
     fn decide_fixed<const H: usize>(
         &self,
         state: &mut AgentState<H>,
@@ -410,18 +438,14 @@ impl<'a> Policy<'a> {
         obs_q12: &[i16],
         avail: &[bool],
         last_action: Option<usize>,
-        q_values: QOut<'_>,
+        q_len: Option<usize>,
+        mut sink: impl FnMut(usize, i32),
     ) -> Result<DecisionFixed, ActError> {
         let Net::Int8(net) = &self.net else {
             return Err(ActError::NumericKindMismatch {
                 policy: self.spec.numeric_kind,
                 requested: NumericKind::Int8,
             });
-        };
-        let q_len = match &q_values {
-            QOut::None => None,
-            QOut::F32(q) => Some(q.len()),
-            QOut::Fixed(q) => Some(q.len()),
         };
         let obs_len = obs_q12.len();
         self.check(state, agent_id, obs_len, avail, last_action, q_len)?;
@@ -451,20 +475,9 @@ impl<'a> Policy<'a> {
                 best = Some((a, v));
             }
         };
-        match q_values {
-            QOut::None => q.enumerate().for_each(|(a, v)| consider(a, v)),
-            QOut::F32(out) => {
-                for (a, (slot, v)) in out.iter_mut().zip(q).enumerate() {
-                    *slot = q12_to_f32(v);
-                    consider(a, v);
-                }
-            }
-            QOut::Fixed(out) => {
-                for (a, (slot, v)) in out.iter_mut().zip(q).enumerate() {
-                    *slot = v;
-                    consider(a, v);
-                }
-            }
+        for (a, v) in q.enumerate() {
+            sink(a, v);
+            consider(a, v);
         }
         // `check` guaranteed an available action, and every i32 compares.
         best.map(|(action, q_value)| DecisionFixed { action, q_value })
@@ -501,7 +514,6 @@ impl<'a> Policy<'a> {
         let q_len = match &q_values {
             QOut::None => None,
             QOut::F32(q) => Some(q.len()),
-            QOut::Fixed(q) => Some(q.len()),
         };
         self.check(state, agent_id, obs.len(), avail, last_action, q_len)?;
         let features = self.spec.features;
@@ -595,8 +607,7 @@ impl<'a> Policy<'a> {
                 }
                 kernels::argmax_masked(out.iter().copied(), avail)
             }
-            // `Fixed` is only built by the integer entry points.
-            QOut::None | QOut::Fixed(_) => kernels::argmax_masked(q, avail),
+            QOut::None => kernels::argmax_masked(q, avail),
         };
         best.map(|(action, q_value)| Decision { action, q_value })
             .ok_or(ActError::NonFiniteQ)
