@@ -63,3 +63,67 @@ fn host_replay_of_the_firmware_episode_matches_the_recording() {
     assert_eq!(crc.finish() as usize, u32_at(&episode, at));
     assert_eq!(at + 4, episode.len());
 }
+
+/// The int8 firmware's data: the integer path on the host gives the recorded actions and the
+/// recorded CRC-32 of every Q.12 value (what `firmware/run-qemu.sh int8` checks on the M4F).
+#[test]
+fn host_replay_of_the_int8_firmware_episode_matches_the_recording() {
+    let weights = data("weights_int8.bin");
+    let episode = data("episode_int8.bin");
+    let policy = Policy::from_bytes(&weights).unwrap();
+    assert_eq!(policy.numeric_kind(), runtime::format::NumericKind::Int8);
+    assert_eq!(&episode[..4], b"APSQ");
+    let (steps, agents, obs_dim, n_actions) = (
+        u32_at(&episode, 4),
+        u32_at(&episode, 8),
+        u32_at(&episode, 12),
+        u32_at(&episode, 16),
+    );
+    let mut states: Vec<AgentState<64>> = (0..agents)
+        .map(|_| AgentState::new(&policy).unwrap())
+        .collect();
+    let mut last = vec![None; agents];
+    let mut crc = Crc32::new();
+    let record = obs_dim * 2 + n_actions + 1;
+    let mut at = 20;
+    for _ in 0..steps {
+        for agent in 0..agents {
+            let rec = &episode[at..at + record];
+            at += record;
+            let obs: Vec<i16> = rec[..obs_dim * 2]
+                .chunks_exact(2)
+                .map(|c| i16::from_le_bytes([c[0], c[1]]))
+                .collect();
+            let avail: Vec<bool> = rec[obs_dim * 2..record - 1]
+                .iter()
+                .map(|&b| b != 0)
+                .collect();
+            let mut q = vec![0i32; n_actions];
+            let d = policy
+                .act_fixed_with_q_values(
+                    &mut states[agent],
+                    agent,
+                    &obs,
+                    &avail,
+                    last[agent],
+                    &mut q,
+                )
+                .unwrap();
+            assert_eq!(d.action, usize::from(rec[record - 1]));
+            for v in &q {
+                crc.update(&v.to_le_bytes());
+            }
+            last[agent] = Some(d.action);
+        }
+    }
+    assert_eq!(crc.finish() as usize, u32_at(&episode, at));
+    assert_eq!(at + 4, episode.len());
+}
+
+/// The committed int8 weights are exactly the quantiser's output for the committed f32 ones.
+#[cfg(feature = "std")]
+#[test]
+fn committed_int8_weights_are_the_quantised_f32_weights() {
+    let q = runtime::format::quantize_int8_file(&data("weights.bin"), &Default::default()).unwrap();
+    assert_eq!(q, data("weights_int8.bin"));
+}
