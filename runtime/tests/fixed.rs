@@ -339,5 +339,31 @@ fn quantiser_is_deterministic_and_recurrent_bits_change_only_w_hh() {
         quantize_int8_file(&a, &Default::default()).unwrap_err(),
         runtime::WriteError::NumericKind
     );
-    let _ = quantize_int8_with;
+    // The in-memory entry point writes the same bytes as the file one.
+    let tensors = runtime::testing::random_tensors(&spec, 4);
+    let get = |id| {
+        tensors
+            .iter()
+            .find(|(t, _)| *t == id)
+            .map(|(_, v)| v.as_slice())
+            .unwrap()
+    };
+    use runtime::format::{F32Weights, LinearF32, TensorId as T};
+    let lin = |w, b| LinearF32 {
+        weight: get(w),
+        bias: get(b),
+    };
+    let weights = F32Weights {
+        input_encoder: Some(lin(T::InputEncoderWeight, T::InputEncoderBias)),
+        intention: Some(lin(T::IntentionWeight, T::IntentionBias)),
+        fc1: lin(T::Fc1Weight, T::Fc1Bias),
+        gru_ih: lin(T::GruWeightIh, T::GruBiasIh),
+        gru_hh: lin(T::GruWeightHh, T::GruBiasHh),
+        fc2: lin(T::Fc2Weight, T::Fc2Bias),
+    };
+    assert_eq!(
+        quantize_int8_with(&spec, &weights, &Default::default()).unwrap(),
+        a
+    );
+    assert_eq!(runtime::format::quantize_int8(&spec, &weights).unwrap(), a);
 }
