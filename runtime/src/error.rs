@@ -346,7 +346,8 @@ impl core::error::Error for ActError {}
 pub enum WriteError {
     /// The spec fails the same dimension checks as a loaded file.
     Spec(LoadError),
-    /// The spec's numeric kind is not `F32`.
+    /// The spec's numeric kind is not `F32` (`write_f32`), or the quantiser's source file is
+    /// not an f32 file.
     NumericKind,
     /// The encoder tensors are present when the spec says absent, or the reverse.
     EncoderPresence {
@@ -389,7 +390,9 @@ impl fmt::Display for WriteError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             WriteError::Spec(e) => write!(f, "invalid spec: {e}"),
-            WriteError::NumericKind => f.write_str("only the f32 numeric kind can be written"),
+            WriteError::NumericKind => {
+                f.write_str("expected the f32 numeric kind (write_f32 spec or quantiser source)")
+            }
             WriteError::EncoderPresence { expected } => write!(
                 f,
                 "intention-encoder tensors must be {} when the spec says {}",
