@@ -142,6 +142,28 @@ proptest! {
     }
 }
 
+proptest! {
+    /// The 64-bit split requantisation equals the 128-bit reference everywhere (both paths of
+    /// it: small sums and large shifts take the split, the rest the reference).
+    #[test]
+    fn requantize_wide_equals_the_128_bit_reference(
+        acc in prop_oneof![
+            -(1i64 << 46)..(1i64 << 46),
+            -(1i64 << 40)..(1i64 << 40),
+            any::<i64>(),
+            Just((1i64 << 46) - 1),
+            Just(-(1i64 << 46)),
+        ],
+        m in prop_oneof![0i32..=i32::MAX, Just(i32::MAX), Just(1 << 30), Just(0)],
+        shift in 0u32..=64,
+    ) {
+        prop_assert_eq!(
+            fixed::requantize_wide(acc, m, shift),
+            fixed::requantize_wide_reference(acc, m, shift)
+        );
+    }
+}
+
 /// Synthetic episode inputs: smooth per-agent signals in [-1, 1] plus noise, random masks.
 fn synthetic_step(
     rng: &mut SplitMix64,
