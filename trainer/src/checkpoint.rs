@@ -139,6 +139,9 @@ pub struct TrainerState {
     pub accum: LogAccum,
     /// Latest test win rate (for the progress bar).
     pub last_test_win: Option<f32>,
+    /// The learner's frozen mixer-state standardisation, if fitted.
+    #[serde(default)]
+    pub state_norm: Option<crate::learners::StateNorm>,
 }
 
 fn save_module<M: Module>(module: M, path: &Path) -> Result<(), CheckpointError> {
@@ -260,6 +263,7 @@ pub fn load_into(dir: &Path, learner: &mut QLearner) -> Result<TrainerState, Che
     learner.restore(online, target, optim);
     learner.updates = state.updates;
     learner.last_target_update_episode = state.last_target_update_episode;
+    learner.state_norm = state.state_norm.clone();
     Ok(state)
 }
 
@@ -318,6 +322,7 @@ mod tests {
                 ..LogAccum::default()
             },
             last_test_win: Some(0.5),
+            state_norm: None,
         }
     }
 
@@ -340,8 +345,10 @@ mod tests {
             episode_limit: 5,
         };
         let device = Device::flex();
-        let mut cfg = Config::default();
-        cfg.target_update_interval = 2;
+        let mut cfg = Config {
+            target_update_interval: 2,
+            ..Config::default()
+        };
         let batch = synthetic_batch(&c, 0);
         let mut a = build_learner(&cfg, &info, &device);
         for ep in 0..3 {

@@ -132,6 +132,9 @@ pub struct Config {
     pub obs_agent_id: bool,
     /// Collect the next episodes while the learner updates (actors lag one update behind).
     pub overlap: bool,
+    /// Standardise the mixer's state input per feature with mean/std frozen from the replay
+    /// buffer at the first update (for envs whose state is not normalised, e.g. raw positions).
+    pub state_norm: bool,
 }
 
 impl Default for Config {
@@ -166,6 +169,7 @@ impl Default for Config {
             obs_last_action: true,
             obs_agent_id: true,
             overlap: true,
+            state_norm: false,
         }
     }
 }
@@ -297,7 +301,7 @@ impl Config {
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("gamma", self.gamma.to_string(), "must be in [0, 1]");
         }
-        if !(self.lr > 0.0) {
+        if self.lr.is_nan() || self.lr <= 0.0 {
             return bad("lr", self.lr.to_string(), "must be > 0");
         }
         if self.rnn_hidden_dim == 0 || self.mixing_embed_dim == 0 || self.hypernet_embed == 0 {
@@ -388,11 +392,15 @@ mod tests {
 
     #[test]
     fn validation_rejects_bad_ranges() {
-        let mut c = Config::default();
-        c.batch_size = 10_000;
+        let c = Config {
+            batch_size: 10_000,
+            ..Config::default()
+        };
         assert!(c.validate().is_err());
-        let mut c = Config::default();
-        c.td_lambda = 1.5;
+        let c = Config {
+            td_lambda: 1.5,
+            ..Config::default()
+        };
         assert!(c.validate().is_err());
         assert!(Config::default().validate().is_ok());
     }

@@ -235,9 +235,11 @@ mod tests {
     #[test]
     fn names_and_layout() {
         let tmp = tempfile::tempdir().unwrap();
-        let mut cfg = Config::default();
-        cfg.map = "two_step".into();
-        cfg.seed = 4;
+        let cfg = Config {
+            map: "two_step".into(),
+            seed: 4,
+            ..Config::default()
+        };
         let dir = RunDir::create(tmp.path(), &cfg).unwrap();
         let name = dir
             .root()

@@ -19,7 +19,7 @@ use crate::checkpoint::{self, CheckpointError, LogAccum, TrainerState};
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeShape, EpsilonSchedule, ReplayBuffer, RngState};
 use crate::config::{Algo, Config, ConfigError};
-use crate::learners::{LearnerConfig, QLearner, UpdateStats};
+use crate::learners::{LearnerConfig, QLearner, StateNorm, UpdateStats};
 use crate::run_dir::{MetricsWriter, RunDir, RunDirError};
 use crate::runners::{ParallelRunner, RunMode, RunnerError};
 
@@ -208,6 +208,7 @@ struct Trainer {
     schedule: EpsilonSchedule,
     state: TrainerState,
     metrics: MetricsWriter,
+    buffer_state_dim: usize,
 }
 
 impl Trainer {
@@ -238,6 +239,7 @@ impl Trainer {
             metrics_bytes: 0,
             accum: LogAccum::default(),
             last_test_win: None,
+            state_norm: None,
         };
         let mut buffer = ReplayBuffer::new(shape, cfg.buffer_size);
         if let Some(ckpt) = &resume_from {
@@ -305,6 +307,7 @@ impl Trainer {
             schedule,
             state,
             metrics,
+            buffer_state_dim: shape.state_dim,
         })
     }
 
@@ -314,6 +317,17 @@ impl Trainer {
         let mode = RunMode::Train { epsilon };
         let first = self.state.episode;
         let batch_size = self.cfg.batch_size;
+        if self.cfg.state_norm
+            && self.learner.state_norm.is_none()
+            && self.buffer.can_sample(batch_size)
+        {
+            let norm = StateNorm::fit(self.buffer.episodes(), self.buffer_state_dim);
+            self.dir.log(&format!(
+                "state_norm fitted on {} episodes",
+                self.buffer.len()
+            ));
+            self.learner.state_norm = Some(norm);
+        }
         if self.cfg.overlap {
             // Learner on this thread, on the buffer as it was; actor on another, with the
             // parameters of the previous update. Joined before anything reads either result.
@@ -379,6 +393,7 @@ impl Trainer {
         self.state.rng_sample = RngState::capture(&self.sample_rng);
         self.state.metrics_bytes = self.metrics.bytes();
         self.state.last_save_t = self.state.t_env;
+        self.state.state_norm = self.learner.state_norm.clone();
         let buffer = self.cfg.checkpoint_buffer.then_some(&self.buffer);
         let path = checkpoint::save(
             &self.dir.checkpoints_dir(),

@@ -186,6 +186,11 @@ impl ReplayBuffer {
         }
     }
 
+    /// The stored episodes (in slot order).
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
     /// Enough episodes for a batch of `batch_size`.
     pub fn can_sample(&self, batch_size: usize) -> bool {
         self.episodes.len() >= batch_size
@@ -317,7 +322,7 @@ pub(crate) mod tests {
             reward: vec![id as f32; len],
             terminated: (0..len).map(|t| t + 1 == len).collect(),
             episode_return: (id * len) as f32,
-            battle_won: id % 2 == 0,
+            battle_won: id.is_multiple_of(2),
         }
     }
 

@@ -5,4 +5,6 @@
 
 pub mod q_learner;
 
-pub use q_learner::{td_lambda_targets, LearnerConfig, QLearner, QNetworks, UpdateStats};
+pub use q_learner::{
+    td_lambda_targets, LearnerConfig, QLearner, QNetworks, StateNorm, UpdateStats,
+};

@@ -95,6 +95,54 @@ pub fn td_lambda_targets(
     out
 }
 
+/// Per-feature standardisation of the global state fed to the mixers, `(s − mean) · scale`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateNorm {
+    /// Per-feature mean.
+    pub mean: Vec<f32>,
+    /// Per-feature 1 / std (1 where the feature is constant).
+    pub scale: Vec<f32>,
+}
+
+impl StateNorm {
+    /// Fits mean and std over every state of `episodes`.
+    pub fn fit(episodes: &[crate::components::Episode], state_dim: usize) -> Self {
+        let mut sum = vec![0.0f64; state_dim];
+        let mut sq = vec![0.0f64; state_dim];
+        let mut count = 0.0f64;
+        for e in episodes {
+            for s in e.state.chunks_exact(state_dim) {
+                for (k, &v) in s.iter().enumerate() {
+                    sum[k] += f64::from(v);
+                    sq[k] += f64::from(v) * f64::from(v);
+                }
+                count += 1.0;
+            }
+        }
+        let count = count.max(1.0);
+        let mean: Vec<f32> = sum.iter().map(|s| (s / count) as f32).collect();
+        let scale = sq
+            .iter()
+            .zip(&sum)
+            .map(|(q, s)| {
+                let var = (q / count - (s / count).powi(2)).max(0.0);
+                if var > 1e-8 {
+                    (1.0 / var.sqrt()) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Self { mean, scale }
+    }
+
+    fn apply(&self, s: &mut [f32]) {
+        for ((v, m), c) in s.iter_mut().zip(&self.mean).zip(&self.scale) {
+            *v = (*v - m) * c;
+        }
+    }
+}
+
 /// A sampled batch as time-major tensors.
 struct BatchTensors {
     /// `T + 1` tensors `[B·n, d_in]` on the autodiff device (constants).
@@ -113,7 +161,13 @@ struct BatchTensors {
 }
 
 impl BatchTensors {
-    fn new(batch: &EpisodeBatch, spec: &AgentInputSpec, plain: &Device, ad: &Device) -> Self {
+    fn new(
+        batch: &EpisodeBatch,
+        spec: &AgentInputSpec,
+        norm: Option<&StateNorm>,
+        plain: &Device,
+        ad: &Device,
+    ) -> Self {
         let (b, t) = (batch.b, batch.t);
         let s = batch.shape;
         let (n, o, a, sd) = (s.n_agents, s.obs_dim, s.n_actions, s.state_dim);
@@ -164,6 +218,9 @@ impl BatchTensors {
                 let src = (e * (t + 1) + step) * sd;
                 let dst = (step * b + e) * sd;
                 states[dst..dst + sd].copy_from_slice(&batch.state[src..src + sd]);
+                if let Some(norm) = norm {
+                    norm.apply(&mut states[dst..dst + sd]);
+                }
             }
         }
         let mask_sum = mask.iter().sum::<f32>().max(1.0);
@@ -194,6 +251,8 @@ pub struct QLearner {
     pub last_target_update_episode: u64,
     /// Number of updates done.
     pub updates: u64,
+    /// Mixer state standardisation (fitted once, then frozen; part of the checkpoint).
+    pub state_norm: Option<StateNorm>,
 }
 
 impl std::fmt::Debug for QLearner {
@@ -235,6 +294,7 @@ impl QLearner {
             ad,
             last_target_update_episode: 0,
             updates: 0,
+            state_norm: None,
         }
     }
 
@@ -324,7 +384,13 @@ impl QLearner {
         let (b, t) = (batch.b, batch.t);
         let s = batch.shape;
         let (n, sd) = (s.n_agents, s.state_dim);
-        let bt = BatchTensors::new(batch, &self.spec, &self.plain, &self.ad);
+        let bt = BatchTensors::new(
+            batch,
+            &self.spec,
+            self.state_norm.as_ref(),
+            &self.plain,
+            &self.ad,
+        );
         let online = self.online.take().expect("online networks present");
 
         // Online Qs with gradient, and the chosen action values.
@@ -565,7 +631,7 @@ mod tests {
             agent_id: true,
         };
         let device = Device::flex();
-        let bt = BatchTensors::new(&batch, &spec, &device, &device.clone().autodiff());
+        let bt = BatchTensors::new(&batch, &spec, None, &device, &device.clone().autodiff());
         // Q[t, b, i, a] = 10 t + 3 i + a, so the gathered value names its index.
         let q: Vec<f32> = (0..3 * 2 * 3)
             .map(|k| (10 * (k / 6) + (k % 6)) as f32)
