@@ -133,7 +133,8 @@ pub struct Config {
     /// Collect the next episodes while the learner updates (actors lag one update behind).
     pub overlap: bool,
     /// Standardise the mixer's state input per feature with mean/std frozen from the replay
-    /// buffer at the first update (for envs whose state is not normalised, e.g. raw positions).
+    /// buffer at the first update (the skirmish state has raw positions; without this QMIX
+    /// did not learn 3m). `false` is pymarl's behaviour.
     pub state_norm: bool,
 }
 
@@ -169,7 +170,7 @@ impl Default for Config {
             obs_last_action: true,
             obs_agent_id: true,
             overlap: true,
-            state_norm: false,
+            state_norm: true,
         }
     }
 }

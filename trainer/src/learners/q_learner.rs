@@ -656,6 +656,26 @@ mod tests {
     }
 
     #[test]
+    fn state_norm_standardises_and_keeps_constant_features() {
+        let mut e = ep(&[0.0, 0.0, 0.0], true);
+        e.state = vec![1.0, 3.0, 1.0, 3.0]; // 4 states of 1 feature
+        let mut f = ep(&[0.0], true);
+        f.state = vec![5.0, 5.0];
+        let all = StateNorm::fit(&[e.clone(), f], 1);
+        let mean = 18.0f32 / 6.0;
+        assert!((all.mean[0] - mean).abs() < 1e-6);
+        let var = (4.0 * 1.0 + 4.0 * 0.0 + 2.0 * 4.0) / 6.0 - 0.0; // Σ(v−3)² / 6
+        assert!((all.scale[0] - 1.0 / (var as f32).sqrt()).abs() < 1e-5);
+        let mut c = ep(&[0.0], true);
+        c.state = vec![7.0, 7.0];
+        let constant = StateNorm::fit(&[c], 1);
+        assert_eq!(constant.scale, vec![1.0]);
+        let mut s = [9.0f32];
+        constant.apply(&mut s);
+        assert_eq!(s, [2.0]);
+    }
+
+    #[test]
     fn global_clip_scales_all_grads_together() {
         let device = Device::flex().autodiff();
         let mut rng = crate::components::rng_state::rng_for(0, 0);
