@@ -664,7 +664,7 @@ mod tests {
         let all = StateNorm::fit(&[e.clone(), f], 1);
         let mean = 18.0f32 / 6.0;
         assert!((all.mean[0] - mean).abs() < 1e-6);
-        let var = (4.0 * 1.0 + 4.0 * 0.0 + 2.0 * 4.0) / 6.0 - 0.0; // Σ(v−3)² / 6
+        let var = (4.0 + 0.0 + 4.0 + 0.0 + 4.0 + 4.0) / 6.0; // Σ(v − 3)² / 6
         assert!((all.scale[0] - 1.0 / (var as f32).sqrt()).abs() < 1e-5);
         let mut c = ep(&[0.0], true);
         c.state = vec![7.0, 7.0];
