@@ -38,7 +38,16 @@ impl GruCell {
     /// # Shapes
     /// - `x`: `[R, d_in]`, `h`: `[R, H]` → `[R, H]`
     pub fn forward(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
-        let gi = self.ih.forward(x).chunk(3, 1); // 3 × [R, H]
+        self.forward_from_input_gates(self.ih.forward(x), h)
+    }
+
+    /// One step from precomputed input gates `gi = ih(x)` (the target unroll computes them for
+    /// all steps in one matmul).
+    ///
+    /// # Shapes
+    /// - `gi`: `[R, 3H]`, `h`: `[R, H]` → `[R, H]`
+    pub fn forward_from_input_gates(&self, gi: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
+        let gi = gi.chunk(3, 1); // 3 × [R, H]
         let gh = self.hh.forward(h.clone()).chunk(3, 1); // 3 × [R, H]
         let [i_r, i_z, i_n]: [Tensor<2>; 3] = gi.try_into().expect("3 chunks");
         let [h_r, h_z, h_n]: [Tensor<2>; 3] = gh.try_into().expect("3 chunks");

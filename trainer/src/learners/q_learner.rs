@@ -356,7 +356,8 @@ impl QLearner {
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
 
-    /// Unrolls the target agent (no grad): fc1 over all steps at once, GRU per step.
+    /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
+    /// the recurrent half per step.
     fn unroll_target(
         agent: &RnnAgent,
         bt: &BatchTensors,
@@ -367,11 +368,12 @@ impl QLearner {
         let t1 = bt.inputs_steps.len();
         let rows = b * n;
         let y_all = relu(agent.fc1.forward(bt.inputs_all.clone())); // [(T+1)·B·n, H]
+        let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
         let mut h = agent.init_hidden(rows, plain);
         let mut hs = Vec::with_capacity(t1);
         for step in 0..t1 {
-            let y = y_all.clone().narrow(0, step * rows, rows); // [B·n, H]
-            h = agent.rnn.forward(y, h);
+            let gi = gi_all.clone().narrow(0, step * rows, rows); // [B·n, 3H]
+            h = agent.rnn.forward_from_input_gates(gi, h);
             hs.push(h.clone());
         }
         let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
