@@ -6,12 +6,12 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ExportError {
-    /// The runtime's writer refused the tensors.
-    #[error("cannot write the weights file: {0}")]
-    Write(#[from] runtime::WriteError),
-    /// The runtime's loader refused a weights file.
-    #[error("invalid weights file: {0}")]
-    Load(#[from] runtime::LoadError),
+    /// Converting the model failed (the runtime's writer or loader refused it).
+    #[error(transparent)]
+    Deploy(#[from] trainer::deploy::DeployError),
+    /// The run directory or its checkpoint could not be loaded.
+    #[error(transparent)]
+    Train(#[from] trainer::training::TrainError),
     /// The ONNX protobuf could not be encoded.
     #[error("cannot encode the ONNX model: {0}")]
     Onnx(#[from] protobuf::Error),

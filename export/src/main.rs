@@ -1,6 +1,7 @@
 //! `export`: checkpoint → `weights.bin` / ONNX, plus `inspect` and `verify`.
 //!
 //! ```text
+//! export --run runs/3m__aps__seed0__… [--checkpoint T] --to weights.bin [--format onnx]
 //! export --weights weights.bin --format onnx --to agent.onnx
 //! export inspect weights.bin
 //! export verify --weights weights.bin --record episodes.jsonl
@@ -27,6 +28,12 @@ struct Cli {
 
 #[derive(Debug, clap::Args)]
 struct ConvertArgs {
+    /// Source: a trainer run directory (its latest checkpoint unless --checkpoint).
+    #[arg(long, conflicts_with = "weights")]
+    run: Option<PathBuf>,
+    /// Checkpoint t_env to export (with --run).
+    #[arg(long, requires = "run")]
+    checkpoint: Option<u64>,
     /// Source: an existing weights.bin (e.g. to convert it to ONNX).
     #[arg(long)]
     weights: Option<PathBuf>,
@@ -106,22 +113,37 @@ fn inspect(file: &Path) -> anyhow::Result<ExitCode> {
 }
 
 fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
-    let (Some(source), Some(to)) = (&args.weights, &args.to) else {
-        anyhow::bail!("give a source (--weights FILE) and --to FILE, or a subcommand (see --help)");
+    let Some(to) = &args.to else {
+        anyhow::bail!("give a source (--run DIR or --weights FILE) and --to FILE, or a subcommand (see --help)");
     };
-    let model = DeployModel::from_weights_bin(&read(source)?)
-        .with_context(|| format!("{} is not a valid weights file", source.display()))?;
+    let (model, summary) = match (&args.run, &args.weights) {
+        (Some(run), _) => {
+            let (model, summary) = export::checkpoint::from_run(run, args.checkpoint)
+                .with_context(|| format!("cannot export {}", run.display()))?;
+            (model, Some(summary))
+        }
+        (None, Some(source)) => (
+            DeployModel::from_weights_bin(&read(source)?)
+                .with_context(|| format!("{} is not a valid weights file", source.display()))?,
+            None,
+        ),
+        (None, None) => anyhow::bail!("give a source: --run DIR or --weights FILE"),
+    };
     let bytes = match args.format {
         Format::Bin => model.to_weights_bin()?,
         Format::Onnx => onnx::to_onnx_bytes(&model)?,
     };
     std::fs::write(to, &bytes).with_context(|| format!("cannot write {}", to.display()))?;
-    eprintln!(
-        "wrote {} ({} bytes, {} parameters)",
-        to.display(),
-        bytes.len(),
-        model.parameter_count()
-    );
+    let report = serde_json::json!({
+        "wrote": to.display().to_string(),
+        "format": format!("{:?}", args.format).to_lowercase(),
+        "bytes": bytes.len(),
+        "kept": "f_xi, f_phi (APS intention encoder, if present), fc1, GRU cell, fc2",
+        "kept_parameters": model.parameter_count(),
+        "dropped": "mixer, teacher attention, identity encoder, target networks",
+        "summary": summary,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(ExitCode::SUCCESS)
 }
 

@@ -24,7 +24,7 @@ use onnx_protobuf::{
 use runtime::format::TensorId;
 
 use crate::error::ExportError;
-use crate::model::DeployModel;
+use trainer::deploy::DeployModel;
 
 /// The opset the graph is written against.
 pub const OPSET: i64 = 14;
@@ -297,7 +297,7 @@ mod tests {
     #[test]
     fn the_graph_declares_gru_with_linear_before_reset() {
         for encoder in [false, true] {
-            let s = crate::model::tests::spec(encoder);
+            let s = crate::tests::spec(encoder);
             let model = DeployModel {
                 spec: s,
                 tensors: runtime::testing::random_tensors(&s, 1),

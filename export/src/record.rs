@@ -16,33 +16,10 @@ use std::io::BufRead;
 use std::path::Path;
 
 use runtime::{AgentState, Policy};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+pub use trainer::deploy::RecordLine;
 
 use crate::error::ExportError;
-
-/// One recorded decision.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordLine {
-    /// Episode index within the recording.
-    pub episode: u64,
-    /// Step within the episode.
-    pub t: u64,
-    /// Agent id.
-    pub agent: usize,
-    /// The agent's observation.
-    pub obs: Vec<f32>,
-    /// The agent's action mask.
-    pub avail: Vec<bool>,
-    /// The agent's previous action (`None` at the first step).
-    pub last_action: Option<usize>,
-    /// The recorder's Q-values.
-    pub q: Vec<f32>,
-    /// The recorder's greedy action.
-    pub action: usize,
-    /// The agent's row of the intention matrix (APS), if recorded.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub attention: Option<Vec<f32>>,
-}
 
 /// Reads a recording.
 pub fn read_record(path: &Path) -> Result<Vec<RecordLine>, ExportError> {
@@ -165,7 +142,8 @@ mod tests {
             for t in 0..steps {
                 for agent in 0..n {
                     let obs: Vec<f32> = (0..o).map(|_| rng.next_signed_unit()).collect();
-                    let mut avail: Vec<bool> = (0..a).map(|_| !rng.next_u64().is_multiple_of(3)).collect();
+                    let mut avail: Vec<bool> =
+                        (0..a).map(|_| !rng.next_u64().is_multiple_of(3)).collect();
                     avail[0] = true;
                     let mut q = vec![0.0; a];
                     let d = policy
@@ -198,7 +176,7 @@ mod tests {
 
     #[test]
     fn a_self_recording_verifies_exactly() {
-        let s = crate::model::tests::spec(true);
+        let s = crate::tests::spec(true);
         let bytes = runtime::testing::random_model(&s, 5).unwrap();
         let lines = self_recording(&bytes, 2, 6);
         let policy = Policy::from_bytes(&bytes).unwrap();
@@ -215,7 +193,7 @@ mod tests {
 
     #[test]
     fn a_wrong_observation_length_is_reported_with_its_line() {
-        let s = crate::model::tests::spec(false);
+        let s = crate::tests::spec(false);
         let bytes = runtime::testing::random_model(&s, 5).unwrap();
         let mut lines = self_recording(&bytes, 1, 2);
         lines[3].obs.pop();

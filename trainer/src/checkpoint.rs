@@ -106,6 +106,12 @@ pub struct LogAccum {
     /// Σ target_mean.
     #[serde(with = "f64_bits")]
     pub target_sum: f64,
+    /// Σ loss_info (APS).
+    #[serde(with = "f64_bits", default)]
+    pub loss_info_sum: f64,
+    /// Σ loss_contra (APS).
+    #[serde(with = "f64_bits", default)]
+    pub loss_contra_sum: f64,
 }
 
 /// Everything besides tensors that a resume needs.
@@ -167,6 +173,9 @@ fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), Check
     if let Some(mixer) = &nets.mixer {
         save_module(mixer.clone(), &dir.join(format!("{prefix}mixer.bpk")))?;
     }
+    if let Some(aps) = &nets.aps {
+        save_module(aps.clone(), &dir.join(format!("{prefix}aps.bpk")))?;
+    }
     Ok(())
 }
 
@@ -186,7 +195,14 @@ fn load_networks(
         )?),
         None => None,
     };
-    Ok(QNetworks { agent, mixer })
+    let aps = match &template.aps {
+        Some(m) => Some(load_module(
+            m.clone(),
+            &dir.join(format!("{prefix}aps.bpk")),
+        )?),
+        None => None,
+    };
+    Ok(QNetworks { agent, mixer, aps })
 }
 
 /// Writes `checkpoints/{t_env}/` atomically; returns its path.

@@ -15,6 +15,12 @@ pub enum Algo {
     Qmix,
     /// VDN: Q_tot = Σ Q_i.
     Vdn,
+    /// APS: QMIX + intention encoder + teacher, with L_info and L_contra.
+    Aps,
+    /// APS-w/o-infor: λ_i = 0 (the intention encoder is trained by TD only).
+    ApsNoInfo,
+    /// APS-w/o-contra: λ_c = 0, no identity encoder.
+    ApsNoContra,
 }
 
 impl Algo {
@@ -23,6 +29,25 @@ impl Algo {
         match self {
             Algo::Qmix => "qmix",
             Algo::Vdn => "vdn",
+            Algo::Aps => "aps",
+            Algo::ApsNoInfo => "aps-no-info",
+            Algo::ApsNoContra => "aps-no-contra",
+        }
+    }
+
+    /// True for the APS family.
+    pub fn is_aps(self) -> bool {
+        self.aps_variant().is_some()
+    }
+
+    /// The APS variant, if this is one.
+    pub fn aps_variant(self) -> Option<crate::aps::ApsVariant> {
+        use crate::aps::ApsVariant;
+        match self {
+            Algo::Aps => Some(ApsVariant::Aps),
+            Algo::ApsNoInfo => Some(ApsVariant::NoInfo),
+            Algo::ApsNoContra => Some(ApsVariant::NoContra),
+            Algo::Qmix | Algo::Vdn => None,
         }
     }
 
@@ -31,10 +56,13 @@ impl Algo {
         match name {
             "qmix" => Ok(Algo::Qmix),
             "vdn" => Ok(Algo::Vdn),
+            "aps" => Ok(Algo::Aps),
+            "aps-no-info" => Ok(Algo::ApsNoInfo),
+            "aps-no-contra" => Ok(Algo::ApsNoContra),
             _ => Err(ConfigError::BadValue {
                 key: "algo".into(),
                 value: name.into(),
-                reason: "expected one of: qmix, vdn".into(),
+                reason: "expected one of: qmix, vdn, aps, aps-no-info, aps-no-contra".into(),
             }),
         }
     }
@@ -136,6 +164,49 @@ pub struct Config {
     /// buffer at the first update (the skirmish state has raw positions; without this QMIX
     /// did not learn 3m). `false` is pymarl's behaviour.
     pub state_norm: bool,
+    /// APS: weight λ_i of the information-distillation loss (the variant may zero it).
+    pub lambda_info: f32,
+    /// APS: weight λ_c of the contrastive loss (the variant may zero it).
+    pub lambda_contra: f32,
+    /// APS: embedding size d_e of the intention encoder and the teacher.
+    pub aps_embed_dim: usize,
+    /// APS: KL direction of L_info, `student_teacher` (KL(P_l‖P_z)) or `teacher_student`.
+    pub info_kl: crate::aps::InfoKl,
+    /// APS: the aux losses do not train the GRU (stop-gradient on the hidden state).
+    pub teacher_detach_hidden: bool,
+    /// APS: also mask dead agents' keys (all-zero observation) in the teacher's attention.
+    pub teacher_mask_dead: bool,
+}
+
+impl Config {
+    /// What `trainer run` trains when no preset is given: APS on 3m for 200k env steps with
+    /// batch 32 (a clearly good policy in a few minutes on 2 cores); every other key keeps
+    /// pymarl2's defaults. `--algo`, `--map`, `--t-max` and `--set` change it as usual.
+    pub fn quickstart() -> Self {
+        Self {
+            algo: Algo::Aps,
+            map: "3m".into(),
+            t_max: 200_000,
+            batch_size: 32,
+            ..Self::default()
+        }
+    }
+
+    /// The APS hyper-parameters of this config (the variant applied), `None` for QMIX / VDN.
+    pub fn aps_config(&self) -> Option<crate::aps::ApsConfig> {
+        let variant = self.algo.aps_variant()?;
+        Some(
+            crate::aps::ApsConfig {
+                lambda_info: self.lambda_info,
+                lambda_contra: self.lambda_contra,
+                embed_dim: self.aps_embed_dim,
+                info_kl: self.info_kl,
+                teacher_detach_hidden: self.teacher_detach_hidden,
+                teacher_mask_dead: self.teacher_mask_dead,
+            }
+            .with_variant(variant),
+        )
+    }
 }
 
 impl Default for Config {
@@ -171,6 +242,12 @@ impl Default for Config {
             obs_agent_id: true,
             overlap: true,
             state_norm: true,
+            lambda_info: 0.1,
+            lambda_contra: 0.01,
+            aps_embed_dim: 64,
+            info_kl: crate::aps::InfoKl::StudentTeacher,
+            teacher_detach_hidden: true,
+            teacher_mask_dead: false,
         }
     }
 }

@@ -33,6 +33,10 @@ enum Command {
         /// Episodes to play.
         #[arg(long, default_value_t = 32)]
         episodes: usize,
+        /// Also record every decision of `episodes` greedy episodes (obs, mask, last action,
+        /// Q-values, action) as JSONL, for `export verify`.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Time one learner update (B=32, T=60, n=5, obs 80, 12 actions) and one acting step; JSON.
     Bench {
@@ -47,13 +51,14 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct RunArgs {
-    /// TOML preset (keys of the Config struct; missing keys keep pymarl2 defaults).
+    /// TOML preset (keys of the Config struct; missing keys keep pymarl2 defaults). Without a
+    /// preset: APS on 3m, 200k steps, batch 32 (`Config::quickstart`).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Override a config key, e.g. --set lr=0.0005 (repeatable; applied after the preset).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Algorithm: qmix or vdn.
+    /// Algorithm: aps (default), aps-no-info, aps-no-contra, qmix or vdn.
     #[arg(long)]
     algo: Option<String>,
     /// Map name (see envs::map_names).
@@ -108,7 +113,7 @@ fn init_tracing(bar: &ProgressBar) {
 fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     let mut cfg = match &args.config {
         Some(path) => Config::from_file(path)?,
-        None => Config::default(),
+        None => Config::quickstart(),
     };
     for s in &args.set {
         cfg.set(s)?;
@@ -169,16 +174,34 @@ fn main() -> anyhow::Result<()> {
                 }
             };
             bar.finish_and_clear();
+            // The deployable policy: the latest checkpoint's execution path as weights.bin.
+            let weights = summary.run_dir.join("weights.bin");
+            let exported = trainer::deploy::export_run(&summary.run_dir, &weights)
+                .with_context(|| format!("exporting {}", weights.display()))?;
+            tracing::info!(
+                "exported {} ({} bytes, {} parameters); run directory: {}",
+                weights.display(),
+                exported.bytes,
+                exported.parameters,
+                summary.run_dir.display()
+            );
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
         Command::Eval {
             run,
             checkpoint,
             episodes,
+            record,
         } => {
             let report = training::evaluate(&run, checkpoint, episodes)
                 .with_context(|| format!("evaluating {}", run.display()))?;
             println!("{}", serde_json::to_string_pretty(&report)?);
+            if let Some(path) = record {
+                let lines = trainer::deploy::record_run(&run, checkpoint, episodes)
+                    .with_context(|| format!("recording {}", run.display()))?;
+                trainer::deploy::write_record(&lines, &path)?;
+                eprintln!("recorded {} decisions to {}", lines.len(), path.display());
+            }
         }
         Command::Bench { backend, iters } => {
             let mut cfg = Config::default();

@@ -14,7 +14,7 @@ use burn::tensor::Device;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::agents::AgentInputSpec;
 use crate::checkpoint::{self, CheckpointError, LogAccum, TrainerState};
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeShape, EpsilonSchedule, ReplayBuffer, RngState};
@@ -109,7 +109,8 @@ pub struct EvalReport {
     pub ep_length_mean: f32,
 }
 
-fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, TrainError> {
+/// `n` fresh environments of the configured map.
+pub fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, TrainError> {
     (0..n)
         .map(|_| {
             envs::make(&cfg.map).map_err(|source| TrainError::Env {
@@ -120,7 +121,8 @@ fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>
         .collect()
 }
 
-fn input_spec(cfg: &Config, info: &envs::EnvInfo) -> AgentInputSpec {
+/// The agent-input layout the config asks for.
+pub fn input_spec(cfg: &Config, info: &envs::EnvInfo) -> AgentInputSpec {
     AgentInputSpec {
         obs_dim: info.obs_dim,
         n_agents: info.n_agents,
@@ -142,18 +144,23 @@ pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLe
         target_update_interval: cfg.target_update_interval,
     };
     let mixer = match cfg.algo {
-        Algo::Qmix => Some((cfg.mixing_embed_dim, cfg.hypernet_embed)),
         Algo::Vdn => None,
+        _ => Some((cfg.mixing_embed_dim, cfg.hypernet_embed)),
     };
-    QLearner::new(
+    let mut rng = rng_for(cfg.seed, stream::INIT);
+    let learner = QLearner::new(
         lcfg,
         input_spec(cfg, info),
         info.state_dim,
         cfg.rnn_hidden_dim,
         mixer,
-        &mut rng_for(cfg.seed, stream::INIT),
+        &mut rng,
         device,
-    )
+    );
+    match cfg.aps_config() {
+        Some(aps) => learner.with_aps(aps, &mut rng),
+        None => learner,
+    }
 }
 
 /// Starts a new run under `runs_base`.
@@ -425,6 +432,8 @@ impl Trainer {
                 acc.td_error_abs_sum += f64::from(s.td_error_abs);
                 acc.q_taken_sum += f64::from(s.q_taken_mean);
                 acc.target_sum += f64::from(s.target_mean);
+                acc.loss_info_sum += f64::from(s.loss_info);
+                acc.loss_contra_sum += f64::from(s.loss_contra);
             }
 
             let t = self.state.t_env;
@@ -456,6 +465,10 @@ impl Trainer {
                     record.insert("td_error_abs".into(), json!(acc.td_error_abs_sum / u));
                     record.insert("q_taken_mean".into(), json!(acc.q_taken_sum / u));
                     record.insert("target_mean".into(), json!(acc.target_sum / u));
+                    if self.cfg.algo.is_aps() {
+                        record.insert("loss_info".into(), json!(acc.loss_info_sum / u));
+                        record.insert("loss_contra".into(), json!(acc.loss_contra_sum / u));
+                    }
                 }
                 self.state.last_log_t = t;
                 let elapsed = started.elapsed().as_secs_f64();
@@ -515,14 +528,11 @@ pub fn evaluate(
     let envs = make_envs(&cfg, cfg.n_envs.min(episodes.max(1)))?;
     let info = envs[0].info();
     let spec = input_spec(&cfg, &info);
-    let template = RnnAgent::new(
-        spec.dim(),
-        cfg.rnn_hidden_dim,
-        info.n_actions,
-        &mut rng_for(0, 0),
-        &device,
-    );
-    let agent = checkpoint::load_agent(&ckpt, template)?;
+    // The full learner template knows every algorithm's architecture (APS's intention
+    // encoder included); only its agent is used.
+    let mut learner = build_learner(&cfg, &info, &device);
+    checkpoint::load_into(&ckpt, &mut learner)?;
+    let agent = learner.acting_agent();
     let eval_seed = cfg.seed ^ 0x0E7A_1000_0000_0000;
     let mut runner = ParallelRunner::new(
         envs,

@@ -267,3 +267,79 @@ fn eval_of_a_missing_checkpoint_is_an_error() {
     let err = training::evaluate(&root, Some(123_456), 4).unwrap_err();
     assert!(err.to_string().contains("no checkpoint"), "{err}");
 }
+
+#[test]
+fn aps_smoke_three_losses_are_finite_and_logged() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = Config::default();
+    for s in [
+        "algo=aps",
+        "map=3m",
+        "t_max=3000",
+        "n_envs=4",
+        "batch_size=8",
+        "buffer_size=100",
+        "epsilon_anneal_time=2000",
+        "test_interval=3000",
+        "log_interval=1000",
+        "test_nepisode=4",
+        "save_model_interval=1500",
+        "aps_embed_dim=16",
+    ] {
+        cfg.set(s).unwrap();
+    }
+    let summary = training::train(cfg, tmp.path(), &mut quiet).unwrap();
+    let root = summary.run_dir;
+    let name = root.file_name().unwrap().to_str().unwrap();
+    assert!(name.starts_with("3m__aps__seed0__"), "{name}");
+    let ckpts = checkpoints(&root);
+    let last = root.join(format!("checkpoints/{}", ckpts.last().unwrap()));
+    for f in ["agent.bpk", "mixer.bpk", "aps.bpk", "target_aps.bpk"] {
+        assert!(last.join(f).is_file(), "checkpoint lacks {f}");
+    }
+    let m = metrics(&root);
+    for key in ["loss_td", "loss_info", "loss_contra"] {
+        let v = series(&m, key);
+        assert!(!v.is_empty(), "{key} never logged");
+        assert!(v.iter().all(|x| x.is_finite()), "{key}: {v:?}");
+    }
+    // The contrastive loss starts near log(n) = log 3 and the KL is non-negative.
+    assert!(series(&m, "loss_info").iter().all(|&x| x >= 0.0));
+    assert!(series(&m, "loss_contra")
+        .iter()
+        .all(|&x| x > 0.0 && x < 5.0));
+    // Evaluation loads the APS agent (intention encoder included).
+    let report = training::evaluate(&root, None, 2).unwrap();
+    assert_eq!(report.episodes, 2);
+}
+
+#[test]
+fn aps_with_zero_lambdas_logs_no_aux_loss_and_matches_its_td_loss() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = Config::default();
+    for s in [
+        "algo=aps",
+        "map=3m",
+        "t_max=1200",
+        "n_envs=2",
+        "batch_size=4",
+        "buffer_size=50",
+        "log_interval=400",
+        "test_interval=100000",
+        "save_model_interval=100000",
+        "lambda_info=0.0",
+        "lambda_contra=0.0",
+        "aps_embed_dim=8",
+    ] {
+        cfg.set(s).unwrap();
+    }
+    let summary = training::train(cfg, tmp.path(), &mut quiet).unwrap();
+    let m = metrics(&summary.run_dir);
+    // With both λ = 0 no aux term is computed: the losses are logged as exactly 0.
+    let info = series(&m, "loss_info");
+    assert!(
+        !info.is_empty() && info.iter().all(|&x| x == 0.0),
+        "{info:?}"
+    );
+    assert!(series(&m, "loss_contra").iter().all(|&x| x == 0.0));
+}

@@ -10,6 +10,7 @@ use burn::tensor::activation::{relu, sigmoid, tanh};
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
+use crate::aps::IntentionEncoder;
 use crate::init;
 
 /// A GRU cell with PyTorch `GRUCell` semantics (reset gate applied after the hidden matmul):
@@ -59,10 +60,13 @@ impl GruCell {
     }
 }
 
-/// The recurrent agent network.
+/// The recurrent agent network, optionally with APS's intention encoder in front:
+/// `x' = [x, l]` with `l = f_φ(ReLU(f_ξ(o)))` and `o` the first `obs_dim` entries of `x`.
 #[derive(Module, Debug)]
 pub struct RnnAgent {
-    /// Input layer `[d_in, H]`.
+    /// APS's intention encoder (`None` for QMIX / VDN); exported to robots with the rest.
+    pub intention: Option<IntentionEncoder>,
+    /// Input layer `[d_in (+ d_e), H]`.
     pub fc1: Linear,
     /// Recurrent cell.
     pub rnn: GruCell,
@@ -70,7 +74,12 @@ pub struct RnnAgent {
     pub fc2: Linear,
     /// GRU hidden size H.
     pub hidden_dim: usize,
+    /// Observation length (the prefix of the input that the intention encoder reads).
+    pub obs_dim: usize,
 }
+
+/// The intention encoder's outputs for one step: `(ō, l)`, each `[R, d_e]`.
+pub type Intention = (Tensor<2>, Tensor<2>);
 
 impl RnnAgent {
     /// A freshly initialised agent (PyTorch default inits) on `device`.
@@ -82,10 +91,34 @@ impl RnnAgent {
         device: &Device,
     ) -> Self {
         Self {
+            intention: None,
             fc1: init::linear(input_dim, hidden_dim, rng, device),
             rnn: GruCell::new(hidden_dim, hidden_dim, rng, device),
             fc2: init::linear(hidden_dim, n_actions, rng, device),
             hidden_dim,
+            obs_dim: 0,
+        }
+    }
+
+    /// An APS agent: the intention encoder `obs_dim → embed_dim` feeds `l` into fc1 after the
+    /// usual `input_dim` inputs (the runtime's column order `[o, a⁻, id, l]`).
+    pub fn with_intention<R: Rng>(
+        input_dim: usize,
+        obs_dim: usize,
+        embed_dim: usize,
+        hidden_dim: usize,
+        n_actions: usize,
+        rng: &mut R,
+        device: &Device,
+    ) -> Self {
+        let intention = IntentionEncoder::new(obs_dim, embed_dim, rng, device);
+        Self {
+            intention: Some(intention),
+            fc1: init::linear(input_dim + embed_dim, hidden_dim, rng, device),
+            rnn: GruCell::new(hidden_dim, hidden_dim, rng, device),
+            fc2: init::linear(hidden_dim, n_actions, rng, device),
+            hidden_dim,
+            obs_dim,
         }
     }
 
@@ -94,13 +127,42 @@ impl RnnAgent {
         Tensor::zeros([rows, self.hidden_dim], device)
     }
 
+    /// Appends the intention `l` to the input when the agent has an intention encoder.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]` → (`[R, d_in (+ d_e)]`, `Some((ō [R, d_e], l [R, d_e]))`)
+    pub fn encode_input(&self, x: Tensor<2>) -> (Tensor<2>, Option<Intention>) {
+        match &self.intention {
+            None => (x, None),
+            Some(encoder) => {
+                let obs = x.clone().narrow(1, 0, self.obs_dim); // [R, d_o]
+                let (obs_embedding, intention) = encoder.forward(obs); // [R, d_e] each
+                let x = Tensor::cat(vec![x, intention.clone()], 1); // [R, d_in + d_e]
+                (x, Some((obs_embedding, intention)))
+            }
+        }
+    }
+
     /// The recurrent part of one step: the new hidden state.
     ///
     /// # Shapes
     /// - `x`: `[R, d_in]`, `h`: `[R, H]` → `[R, H]`
     pub fn step_hidden(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
+        self.step_hidden_with_intention(x, h).0
+    }
+
+    /// [`step_hidden`](Self::step_hidden), also returning the intention encoder's `(ō, l)`.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]`, `h`: `[R, H]` → (`[R, H]`, `Some(([R, d_e], [R, d_e]))`)
+    pub fn step_hidden_with_intention(
+        &self,
+        x: Tensor<2>,
+        h: Tensor<2>,
+    ) -> (Tensor<2>, Option<Intention>) {
+        let (x, intention) = self.encode_input(x); // [R, d_in (+ d_e)]
         let y = relu(self.fc1.forward(x)); // [R, H]
-        self.rnn.forward(y, h) // [R, H]
+        (self.rnn.forward(y, h), intention) // [R, H]
     }
 
     /// The Q head, applied to hidden states of any leading shape.

@@ -16,16 +16,20 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
 use crate::components::EpisodeBatch;
 use crate::mixers::{mix, QMixer};
 
-/// The trainable networks: the shared agent and (QMIX only) the mixer.
+/// The trainable networks: the shared agent, (QMIX, APS) the mixer and (APS) the
+/// training-only teacher and identity encoder.
 #[derive(Module, Debug)]
 pub struct QNetworks {
-    /// Shared agent network.
+    /// Shared agent network (with APS's intention encoder for the APS algorithms).
     pub agent: RnnAgent,
     /// QMIX mixer; `None` means VDN.
     pub mixer: Option<QMixer>,
+    /// APS's teacher and identity encoder; `None` for QMIX / VDN.
+    pub aps: Option<ApsModules>,
 }
 
 /// Hyper-parameters of the update.
@@ -62,6 +66,10 @@ pub struct UpdateStats {
     pub q_taken_mean: f32,
     /// Mean target over filled steps, divided by n (pymarl's definition).
     pub target_mean: f32,
+    /// APS `L_info` (0 when not computed).
+    pub loss_info: f32,
+    /// APS `L_contra` (0 when not computed).
+    pub loss_contra: f32,
 }
 
 /// TD(λ) targets for a batch-major `[B, T]` batch.
@@ -253,6 +261,8 @@ pub struct QLearner {
     pub updates: u64,
     /// Mixer state standardisation (fitted once, then frozen; part of the checkpoint).
     pub state_norm: Option<StateNorm>,
+    /// APS hyper-parameters; `None` for QMIX / VDN.
+    pub aps: Option<ApsConfig>,
 }
 
 impl std::fmt::Debug for QLearner {
@@ -282,7 +292,11 @@ impl QLearner {
         let mixer = mixer.map(|(embed, hypernet)| {
             QMixer::new(spec.n_agents, state_dim, embed, hypernet, rng, &ad)
         });
-        let online = QNetworks { agent, mixer };
+        let online = QNetworks {
+            agent,
+            mixer,
+            aps: None,
+        };
         let target = online.valid();
         Self {
             cfg,
@@ -295,7 +309,32 @@ impl QLearner {
             last_target_update_episode: 0,
             updates: 0,
             state_norm: None,
+            aps: None,
         }
+    }
+
+    /// Turns the learner into APS: the agent gets the intention encoder (its `l` joins the
+    /// agent input) and the teacher / identity encoder are added, freshly initialised from
+    /// `rng` (in that order), with a new optimizer over all parameters.
+    pub fn with_aps<R: Rng>(mut self, aps: ApsConfig, rng: &mut R) -> Self {
+        let spec = self.spec;
+        let mut online = self.online.take().expect("online networks present");
+        let hidden = online.agent.hidden_dim;
+        online.agent = RnnAgent::with_intention(
+            spec.dim(),
+            spec.obs_dim,
+            aps.embed_dim,
+            hidden,
+            spec.n_actions,
+            rng,
+            &self.ad,
+        );
+        online.aps = Some(ApsModules::new(&aps, spec.n_agents, hidden, rng, &self.ad));
+        self.target = online.valid();
+        self.online = Some(online);
+        self.optim = Self::adam(&self.cfg);
+        self.aps = Some(aps);
+        self
     }
 
     fn adam(cfg: &LearnerConfig) -> ModuleOptimizer {
@@ -336,24 +375,50 @@ impl QLearner {
         self.optim = optim;
     }
 
-    /// Unrolls `agent` over all T+1 steps with gradients: Q `[T+1, B, n, A]`.
+    /// Unrolls `agent` over all T+1 steps with gradients: Q `[T+1, B, n, A]`, and with APS the
+    /// teacher and auxiliary losses of every filled decision step.
     fn unroll_online(
         agent: &RnnAgent,
+        aps: Option<(&ApsModules, &ApsConfig)>,
         bt: &BatchTensors,
         b: usize,
         n: usize,
         ad: &Device,
-    ) -> Tensor<4> {
+    ) -> (Tensor<4>, Option<ApsLosses>) {
         let t1 = bt.inputs_steps.len();
         let mut h = agent.init_hidden(b * n, ad); // [B·n, H]
         let mut hs = Vec::with_capacity(t1);
-        for x in &bt.inputs_steps {
-            h = agent.step_hidden(x.clone(), h);
+        let mut acc = ApsLossAccumulator::new();
+        for (step, x) in bt.inputs_steps.iter().enumerate() {
+            let (h_next, intention) = agent.step_hidden_with_intention(x.clone(), h);
+            h = h_next; // [B·n, H]
+                        // The last observation is not a decision step (no filled flag): no aux loss.
+            if let (Some((modules, cfg)), Some((obs_embedding, l))) = (aps, intention) {
+                if step + 1 < t1 && cfg.uses_teacher() {
+                    let d_e = cfg.embed_dim;
+                    let filled = bt.mask.clone().narrow(0, step * b, b); // [B]
+                    let dead = cfg.teacher_mask_dead.then(|| {
+                        let obs = x.clone().narrow(1, 0, agent.obs_dim); // [B·n, d_o]
+                        dead_agents(obs.reshape([b, n, agent.obs_dim])) // [B, n]
+                    });
+                    let out = modules.step(
+                        cfg,
+                        h.clone().reshape([b, n, agent.hidden_dim]), // [B, n, H]
+                        obs_embedding.reshape([b, n, d_e]),          // [B, n, d_e]
+                        l.reshape([b, n, d_e]),                      // [B, n, d_e]
+                        filled,
+                        dead,
+                    );
+                    acc.push(&out);
+                }
+            }
             hs.push(h.clone());
         }
         let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
         let a = agent.fc2.weight.dims()[1];
-        agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
+        let q = agent.q_values(h_all).reshape([t1, b, n, a]); // [T+1, B, n, A]
+        let losses = aps.map(|(_, cfg)| acc.finish(cfg, bt.mask_sum, n));
+        (q, losses)
     }
 
     /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
@@ -367,7 +432,8 @@ impl QLearner {
     ) -> Tensor<4> {
         let t1 = bt.inputs_steps.len();
         let rows = b * n;
-        let y_all = relu(agent.fc1.forward(bt.inputs_all.clone())); // [(T+1)·B·n, H]
+        let (x_all, _) = agent.encode_input(bt.inputs_all.clone()); // [(T+1)·B·n, d_in (+ d_e)]
+        let y_all = relu(agent.fc1.forward(x_all)); // [(T+1)·B·n, H]
         let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
         let mut h = agent.init_hidden(rows, plain);
         let mut hs = Vec::with_capacity(t1);
@@ -396,7 +462,8 @@ impl QLearner {
         let online = self.online.take().expect("online networks present");
 
         // Online Qs with gradient, and the chosen action values.
-        let q_all = Self::unroll_online(&online.agent, &bt, b, n, &self.ad); // [T+1, B, n, A]
+        let aps = online.aps.as_ref().zip(self.aps.as_ref());
+        let (q_all, aps_losses) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad); // [T+1, B, n, A]
         let chosen = q_all
             .clone()
             .narrow(0, 0, t)
@@ -444,7 +511,19 @@ impl QLearner {
 
         // Masked MSE.
         let td_error = (q_tot.clone() - targets) * bt.mask.clone(); // [T·B]
-        let loss = td_error.clone().square().sum() / bt.mask_sum; // [1]
+        let loss_td = td_error.clone().square().sum() / bt.mask_sum; // [1]
+        let scalar = |x: &Option<Tensor<1>>| {
+            x.as_ref()
+                .map_or(0.0, |v| v.clone().detach().into_scalar::<f32>())
+        };
+        let (loss_info, loss_contra) = aps_losses
+            .as_ref()
+            .map_or((0.0, 0.0), |l| (scalar(&l.info), scalar(&l.contra)));
+        // L = L_TD + λ_i L_info + λ_c L_contra (exactly L_TD when both λ are 0).
+        let loss = match aps_losses.as_ref().and_then(|l| l.weighted.clone()) {
+            Some(aux) => loss_td.clone() + aux,
+            None => loss_td.clone(),
+        }; // [1]
         let grads = loss.backward();
         let mut grads = GradientsParams::from_grads(grads, &online);
         let grad_norm = clip_global_grad_norm(&online, &mut grads, self.cfg.grad_norm_clip);
@@ -452,12 +531,14 @@ impl QLearner {
 
         let scale = 1.0 / (bt.mask_sum * n as f32);
         let stats = UpdateStats {
-            loss: loss.clone().into_scalar::<f32>(),
-            loss_td: loss.into_scalar::<f32>(),
+            loss: loss.into_scalar::<f32>(),
+            loss_td: loss_td.into_scalar::<f32>(),
             grad_norm,
             td_error_abs: td_error.abs().sum().into_scalar::<f32>() / bt.mask_sum,
             q_taken_mean: (q_tot.detach() * bt.mask).sum().into_scalar::<f32>() * scale,
             target_mean: target_sum * scale,
+            loss_info,
+            loss_contra,
         };
 
         self.updates += 1;

@@ -1,0 +1,75 @@
+//! Train a tiny policy, export it, replay recorded episodes through the no_std runtime and
+//! compare with the trainer's own forward pass: the deployment path end to end.
+
+use std::path::PathBuf;
+
+use export::record::verify;
+use runtime::Policy;
+use trainer::config::Config;
+use trainer::deploy::record_episodes;
+use trainer::training::{self, input_spec, make_envs};
+
+fn tiny_config(map: &str, algo: &str) -> Config {
+    let mut cfg = Config::default();
+    for kv in [
+        format!("map={map}"),
+        format!("algo={algo}"),
+        "t_max=1500".to_string(),
+        "n_envs=2".to_string(),
+        "batch_size=4".to_string(),
+        "buffer_size=64".to_string(),
+        "test_interval=100000".to_string(),
+        "save_model_interval=1000".to_string(),
+        "rnn_hidden_dim=16".to_string(),
+        "mixing_embed_dim=8".to_string(),
+        "hypernet_embed=16".to_string(),
+    ] {
+        cfg.set(&kv).unwrap_or_else(|e| panic!("{kv}: {e}"));
+    }
+    cfg
+}
+
+fn train(cfg: Config) -> PathBuf {
+    let base = tempfile::tempdir().unwrap().keep();
+    let summary = training::train(cfg, &base, &mut |_| {}).unwrap();
+    summary.run_dir
+}
+
+#[test]
+fn an_exported_qmix_policy_acts_like_the_trainer() {
+    check_parity("qmix");
+}
+
+#[test]
+fn an_exported_aps_policy_acts_like_the_trainer() {
+    check_parity("aps");
+}
+
+fn check_parity(algo: &str) {
+    let mut cfg = tiny_config("3m", algo);
+    cfg.set("aps_embed_dim=8").unwrap();
+    let run = train(cfg);
+    let (model, summary) = export::checkpoint::from_run(&run, None).unwrap();
+    assert!(summary.dropped_parameters > 0, "the mixer must be dropped");
+    let bytes = model.to_weights_bin().unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    // APS keeps its intention encoder and drops the teacher; QMIX has no encoder.
+    assert_eq!(policy.spec().features.intention_encoder, algo == "aps");
+
+    // Record greedy episodes with the trainer's own forward, from the same checkpoint.
+    let dir = trainer::run_dir::RunDir::open(&run).unwrap();
+    let cfg = dir.config().unwrap();
+    let (_, ckpt) = dir.checkpoint(None).unwrap();
+    let mut env = make_envs(&cfg, 1).unwrap().pop().unwrap();
+    let spec = input_spec(&cfg, &env.info());
+    let device = cfg.backend.device().unwrap();
+    let mut learner = training::build_learner(&cfg, &env.info(), &device);
+    trainer::checkpoint::load_into(&ckpt, &mut learner).unwrap();
+    let agent = learner.acting_agent();
+    let lines = record_episodes(&agent, &spec, env.as_mut(), 4, 123, &device).unwrap();
+    assert!(lines.len() >= 4 * 3);
+
+    let report = verify(&policy, &lines).unwrap();
+    assert_eq!(report.action_agreement, 1.0, "{report:?}");
+    assert!(report.max_abs_dq < 1e-5, "{report:?}");
+}

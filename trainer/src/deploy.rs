@@ -1,0 +1,510 @@
+//! The deployable part of a trained agent, in the runtime's layout: what `export` writes and
+//! what `trainer run` leaves in its run directory as `weights.bin`.
+//!
+//! Kept: f_ξ and f_φ (APS's intention encoder, when present), fc1, the GRU cell and fc2.
+//! Dropped: the teacher attention, the identity encoder, the mixer and all target networks.
+
+use std::path::Path;
+
+use burn::nn::Linear;
+use burn::tensor::{Device, Tensor, TensorData};
+use envs::MultiAgentEnv;
+use runtime::format::{
+    self, F32Weights, InputFeatures, LinearF32, ModelSpec, NumericKind, TensorId,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::agents::{AgentInputSpec, RnnAgent};
+
+/// Everything that can go wrong turning an agent into a deployable file.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DeployError {
+    /// The runtime's writer refused the tensors.
+    #[error("cannot write the weights file: {0}")]
+    Write(#[from] runtime::WriteError),
+    /// The runtime's loader refused a weights file.
+    #[error("invalid weights file: {0}")]
+    Load(#[from] runtime::LoadError),
+    /// A dimension does not fit the format's u32 fields.
+    #[error("dimension {what} = {value} does not fit the weights format")]
+    Dimension {
+        /// Which dimension.
+        what: &'static str,
+        /// Its value.
+        value: usize,
+    },
+    /// The run directory, its config or checkpoint could not be loaded.
+    #[error(transparent)]
+    Train(#[from] crate::training::TrainError),
+    /// The environment failed while recording.
+    #[error("environment: {0}")]
+    Env(#[from] envs::EnvError),
+    /// The file could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// The kept tensors of one trained policy, row-major `[out][in]` (PyTorch's and the runtime's
+/// layout), with the model's dimensions and input features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeployModel {
+    /// Dimensions and input features.
+    pub spec: ModelSpec,
+    /// Every tensor of `spec.tensor_table()`, by id.
+    pub tensors: Vec<(TensorId, Vec<f32>)>,
+}
+
+/// `[in, out]` burn weights → row-major `[out][in]`.
+fn weight_rows(weight: Tensor<2>) -> Vec<f32> {
+    weight
+        .transpose()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap_or_default()
+}
+
+fn bias(linear: &Linear) -> Vec<f32> {
+    linear.bias.as_ref().map_or_else(Vec::new, |b| {
+        b.val()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap_or_default()
+    })
+}
+
+fn push_linear(out: &mut Vec<(TensorId, Vec<f32>)>, w: TensorId, b: TensorId, linear: &Linear) {
+    out.push((w, weight_rows(linear.weight.val())));
+    out.push((b, bias(linear)));
+}
+
+fn dim(what: &'static str, value: usize) -> Result<u32, DeployError> {
+    u32::try_from(value).map_err(|_| DeployError::Dimension { what, value })
+}
+
+impl DeployModel {
+    /// Extracts the execution path of `agent`, whose inputs are laid out by `spec`.
+    pub fn from_agent(agent: &RnnAgent, spec: &AgentInputSpec) -> Result<Self, DeployError> {
+        let intention = agent.intention.as_ref();
+        let d_e = intention.map_or(0, |enc| enc.embed_dim());
+        let model_spec = ModelSpec {
+            numeric_kind: NumericKind::F32,
+            obs_dim: dim("obs_dim", spec.obs_dim)?,
+            n_actions: dim("n_actions", spec.n_actions)?,
+            n_agents: dim("n_agents", spec.n_agents)?,
+            d_h: dim("d_h", agent.hidden_dim)?,
+            d_e: dim("d_e", d_e)?,
+            features: InputFeatures {
+                last_action: spec.last_action,
+                agent_id: spec.agent_id,
+                intention_encoder: intention.is_some(),
+            },
+        };
+        let mut tensors = Vec::new();
+        if let Some(enc) = intention {
+            push_linear(
+                &mut tensors,
+                TensorId::InputEncoderWeight,
+                TensorId::InputEncoderBias,
+                &enc.input_encoder,
+            );
+            push_linear(
+                &mut tensors,
+                TensorId::IntentionWeight,
+                TensorId::IntentionBias,
+                &enc.intention,
+            );
+        }
+        push_linear(
+            &mut tensors,
+            TensorId::Fc1Weight,
+            TensorId::Fc1Bias,
+            &agent.fc1,
+        );
+        push_linear(
+            &mut tensors,
+            TensorId::GruWeightIh,
+            TensorId::GruBiasIh,
+            &agent.rnn.ih,
+        );
+        push_linear(
+            &mut tensors,
+            TensorId::GruWeightHh,
+            TensorId::GruBiasHh,
+            &agent.rnn.hh,
+        );
+        push_linear(
+            &mut tensors,
+            TensorId::Fc2Weight,
+            TensorId::Fc2Bias,
+            &agent.fc2,
+        );
+        Ok(Self {
+            spec: model_spec,
+            tensors,
+        })
+    }
+
+    /// The tensor with this id (empty if the model does not have it).
+    pub fn tensor(&self, id: TensorId) -> &[f32] {
+        self.tensors
+            .iter()
+            .find(|(t, _)| *t == id)
+            .map(|(_, v)| v.as_slice())
+            .unwrap_or(&[])
+    }
+
+    /// Number of parameters kept.
+    pub fn parameter_count(&self) -> usize {
+        self.tensors.iter().map(|(_, v)| v.len()).sum()
+    }
+
+    fn linear(&self, weight: TensorId, bias: TensorId) -> LinearF32<'_> {
+        LinearF32 {
+            weight: self.tensor(weight),
+            bias: self.tensor(bias),
+        }
+    }
+
+    /// Encodes the model in the runtime's `weights.bin` format through the runtime's own
+    /// writer (which checks every length and that all weights are finite).
+    pub fn to_weights_bin(&self) -> Result<Vec<u8>, DeployError> {
+        let encoder = self.spec.features.intention_encoder;
+        let weights = F32Weights {
+            input_encoder: encoder
+                .then(|| self.linear(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
+            intention: encoder
+                .then(|| self.linear(TensorId::IntentionWeight, TensorId::IntentionBias)),
+            fc1: self.linear(TensorId::Fc1Weight, TensorId::Fc1Bias),
+            gru_ih: self.linear(TensorId::GruWeightIh, TensorId::GruBiasIh),
+            gru_hh: self.linear(TensorId::GruWeightHh, TensorId::GruBiasHh),
+            fc2: self.linear(TensorId::Fc2Weight, TensorId::Fc2Bias),
+        };
+        Ok(format::write_f32(&self.spec, &weights)?)
+    }
+
+    /// Decodes a `weights.bin` (validated by the runtime's parser).
+    pub fn from_weights_bin(bytes: &[u8]) -> Result<Self, DeployError> {
+        let parsed = format::parse(bytes)?;
+        let tensors = parsed
+            .spec
+            .tensor_table()
+            .iter()
+            .map(|&(id, _)| {
+                let values = parsed.tensors[id as usize]
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                (id, values)
+            })
+            .collect();
+        Ok(Self {
+            spec: parsed.spec,
+            tensors,
+        })
+    }
+
+    /// Writes [`to_weights_bin`](Self::to_weights_bin) to `path` atomically (temp + rename).
+    pub fn write_weights_bin(&self, path: &Path) -> Result<usize, DeployError> {
+        let bytes = self.to_weights_bin()?;
+        let io = |source| DeployError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let tmp = path.with_extension("bin.tmp");
+        std::fs::write(&tmp, &bytes).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)?;
+        Ok(bytes.len())
+    }
+}
+
+/// One recorded decision: a line of `trainer eval --record FILE.jsonl`, replayed by
+/// `export verify` through the runtime.
+///
+/// ```text
+/// {"episode": 0, "t": 0, "agent": 1, "obs": [...], "avail": [true, ...],
+///  "last_action": null, "q": [...], "action": 3, "attention": [...]}
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordLine {
+    /// Episode index within the recording.
+    pub episode: u64,
+    /// Step within the episode.
+    pub t: u64,
+    /// Agent id.
+    pub agent: usize,
+    /// The agent's observation.
+    pub obs: Vec<f32>,
+    /// The agent's action mask.
+    pub avail: Vec<bool>,
+    /// The agent's previous action (`None` at the first step).
+    pub last_action: Option<usize>,
+    /// The trainer's Q-values for every action.
+    pub q: Vec<f32>,
+    /// The greedy available action.
+    pub action: usize,
+    /// The agent's row of the intention matrix (APS), if recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub attention: Option<Vec<f32>>,
+}
+
+/// The greedy available action: the largest Q among available actions, ties to the lowest
+/// index (the runtime's rule).
+pub fn greedy(q: &[f32], avail: &[bool]) -> usize {
+    let mut best: Option<(usize, f32)> = None;
+    for (a, (&v, &ok)) in q.iter().zip(avail).enumerate() {
+        if ok && best.is_none_or(|(_, b)| v > b) {
+            best = Some((a, v));
+        }
+    }
+    best.map_or(0, |(a, _)| a)
+}
+
+/// Plays `episodes` greedy episodes with the trainer's own forward pass and records every
+/// decision. Episode `e` is reset with seed `seed + e`.
+pub fn record_episodes(
+    agent: &RnnAgent,
+    spec: &AgentInputSpec,
+    env: &mut dyn MultiAgentEnv,
+    episodes: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<Vec<RecordLine>, envs::EnvError> {
+    let info = env.info();
+    let (n, a, o, d) = (info.n_agents, info.n_actions, info.obs_dim, spec.dim());
+    let mut obs = vec![0.0; n * o];
+    let mut avail = vec![false; n * a];
+    let mut x = vec![0.0; n * d];
+    let mut lines = Vec::new();
+    for episode in 0..episodes {
+        env.reset(seed.wrapping_add(episode as u64));
+        let mut h = agent.init_hidden(n, device); // [n, H]
+        let mut last: Vec<Option<usize>> = vec![None; n];
+        for t in 0..=info.episode_limit {
+            env.obs_all(&mut obs)?;
+            env.avail_actions_all(&mut avail)?;
+            for i in 0..n {
+                spec.write(
+                    &obs[i * o..(i + 1) * o],
+                    last[i],
+                    i,
+                    &mut x[i * d..(i + 1) * d],
+                );
+            }
+            let input = Tensor::<2>::from_data(TensorData::new(x.clone(), [n, d]), device);
+            let (q, h_next) = agent.forward(input, h); // [n, A], [n, H]
+            h = h_next;
+            let q = q
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .unwrap_or_default();
+            let mut actions = vec![0; n];
+            for i in 0..n {
+                let q_i = &q[i * a..(i + 1) * a];
+                let mask = &avail[i * a..(i + 1) * a];
+                actions[i] = greedy(q_i, mask);
+                lines.push(RecordLine {
+                    episode: episode as u64,
+                    t: t as u64,
+                    agent: i,
+                    obs: obs[i * o..(i + 1) * o].to_vec(),
+                    avail: mask.to_vec(),
+                    last_action: last[i],
+                    q: q_i.to_vec(),
+                    action: actions[i],
+                    attention: None,
+                });
+            }
+            let step = env.step(&actions)?;
+            for (l, &act) in last.iter_mut().zip(&actions) {
+                *l = Some(act);
+            }
+            if step.done() {
+                break;
+            }
+        }
+    }
+    Ok(lines)
+}
+
+/// Writes recorded lines as JSONL.
+pub fn write_record(lines: &[RecordLine], path: &Path) -> Result<(), DeployError> {
+    let io = |source| DeployError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut text = String::new();
+    for line in lines {
+        text.push_str(&serde_json::to_string(line).unwrap_or_default());
+        text.push('\n');
+    }
+    std::fs::write(path, text).map_err(io)
+}
+
+/// The acting agent and input layout of checkpoint `t` (default: the latest) of `run_dir`.
+pub fn load_run_agent(
+    run_dir: &Path,
+    t: Option<u64>,
+) -> Result<(crate::config::Config, AgentInputSpec, RnnAgent, Device), crate::training::TrainError>
+{
+    use crate::training::{build_learner, input_spec, make_envs, TrainError};
+    let dir = crate::run_dir::RunDir::open(run_dir).map_err(TrainError::from)?;
+    let cfg = dir.config().map_err(TrainError::from)?;
+    let (_, ckpt) = dir.checkpoint(t).map_err(TrainError::from)?;
+    let device = cfg.backend.device().map_err(TrainError::from)?;
+    let info = make_envs(&cfg, 1)?[0].info();
+    let spec = input_spec(&cfg, &info);
+    let mut learner = build_learner(&cfg, &info, &device);
+    crate::checkpoint::load_into(&ckpt, &mut learner).map_err(TrainError::from)?;
+    Ok((cfg, spec, learner.acting_agent(), device))
+}
+
+/// What [`export_run`] wrote.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exported {
+    /// File size.
+    pub bytes: usize,
+    /// Parameters kept.
+    pub parameters: usize,
+}
+
+/// Writes the latest checkpoint's execution path of `run_dir` to `path` as `weights.bin`.
+pub fn export_run(run_dir: &Path, path: &Path) -> Result<Exported, DeployError> {
+    let (_, spec, agent, _) = load_run_agent(run_dir, None)?;
+    let model = DeployModel::from_agent(&agent, &spec)?;
+    let bytes = model.write_weights_bin(path)?;
+    Ok(Exported {
+        bytes,
+        parameters: model.parameter_count(),
+    })
+}
+
+/// Records `episodes` greedy episodes of checkpoint `t` of `run_dir` (`trainer eval --record`).
+pub fn record_run(
+    run_dir: &Path,
+    t: Option<u64>,
+    episodes: usize,
+) -> Result<Vec<RecordLine>, DeployError> {
+    let (cfg, spec, agent, device) = load_run_agent(run_dir, t)?;
+    let mut envs = crate::training::make_envs(&cfg, 1)?;
+    let env = &mut envs[0];
+    let seed = cfg.seed ^ 0x5EC0_4D00_0000_0000;
+    Ok(record_episodes(
+        &agent,
+        &spec,
+        env.as_mut(),
+        episodes,
+        seed,
+        &device,
+    )?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::components::rng_state::rng_for;
+    use runtime::{AgentState, Policy};
+
+    fn spec() -> AgentInputSpec {
+        AgentInputSpec {
+            obs_dim: 6,
+            n_agents: 3,
+            n_actions: 4,
+            last_action: true,
+            agent_id: true,
+        }
+    }
+
+    /// The runtime running the exported file gives the trainer's own Q-values, with and
+    /// without APS's intention encoder.
+    #[test]
+    fn the_runtime_reproduces_the_trainer_forward() {
+        let device = Device::flex();
+        let s = spec();
+        let plain = RnnAgent::new(s.dim(), 8, s.n_actions, &mut rng_for(3, 0), &device);
+        let aps = RnnAgent::with_intention(
+            s.dim(),
+            s.obs_dim,
+            5,
+            8,
+            s.n_actions,
+            &mut rng_for(3, 1),
+            &device,
+        );
+        for agent in [plain, aps] {
+            check_parity(&agent, &s, &device);
+        }
+    }
+
+    fn check_parity(agent: &RnnAgent, s: &AgentInputSpec, device: &Device) {
+        let s = *s;
+        let model = DeployModel::from_agent(agent, &s).unwrap();
+        let bytes = model.to_weights_bin().unwrap();
+        assert_eq!(DeployModel::from_weights_bin(&bytes).unwrap(), model);
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        assert_eq!(
+            policy.spec().features.intention_encoder,
+            agent.intention.is_some()
+        );
+        let mut state = AgentState::<16>::new(&policy).unwrap();
+        let mut h = agent.init_hidden(1, device);
+        let mut last = None;
+        for t in 0..10 {
+            let obs: Vec<f32> = (0..6).map(|k| ((t * 7 + k) as f32 * 0.37).sin()).collect();
+            let mut x = vec![0.0; s.dim()];
+            s.write(&obs, last, 1, &mut x);
+            let (q, h_next) = agent.forward(
+                Tensor::from_data(TensorData::new(x, [1, s.dim()]), device),
+                h,
+            );
+            h = h_next;
+            let q = q.into_data().try_into_vec::<f32>().unwrap();
+            let mut q_rt = vec![0.0; 4];
+            let avail = [true; 4];
+            let d = policy
+                .act_with_q_values(&mut state, 1, &obs, &avail, last, &mut q_rt)
+                .unwrap();
+            for (a, b) in q.iter().zip(&q_rt) {
+                assert!((a - b).abs() < 1e-5, "t {t}: {a} vs {b}");
+            }
+            assert_eq!(d.action, greedy(&q, &avail));
+            last = Some(d.action);
+        }
+    }
+
+    #[test]
+    fn greedy_masks_and_breaks_ties_low() {
+        assert_eq!(greedy(&[1.0, 5.0, 5.0], &[true, true, true]), 1);
+        assert_eq!(greedy(&[1.0, 5.0, 3.0], &[true, false, true]), 2);
+    }
+
+    #[test]
+    fn recordings_are_one_line_per_agent_and_step() {
+        let device = Device::flex();
+        let mut env = envs::make("3m").unwrap();
+        let info = env.info();
+        let s = AgentInputSpec {
+            obs_dim: info.obs_dim,
+            n_agents: info.n_agents,
+            n_actions: info.n_actions,
+            last_action: true,
+            agent_id: true,
+        };
+        let agent = RnnAgent::new(s.dim(), 16, s.n_actions, &mut rng_for(1, 0), &device);
+        let lines = record_episodes(&agent, &s, env.as_mut(), 2, 7, &device).unwrap();
+        assert_eq!(lines.len() % 3, 0);
+        assert_eq!(lines[0].t, 0);
+        assert_eq!(lines[0].last_action, None);
+        assert_eq!(lines[3].last_action, Some(lines[0].action));
+        assert!(lines.iter().all(|l| l.avail[l.action]));
+        assert_eq!(lines.last().unwrap().episode, 1);
+    }
+}
