@@ -77,6 +77,17 @@ enum Command {
     },
 }
 
+/// Prints a line to stdout; a closed pipe (`export … | head`) ends the output quietly instead
+/// of panicking like `println!`.
+fn say(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}") {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
+    }
+}
+
 fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
 }
@@ -102,7 +113,7 @@ fn inspect(file: &Path) -> anyhow::Result<ExitCode> {
                 "weight_bytes": policy.weight_bytes(),
                 "macs_per_decision": policy.macs_per_decision(),
             });
-            println!("{}", serde_json::to_string_pretty(&report)?);
+            say(&serde_json::to_string_pretty(&report)?)?;
             Ok(ExitCode::SUCCESS)
         }
         Err(e) => {
@@ -143,7 +154,7 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
         "dropped": "mixer, teacher attention, identity encoder, target networks",
         "summary": summary,
     });
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    say(&serde_json::to_string_pretty(&report)?)?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -162,7 +173,7 @@ fn run() -> anyhow::Result<ExitCode> {
                 .map_err(|e| anyhow::anyhow!("{}: {e}", weights.display()))?;
             let lines = read_record(record)?;
             let report = verify(&policy, &lines).map_err(|e| anyhow::anyhow!("{e}"))?;
-            println!("{}", serde_json::to_string(&report)?);
+            say(&serde_json::to_string(&report)?)?;
             let dq_ok = max_dq.is_none_or(|tol| report.max_abs_dq <= tol);
             let agree_ok = min_agreement.is_none_or(|min| report.action_agreement >= min);
             if dq_ok && agree_ok {
