@@ -79,27 +79,36 @@ fn units(groups: &[(usize, UnitType)]) -> Vec<UnitType> {
         .collect()
 }
 
+/// A SMAX map: the 32×32 open square, SMAX's default spawn, `max_steps` 100, 6 type bits.
+fn smax_scenario(
+    name: &'static str,
+    allies: &[(usize, UnitType)],
+    enemies: &[(usize, UnitType)],
+) -> Scenario {
+    Scenario {
+        name,
+        ally_types: units(allies),
+        enemy_types: units(enemies),
+        random_types: false,
+        spawn: SpawnRule::Groups {
+            ally_center: [8.0, 16.0],
+            enemy_center: [24.0, 16.0],
+            noise: 2.0,
+        },
+        width: 32.0,
+        height: 32.0,
+        max_steps: 100,
+        terrain: None,
+        type_bits: 6,
+        extension: false,
+    }
+}
+
 impl Scenario {
     /// The scenario registered under `name`, if any.
     pub fn by_name(name: &str) -> Option<Scenario> {
         use UnitType::*;
-        let smax = |name, allies: &[(usize, UnitType)], enemies: &[(usize, UnitType)]| Scenario {
-            name,
-            ally_types: units(allies),
-            enemy_types: units(enemies),
-            random_types: false,
-            spawn: SpawnRule::Groups {
-                ally_center: [8.0, 16.0],
-                enemy_center: [24.0, 16.0],
-                noise: 2.0,
-            },
-            width: 32.0,
-            height: 32.0,
-            max_steps: 100,
-            terrain: None,
-            type_bits: 6,
-            extension: false,
-        };
+        let smax = smax_scenario;
         let smacv2 = |name, n: usize| Scenario {
             random_types: true,
             spawn: SpawnRule::Smacv2,
@@ -147,21 +156,14 @@ impl Scenario {
     fn mmm2() -> Scenario {
         use UnitType::*;
         Scenario {
-            name: "MMM2",
-            ally_types: units(&[(1, Medivac), (2, Marauder), (7, Marine)]),
-            enemy_types: units(&[(1, Medivac), (3, Marauder), (8, Marine)]),
-            random_types: false,
-            spawn: SpawnRule::Groups {
-                ally_center: [8.0, 16.0],
-                enemy_center: [24.0, 16.0],
-                noise: 2.0,
-            },
-            width: 32.0,
-            height: 32.0,
             max_steps: 128,
-            terrain: None,
             type_bits: 7,
             extension: true,
+            ..smax_scenario(
+                "MMM2",
+                &[(1, Medivac), (2, Marauder), (7, Marine)],
+                &[(1, Medivac), (3, Marauder), (8, Marine)],
+            )
         }
     }
 
