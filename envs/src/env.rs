@@ -81,6 +81,12 @@ pub trait MultiAgentEnv: Send {
     /// Short name of the scenario (the registry name).
     fn name(&self) -> &str;
 
+    /// The simulator as something that can be drawn (unit positions for replays and the
+    /// trainer's attention plots); `None` for environments without a picture.
+    fn as_render(&self) -> Option<&dyn crate::replay::Render> {
+        None
+    }
+
     /// Writes every agent's observation, agent-major, into `out` (length `n_agents · obs_dim`).
     fn obs_all(&self, out: &mut [f32]) -> Result<(), EnvError> {
         let info = self.info();

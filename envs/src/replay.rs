@@ -5,7 +5,7 @@
 use std::fmt::Write;
 
 /// The static playing field.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Arena {
     /// Width in world units.
     pub width: f32,
@@ -16,7 +16,7 @@ pub struct Arena {
 }
 
 /// One unit, player or ball at one instant.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sprite {
     /// Position x.
     pub x: f32,
@@ -33,7 +33,7 @@ pub struct Sprite {
 }
 
 /// Everything visible at one step.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Frame {
     /// Env step index.
     pub step: usize,

@@ -1,22 +1,31 @@
-//! Writes the firmware example's inputs: a deterministic random-weight model in the runtime's
-//! format and a recorded observation sequence with the host's decisions.
+//! Writes the firmware example's inputs: a model in the runtime's format and an observation
+//! sequence with the host's decisions, in f32 and int8.
 //!
 //! ```text
-//! cargo run -p aps-runtime --example make_demo_weights -- firmware/data
+//! # a trained policy and the first episode of its recording (what firmware/data holds):
+//! cargo run -p aps-runtime --example make_demo_weights -- firmware/data \
+//!     --trained firmware/data/trained/weights.bin firmware/data/trained/episode0.jsonl
+//! # a deterministic random-weight model on synthetic observations:
+//! cargo run -p aps-runtime --example make_demo_weights -- OUT_DIR
 //! ```
 //!
-//! Outputs (committed under `firmware/data/`):
-//! - `weights.bin`: d_o 75, 8 actions, 3 agents, d_h 64, d_e 64, every input feature on,
-//!   weights from `runtime::testing::random_model` with seed 2026.
+//! Inputs of `--trained WEIGHTS RECORDING`: an f32 `weights.bin` (e.g. from `trainer run`) and a
+//! `trainer eval --record` JSONL; its first episode's observations and masks are used, and the
+//! host's actions must equal the recorded (trainer's) ones, or the tool fails.
+//! Without `--trained`: d_o 75, 8 actions, 3 agents, d_h 64, d_e 64, every input feature on,
+//! weights from `runtime::testing::random_model` with seed 2026, 20 steps of smooth synthetic
+//! observations in [-1, 1] and random masks with at least one action available.
+//!
+//! Outputs:
+//! - `weights.bin`: the f32 model.
 //! - `episode.bin`, all little endian: magic `b"APSE"`, u32 steps, u32 agents, u32 obs_dim,
 //!   u32 n_actions; then per step and agent: obs_dim f32 observation, n_actions bytes of mask
 //!   (0/1), one byte expected action; then u32 CRC-32 of every Q-value's bits in decision order.
-//!   The observations are synthetic (smooth per-agent signals in [-1, 1], 3m-sized) and the
-//!   masks random with at least one action available; last actions are fed back as in a rollout.
+//!   Last actions are the policy's own, fed back as in a rollout.
 //! - `weights_int8.bin`: `weights.bin` quantised to numeric kind 1
 //!   (`runtime::format::quantize_int8_file`, default options).
 //! - `episode_int8.bin`: the same layout with magic `b"APSQ"`, observations as `i16` Q3.12
-//!   (the same synthetic values through `runtime::policy::observation_to_q12`), the same masks,
+//!   (the same values through `runtime::policy::observation_to_q12`), the same masks,
 //!   the int8 policy's own actions (its closed loop), then a CRC-32 of every Q.12 `i32`.
 
 use std::path::PathBuf;
@@ -31,12 +40,14 @@ use runtime::{AgentState, Policy};
 const STEPS: u32 = 20;
 const SEED: u64 = 2026;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out = PathBuf::from(
-        std::env::args()
-            .nth(1)
-            .unwrap_or_else(|| "firmware/data".into()),
-    );
+/// Observations and masks, `[step][agent]`.
+type Inputs = Vec<Vec<(Vec<f32>, Vec<bool>)>>;
+
+/// A model, its inputs and (for a recording) the trainer's actions `[step][agent]`.
+type Source = (Vec<u8>, Inputs, Option<Vec<Vec<usize>>>);
+
+/// The random demo model and its synthetic inputs.
+fn synthetic() -> Result<Source, Box<dyn std::error::Error>> {
     let spec = ModelSpec {
         numeric_kind: NumericKind::F32,
         obs_dim: 75,
@@ -51,14 +62,101 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
     };
     let weights = random_model(&spec, SEED)?;
+    let (n_agents, obs_dim, n_actions) = (3usize, 75usize, 8usize);
+    let mut rng = SplitMix64::new(SEED + 1);
+    let inputs = (0..STEPS as usize)
+        .map(|step| {
+            (0..n_agents)
+                .map(|agent| {
+                    let obs: Vec<f32> = (0..obs_dim)
+                        .map(|k| {
+                            let phase = (k * 13 + agent * 7) as f32 * 0.1 + step as f32 * 0.3;
+                            0.8 * libm::sinf(phase) + 0.2 * rng.next_signed_unit()
+                        })
+                        .collect();
+                    let mut avail: Vec<bool> = (0..n_actions)
+                        .map(|_| !rng.next_u64().is_multiple_of(4))
+                        .collect();
+                    avail[(rng.next_u64() % n_actions as u64) as usize] = true;
+                    (obs, avail)
+                })
+                .collect()
+        })
+        .collect();
+    Ok((weights, inputs, None))
+}
+
+/// One recorded decision (the fields of `trainer eval --record` this tool uses).
+#[derive(serde::Deserialize)]
+struct RecordLine {
+    #[serde(default)]
+    episode: u64,
+    t: usize,
+    agent: usize,
+    obs: Vec<f32>,
+    avail: Vec<bool>,
+    action: usize,
+}
+
+/// A trained model and the first episode of its recording, with the recorded actions.
+fn trained(weights: &str, recording: &str) -> Result<Source, Box<dyn std::error::Error>> {
+    let weights = std::fs::read(weights).map_err(|e| format!("{weights}: {e}"))?;
+    let text = std::fs::read_to_string(recording).map_err(|e| format!("{recording}: {e}"))?;
+    let mut inputs: Inputs = Vec::new();
+    let mut actions: Vec<Vec<usize>> = Vec::new();
+    for (n, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let rec: RecordLine =
+            serde_json::from_str(line).map_err(|e| format!("{recording}:{}: {e}", n + 1))?;
+        if rec.episode != 0 {
+            break;
+        }
+        if rec.t == inputs.len() {
+            inputs.push(Vec::new());
+            actions.push(Vec::new());
+        }
+        if rec.t + 1 != inputs.len() || rec.agent != inputs[rec.t].len() {
+            return Err(format!("{recording}:{}: decisions out of order", n + 1).into());
+        }
+        inputs[rec.t].push((rec.obs, rec.avail));
+        actions[rec.t].push(rec.action);
+    }
+    if inputs.is_empty() {
+        return Err(format!("{recording}: no decisions in episode 0").into());
+    }
+    Ok((weights, inputs, Some(actions)))
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let out = PathBuf::from(args.first().map_or("firmware/data", String::as_str));
+    let (weights, inputs, recorded) = match args.get(1).map(String::as_str) {
+        None => synthetic()?,
+        Some("--trained") if args.len() == 4 => trained(&args[2], &args[3])?,
+        Some(_) => {
+            return Err(
+                "usage: make_demo_weights OUT_DIR [--trained WEIGHTS.bin RECORDING.jsonl]".into(),
+            )
+        }
+    };
     let policy = Policy::from_bytes(&weights)?;
     let weights_int8 = quantize_int8_file(&weights, &QuantizeOptions::default())?;
     let policy_int8 = Policy::from_bytes(&weights_int8)?;
+    let spec = policy.spec();
+    let (n_agents, n_actions) = (inputs[0].len(), spec.n_actions as usize);
+    let steps = u32::try_from(inputs.len())?;
 
-    let (n_agents, obs_dim, n_actions) = (3usize, 75usize, 8usize);
     let mut episode = b"APSE".to_vec();
     let mut episode_int8 = b"APSQ".to_vec();
-    for v in [STEPS, spec.n_agents, spec.obs_dim, spec.n_actions] {
+    for v in [
+        steps,
+        u32::try_from(n_agents)?,
+        spec.obs_dim,
+        spec.n_actions,
+    ] {
         episode.extend_from_slice(&v.to_le_bytes());
         episode_int8.extend_from_slice(&v.to_le_bytes());
     }
@@ -68,39 +166,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut last_int8 = vec![None; n_agents];
     let mut crc_int8 = Crc32::new();
     let mut actions_int8 = String::new();
-    let mut rng = SplitMix64::new(SEED + 1);
+    let mut int8_same = 0usize;
     let mut states: Vec<AgentState<64>> = (0..n_agents)
         .map(|_| AgentState::new(&policy))
         .collect::<Result<_, _>>()?;
     let mut last = vec![None; n_agents];
     let mut crc = Crc32::new();
     let mut actions = String::new();
-    for step in 0..STEPS as usize {
-        for agent in 0..n_agents {
-            let obs: Vec<f32> = (0..obs_dim)
-                .map(|k| {
-                    let phase = (k * 13 + agent * 7) as f32 * 0.1 + step as f32 * 0.3;
-                    0.8 * libm::sinf(phase) + 0.2 * rng.next_signed_unit()
-                })
-                .collect();
-            let mut avail: Vec<bool> = (0..n_actions)
-                .map(|_| !rng.next_u64().is_multiple_of(4))
-                .collect();
-            avail[(rng.next_u64() % n_actions as u64) as usize] = true;
+    for (step, row) in inputs.iter().enumerate() {
+        for (agent, (obs, avail)) in row.iter().enumerate() {
             let mut q = vec![0.0; n_actions];
             let d = policy.act_with_q_values(
                 &mut states[agent],
                 agent,
-                &obs,
-                &avail,
+                obs,
+                avail,
                 last[agent],
                 &mut q,
             )?;
             for v in &q {
                 crc.update(&v.to_le_bytes());
             }
+            if let Some(want) = recorded.as_ref().map(|r| r[step][agent]) {
+                if want != d.action {
+                    return Err(format!(
+                        "step {step} agent {agent}: runtime action {} but the trainer took {want}",
+                        d.action
+                    )
+                    .into());
+                }
+            }
             last[agent] = Some(d.action);
-            for v in &obs {
+            for v in obs {
                 episode.extend_from_slice(&v.to_le_bytes());
             }
             episode.extend(avail.iter().map(|&a| u8::from(a)));
@@ -113,13 +210,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 &mut states_int8[agent],
                 agent,
                 &obs_q,
-                &avail,
+                avail,
                 last_int8[agent],
                 &mut q,
             )?;
             for v in &q {
                 crc_int8.update(&v.to_le_bytes());
             }
+            int8_same += usize::from(Some(d.action) == last[agent]);
             last_int8[agent] = Some(d.action);
             for v in &obs_q {
                 episode_int8.extend_from_slice(&v.to_le_bytes());
@@ -150,7 +248,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("episode.bin").display(),
         episode.len()
     );
-    println!("host actions per step (agents 0..3): {actions}");
+    if recorded.is_some() {
+        println!(
+            "host actions equal the recorded trainer actions on all {} decisions",
+            inputs.len() * n_agents
+        );
+    }
+    println!("host actions per step (agents 0..{n_agents}): {actions}");
     println!("host Q-bits CRC-32: {q_crc:#010x}");
     println!(
         "int8: wrote {} ({} bytes, {} of weights) and {}",
@@ -160,6 +264,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("episode_int8.bin").display()
     );
     println!("int8 host actions per step: {actions_int8}");
+    let decisions = inputs.len() * n_agents;
+    println!("int8 actions equal to f32 on {int8_same} of {decisions} decisions");
     println!("int8 host Q.12 CRC-32: {q_crc_int8:#010x}");
     println!(
         "per-agent state: {} bytes (AgentState<64> on this host)",

@@ -3,6 +3,8 @@
 //! Shapes (the same as `bench/torch_qmix_update.py`): B = 32 episodes, T = 60 steps, n = 5
 //! agents, obs 80, 12 actions, state 120, GRU 64, mixer embed 32, hypernet 64; inputs are
 //! obs + last-action one-hot + agent-id one-hot (97). Acting: 8 envs × 5 agents in one forward.
+//! With an APS variant the learner also runs the intention encoder, teacher and aux losses
+//! (d_e = 64), which prices APS per update against plain QMIX.
 
 use std::time::Instant;
 
@@ -11,6 +13,7 @@ use rand::Rng;
 use serde::Serialize;
 
 use crate::agents::AgentInputSpec;
+use crate::aps::{ApsConfig, ApsVariant};
 use crate::components::rng_state::rng_for;
 use crate::components::{select_actions, Episode, EpisodeBatch, EpisodeShape};
 use crate::learners::{LearnerConfig, QLearner};
@@ -36,6 +39,8 @@ pub struct BenchConfig {
     pub iters: usize,
     /// Untimed warm-up updates.
     pub warmup: usize,
+    /// APS variant on top of QMIX (`None`: plain QMIX), to price APS's teacher and losses.
+    pub aps: Option<ApsVariant>,
 }
 
 impl Default for BenchConfig {
@@ -50,6 +55,7 @@ impl Default for BenchConfig {
             n_envs: 8,
             iters: 20,
             warmup: 3,
+            aps: None,
         }
     }
 }
@@ -144,6 +150,9 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
         &mut rng_for(0, 0),
         device,
     );
+    if let Some(variant) = c.aps {
+        learner = learner.with_aps(ApsConfig::for_variant(variant), &mut rng_for(0, 1));
+    }
     let batch = synthetic_batch(&c, 1);
     let mut times = Vec::with_capacity(c.iters);
     for i in 0..c.warmup + c.iters {

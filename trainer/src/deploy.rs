@@ -15,6 +15,8 @@ use runtime::format::{
 use serde::{Deserialize, Serialize};
 
 use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::aps::{dead_agents, Teacher};
+use crate::attention::AttentionStep;
 
 /// Everything that can go wrong turning an agent into a deployable file.
 #[derive(Debug, thiserror::Error)]
@@ -40,6 +42,9 @@ pub enum DeployError {
     /// The environment failed while recording.
     #[error("environment: {0}")]
     Env(#[from] envs::EnvError),
+    /// `--record-attention` on a run without a teacher.
+    #[error("algorithm `{0}` has no teacher attention to record (use an APS run)")]
+    NoTeacher(String),
     /// The file could not be written.
     #[error("{path}: {source}")]
     Io {
@@ -277,12 +282,45 @@ pub fn record_episodes(
     seed: u64,
     device: &Device,
 ) -> Result<Vec<RecordLine>, envs::EnvError> {
+    Ok(record(agent, None, spec, env, episodes, seed, device)?.decisions)
+}
+
+/// APS's training-only teacher, run beside the agent while recording to get the intention
+/// matrix `e` of every step (`trainer eval --record-attention`).
+#[derive(Debug, Clone, Copy)]
+pub struct AttentionProbe<'a> {
+    /// The trained teacher.
+    pub teacher: &'a Teacher,
+    /// Mask dead agents' keys, as in training (`teacher_mask_dead`).
+    pub mask_dead: bool,
+}
+
+/// What [`record`] saw: one line per decision, and with a teacher one line per step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Recording {
+    /// Every agent's decision of every step.
+    pub decisions: Vec<RecordLine>,
+    /// The intention matrix and unit positions of every step (empty without a teacher).
+    pub steps: Vec<AttentionStep>,
+}
+
+/// [`record_episodes`], optionally also running APS's teacher on the agents' hidden states:
+/// then each decision carries its row of `e` and [`Recording::steps`] has the whole matrix.
+pub fn record(
+    agent: &RnnAgent,
+    probe: Option<AttentionProbe<'_>>,
+    spec: &AgentInputSpec,
+    env: &mut dyn MultiAgentEnv,
+    episodes: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<Recording, envs::EnvError> {
     let info = env.info();
     let (n, a, o, d) = (info.n_agents, info.n_actions, info.obs_dim, spec.dim());
     let mut obs = vec![0.0; n * o];
     let mut avail = vec![false; n * a];
     let mut x = vec![0.0; n * d];
-    let mut lines = Vec::new();
+    let mut out = Recording::default();
     for episode in 0..episodes {
         env.reset(seed.wrapping_add(episode as u64));
         let mut h = agent.init_hidden(n, device); // [n, H]
@@ -300,18 +338,16 @@ pub fn record_episodes(
             }
             let input = Tensor::<2>::from_data(TensorData::new(x.clone(), [n, d]), device);
             let (q, h_next) = agent.forward(input, h); // [n, A], [n, H]
+            let attention =
+                probe.map(|probe| intention_matrix(agent, probe, &obs, h_next.clone(), n, o));
             h = h_next;
-            let q = q
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .unwrap_or_default();
+            let q = to_vec(q);
             let mut actions = vec![0; n];
             for i in 0..n {
                 let q_i = &q[i * a..(i + 1) * a];
                 let mask = &avail[i * a..(i + 1) * a];
                 actions[i] = greedy(q_i, mask);
-                lines.push(RecordLine {
+                out.decisions.push(RecordLine {
                     episode: episode as u64,
                     t: t as u64,
                     agent: i,
@@ -320,7 +356,18 @@ pub fn record_episodes(
                     last_action: last[i],
                     q: q_i.to_vec(),
                     action: actions[i],
-                    attention: None,
+                    attention: attention.as_ref().map(|e| e[i * n..(i + 1) * n].to_vec()),
+                });
+            }
+            if let Some(e) = attention {
+                let render = env.as_render();
+                out.steps.push(AttentionStep {
+                    episode: episode as u64,
+                    t: t as u64,
+                    attention: e.chunks_exact(n).map(<[f32]>::to_vec).collect(),
+                    actions: actions.clone(),
+                    sprites: render.map_or_else(Vec::new, |r| r.frame().sprites),
+                    arena: render.filter(|_| t == 0).map(|r| r.arena()),
                 });
             }
             let step = env.step(&actions)?;
@@ -332,7 +379,42 @@ pub fn record_episodes(
             }
         }
     }
-    Ok(lines)
+    Ok(out)
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap_or_default()
+}
+
+/// The teacher's `e` for one step of one environment, row-major `[n·n]`.
+///
+/// # Shapes
+/// - `obs`: `[n·d_o]` (agent-major), `hidden`: `[n, H]` (h^t after this step's GRU)
+fn intention_matrix(
+    agent: &RnnAgent,
+    probe: AttentionProbe<'_>,
+    obs: &[f32],
+    hidden: Tensor<2>,
+    n: usize,
+    obs_dim: usize,
+) -> Vec<f32> {
+    let device = hidden.device();
+    let hidden_dim = hidden.dims()[1];
+    let obs = Tensor::<3>::from_data(TensorData::new(obs.to_vec(), [1, n, obs_dim]), &device);
+    let d_e = probe.teacher.embed_dim();
+    // ō only feeds V (and so z); e needs the hidden states alone.
+    let obs_embedding = match &agent.intention {
+        Some(encoder) => encoder.forward(obs.clone()).0, // [1, n, d_e]
+        None => Tensor::zeros([1, n, d_e], &device),
+    };
+    let dead = probe.mask_dead.then(|| dead_agents(obs)); // [1, n]
+    let (e, _) = probe
+        .teacher
+        .forward(hidden.reshape([1, n, hidden_dim]), obs_embedding, dead); // [1, n, n]
+    to_vec(e)
 }
 
 /// Writes recorded lines as JSONL.
@@ -349,22 +431,43 @@ pub fn write_record(lines: &[RecordLine], path: &Path) -> Result<(), DeployError
     std::fs::write(path, text).map_err(io)
 }
 
-/// The acting agent and input layout of checkpoint `t` (default: the latest) of `run_dir`.
+/// Checkpoint `t` of a run, loaded for acting.
+#[derive(Debug)]
+pub struct LoadedRun {
+    /// The run's resolved config.
+    pub config: crate::config::Config,
+    /// The agent's input layout.
+    pub spec: AgentInputSpec,
+    /// The acting agent (no autodiff).
+    pub agent: RnnAgent,
+    /// APS's teacher (no autodiff); `None` for QMIX / VDN.
+    pub teacher: Option<Teacher>,
+    /// The device the networks live on.
+    pub device: Device,
+}
+
+/// The acting agent, teacher and input layout of checkpoint `t` (default: the latest) of
+/// `run_dir`.
 pub fn load_run_agent(
     run_dir: &Path,
     t: Option<u64>,
-) -> Result<(crate::config::Config, AgentInputSpec, RnnAgent, Device), crate::training::TrainError>
-{
+) -> Result<LoadedRun, crate::training::TrainError> {
     use crate::training::{build_learner, input_spec, make_envs, TrainError};
     let dir = crate::run_dir::RunDir::open(run_dir).map_err(TrainError::from)?;
-    let cfg = dir.config().map_err(TrainError::from)?;
+    let config = dir.config().map_err(TrainError::from)?;
     let (_, ckpt) = dir.checkpoint(t).map_err(TrainError::from)?;
-    let device = cfg.backend.device().map_err(TrainError::from)?;
-    let info = make_envs(&cfg, 1)?[0].info();
-    let spec = input_spec(&cfg, &info);
-    let mut learner = build_learner(&cfg, &info, &device);
+    let device = config.backend.device().map_err(TrainError::from)?;
+    let info = make_envs(&config, 1)?[0].info();
+    let spec = input_spec(&config, &info);
+    let mut learner = build_learner(&config, &info, &device);
     crate::checkpoint::load_into(&ckpt, &mut learner).map_err(TrainError::from)?;
-    Ok((cfg, spec, learner.acting_agent(), device))
+    Ok(LoadedRun {
+        spec,
+        agent: learner.acting_agent(),
+        teacher: learner.acting_teacher(),
+        config,
+        device,
+    })
 }
 
 /// What [`export_run`] wrote.
@@ -378,8 +481,8 @@ pub struct Exported {
 
 /// Writes the latest checkpoint's execution path of `run_dir` to `path` as `weights.bin`.
 pub fn export_run(run_dir: &Path, path: &Path) -> Result<Exported, DeployError> {
-    let (_, spec, agent, _) = load_run_agent(run_dir, None)?;
-    let model = DeployModel::from_agent(&agent, &spec)?;
+    let run = load_run_agent(run_dir, None)?;
+    let model = DeployModel::from_agent(&run.agent, &run.spec)?;
     let bytes = model.write_weights_bin(path)?;
     Ok(Exported {
         bytes,
@@ -387,23 +490,34 @@ pub fn export_run(run_dir: &Path, path: &Path) -> Result<Exported, DeployError> 
     })
 }
 
-/// Records `episodes` greedy episodes of checkpoint `t` of `run_dir` (`trainer eval --record`).
+/// Records `episodes` greedy episodes of checkpoint `t` of `run_dir` (`trainer eval --record`
+/// and `--record-attention`); with `attention`, an APS run also records its teacher's `e`.
 pub fn record_run(
     run_dir: &Path,
     t: Option<u64>,
     episodes: usize,
-) -> Result<Vec<RecordLine>, DeployError> {
-    let (cfg, spec, agent, device) = load_run_agent(run_dir, t)?;
-    let mut envs = crate::training::make_envs(&cfg, 1)?;
+    attention: bool,
+) -> Result<Recording, DeployError> {
+    let run = load_run_agent(run_dir, t)?;
+    let probe = match (&run.teacher, attention) {
+        (Some(teacher), true) => Some(AttentionProbe {
+            teacher,
+            mask_dead: run.config.aps_config().is_some_and(|c| c.teacher_mask_dead),
+        }),
+        (None, true) => return Err(DeployError::NoTeacher(run.config.algo.name().into())),
+        (_, false) => None,
+    };
+    let mut envs = crate::training::make_envs(&run.config, 1)?;
     let env = &mut envs[0];
-    let seed = cfg.seed ^ 0x5EC0_4D00_0000_0000;
-    Ok(record_episodes(
-        &agent,
-        &spec,
+    let seed = run.config.seed ^ 0x5EC0_4D00_0000_0000;
+    Ok(record(
+        &run.agent,
+        probe,
+        &run.spec,
         env.as_mut(),
         episodes,
         seed,
-        &device,
+        &run.device,
     )?)
 }
 
@@ -478,6 +592,54 @@ mod tests {
             assert_eq!(d.action, greedy(&q, &avail));
             last = Some(d.action);
         }
+    }
+
+    /// With the teacher, every step has a proper intention matrix (zero diagonal, rows summing
+    /// to 1), each decision carries its agent's row, and the units are drawn.
+    #[test]
+    fn attention_recordings_carry_the_teachers_matrix() {
+        let device = Device::flex();
+        let mut env = envs::make("3m").unwrap();
+        let info = env.info();
+        let s = AgentInputSpec {
+            obs_dim: info.obs_dim,
+            n_agents: info.n_agents,
+            n_actions: info.n_actions,
+            last_action: true,
+            agent_id: true,
+        };
+        let agent = RnnAgent::with_intention(
+            s.dim(),
+            s.obs_dim,
+            8,
+            16,
+            s.n_actions,
+            &mut rng_for(1, 0),
+            &device,
+        );
+        let teacher = Teacher::new(16, 8, true, &mut rng_for(1, 1), &device);
+        let probe = AttentionProbe {
+            teacher: &teacher,
+            mask_dead: false,
+        };
+        let rec = record(&agent, Some(probe), &s, env.as_mut(), 1, 7, &device).unwrap();
+        assert_eq!(rec.decisions.len(), rec.steps.len() * 3);
+        assert!(rec.steps[0].arena.is_some() && rec.steps[1].arena.is_none());
+        for (k, step) in rec.steps.iter().enumerate() {
+            assert_eq!(step.sprites.len(), 6, "3 allies + 3 enemies");
+            for (i, row) in step.attention.iter().enumerate() {
+                assert_eq!(row[i], 0.0);
+                assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+                assert_eq!(rec.decisions[3 * k + i].attention.as_ref(), Some(row));
+                assert_eq!(rec.decisions[3 * k + i].action, step.actions[i]);
+            }
+        }
+        // Without a probe the same episode is recorded without attention.
+        let plain = record(&agent, None, &s, env.as_mut(), 1, 7, &device).unwrap();
+        assert!(plain.steps.is_empty());
+        assert!(plain.decisions.iter().all(|d| d.attention.is_none()));
+        let actions = |r: &Recording| r.decisions.iter().map(|d| d.action).collect::<Vec<_>>();
+        assert_eq!(actions(&plain), actions(&rec));
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! QMIX / VDN trainer on burn with the pymarl component split and run directories.
+//! QMIX / VDN / APS trainer on burn with the pymarl component split and run directories.
 //!
 //! Main flow: [`training::train`] builds a [`runners::ParallelRunner`] over `n_envs`
 //! environments and a [`learners::QLearner`], then loops collect → store → sample → update →
@@ -14,12 +14,15 @@
 //! - [`learners`]: the Q-learning update (double-Q, TD(λ), masked MSE, grad clip, Adam, targets).
 //! - [`training`]: the loop (actor/learner overlap with a fixed one-update lag), resume, eval.
 //! - [`run_dir`], [`checkpoint`]: the run directory and atomic checkpoints.
-//! - [`deploy`]: the execution path in the runtime's layout (`weights.bin`).
+//! - [`deploy`]: the execution path in the runtime's layout (`weights.bin`), recordings.
+//! - [`attention`]: recorded intention matrices (`eval --record-attention`).
+//! - [`plot`]: SVG heat maps of `e` beside unit positions, learning curves across seeds.
 //! - [`bench`]: timing of one update and one acting step.
 //! - [`init`]: deterministic parameter initialisation.
 
 pub mod agents;
 pub mod aps;
+pub mod attention;
 pub mod bench;
 pub mod checkpoint;
 pub mod components;
@@ -28,6 +31,7 @@ pub mod deploy;
 pub mod init;
 pub mod learners;
 pub mod mixers;
+pub mod plot;
 pub mod run_dir;
 pub mod runners;
 pub mod training;

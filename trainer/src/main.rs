@@ -1,4 +1,4 @@
-//! `trainer`: train, resume, evaluate and benchmark QMIX / VDN.
+//! `trainer`: train, resume, evaluate, plot and benchmark QMIX / VDN / APS.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -37,7 +37,14 @@ enum Command {
         /// Q-values, action) as JSONL, for `export verify`.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// APS runs: also record the teacher's intention matrix e and the unit positions of
+        /// every step as JSONL, for `trainer plot attention`.
+        #[arg(long)]
+        record_attention: Option<PathBuf>,
     },
+    /// Draw figures (SVG).
+    #[command(subcommand)]
+    Plot(PlotCommand),
     /// Time one learner update (B=32, T=60, n=5, obs 80, 12 actions) and one acting step; JSON.
     Bench {
         /// Backend: flex or ndarray.
@@ -46,6 +53,44 @@ enum Command {
         /// Timed updates.
         #[arg(long, default_value_t = 20)]
         iters: usize,
+        /// Learner: qmix, or an APS variant (aps, aps-no-info, aps-no-contra).
+        #[arg(long, default_value = "qmix")]
+        algo: String,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum PlotCommand {
+    /// Partner-selection heat maps (rows: agents, columns: attended partners) beside the unit
+    /// positions, for chosen steps of an episode recorded with `eval --record-attention`.
+    Attention {
+        /// The recording.
+        #[arg(long)]
+        record: PathBuf,
+        /// Episode to draw.
+        #[arg(long, default_value_t = 0)]
+        episode: u64,
+        /// Steps to draw, comma-separated (default: four spread over the episode).
+        #[arg(long, value_delimiter = ',')]
+        steps: Vec<u64>,
+        /// Output SVG.
+        #[arg(long, default_value = "attention.svg")]
+        out: PathBuf,
+    },
+    /// Learning curves: median across runs with a 25–75% band, one line per algorithm.
+    Curves {
+        /// Run directories.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Metric from metrics.jsonl.
+        #[arg(long, default_value = "test_battle_won_mean")]
+        metric: String,
+        /// Grid spacing in env steps (default: the first run's test_interval, else 10000).
+        #[arg(long)]
+        step: Option<u64>,
+        /// Output SVG.
+        #[arg(long, default_value = "curves.svg")]
+        out: PathBuf,
     },
 }
 
@@ -137,6 +182,50 @@ fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
+fn run_plot(plot: PlotCommand) -> anyhow::Result<()> {
+    use trainer::plot::{attention, curves};
+    match plot {
+        PlotCommand::Attention {
+            record,
+            episode,
+            steps,
+            out,
+        } => {
+            let recorded = trainer::attention::read_attention(&record)?;
+            let picked = attention::pick_steps(&recorded, episode, &steps)?;
+            let title = format!("{} — episode {episode}", record.display());
+            attention::draw(&picked, &title, &out)?;
+            let ts: Vec<u64> = picked.iter().map(|s| s.t).collect();
+            eprintln!("wrote {} (steps {ts:?})", out.display());
+        }
+        PlotCommand::Curves {
+            runs,
+            metric,
+            step,
+            out,
+        } => {
+            let curves = runs
+                .iter()
+                .map(|dir| curves::read_run(dir, &metric))
+                .collect::<Result<Vec<_>, _>>()?;
+            let step = match step {
+                Some(s) => s,
+                None => trainer::run_dir::RunDir::open(&runs[0])
+                    .and_then(|d| d.config())
+                    .map_or(10_000, |c| c.test_interval),
+            };
+            let bands = curves::bands(&curves, step.max(1) as f64);
+            let maps: std::collections::BTreeSet<&str> =
+                curves.iter().map(|c| c.map.as_str()).collect();
+            let title = maps.into_iter().collect::<Vec<_>>().join(", ");
+            curves::draw(&bands, &metric, &title, &out)?;
+            println!("{}", serde_json::to_string_pretty(&bands)?);
+            eprintln!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
@@ -192,23 +281,54 @@ fn main() -> anyhow::Result<()> {
             checkpoint,
             episodes,
             record,
+            record_attention,
         } => {
             let report = training::evaluate(&run, checkpoint, episodes)
                 .with_context(|| format!("evaluating {}", run.display()))?;
             println!("{}", serde_json::to_string_pretty(&report)?);
-            if let Some(path) = record {
-                let lines = trainer::deploy::record_run(&run, checkpoint, episodes)
-                    .with_context(|| format!("recording {}", run.display()))?;
-                trainer::deploy::write_record(&lines, &path)?;
-                eprintln!("recorded {} decisions to {}", lines.len(), path.display());
+            if record.is_some() || record_attention.is_some() {
+                let recording = trainer::deploy::record_run(
+                    &run,
+                    checkpoint,
+                    episodes,
+                    record_attention.is_some(),
+                )
+                .with_context(|| format!("recording {}", run.display()))?;
+                if let Some(path) = record {
+                    trainer::deploy::write_record(&recording.decisions, &path)?;
+                    eprintln!(
+                        "recorded {} decisions to {}",
+                        recording.decisions.len(),
+                        path.display()
+                    );
+                }
+                if let Some(path) = record_attention {
+                    trainer::attention::write_attention(&recording.steps, &path)?;
+                    eprintln!(
+                        "recorded the intention matrix of {} steps to {}",
+                        recording.steps.len(),
+                        path.display()
+                    );
+                }
             }
         }
-        Command::Bench { backend, iters } => {
+        Command::Plot(plot) => run_plot(plot)?,
+        Command::Bench {
+            backend,
+            iters,
+            algo,
+        } => {
             let mut cfg = Config::default();
             cfg.set(&format!("backend={backend}"))?;
             let device = cfg.backend.device()?;
+            let aps = match Algo::parse(&algo)? {
+                Algo::Qmix => None,
+                Algo::Vdn => anyhow::bail!("bench times qmix or an APS variant, not vdn"),
+                aps => aps.aps_variant(),
+            };
             let bench = trainer::bench::BenchConfig {
                 iters,
+                aps,
                 ..Default::default()
             };
             let report = trainer::bench::run(bench, &device, &backend);

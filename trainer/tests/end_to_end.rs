@@ -311,6 +311,33 @@ fn aps_smoke_three_losses_are_finite_and_logged() {
     // Evaluation loads the APS agent (intention encoder included).
     let report = training::evaluate(&root, None, 2).unwrap();
     assert_eq!(report.episodes, 2);
+
+    // The teacher's intention matrices are recorded, read back and drawn; curves too.
+    let rec = trainer::deploy::record_run(&root, None, 1, true).unwrap();
+    let path = tmp.path().join("attention.jsonl");
+    trainer::attention::write_attention(&rec.steps, &path).unwrap();
+    let steps = trainer::attention::read_attention(&path).unwrap();
+    assert_eq!(steps, rec.steps);
+    assert!(steps
+        .iter()
+        .all(|s| s.attention.len() == 3 && s.sprites.len() == 6));
+    let picked = trainer::plot::attention::pick_steps(&steps, 0, &[]).unwrap();
+    let svg = tmp.path().join("attention.svg");
+    trainer::plot::attention::draw(&picked, "smoke", &svg).unwrap();
+    assert!(std::fs::read_to_string(&svg)
+        .unwrap()
+        .contains("intention matrix e"));
+    let curve = trainer::plot::curves::read_run(&root, "test_battle_won_mean").unwrap();
+    let bands = trainer::plot::curves::bands(&[curve], 3000.0);
+    assert_eq!((bands.len(), bands[0].label.as_str()), (1, "aps"));
+}
+
+#[test]
+fn attention_of_a_run_without_teacher_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = training::train(two_step_config(0), tmp.path(), &mut quiet).unwrap();
+    let err = trainer::deploy::record_run(&summary.run_dir, None, 1, true).unwrap_err();
+    assert!(err.to_string().contains("no teacher attention"), "{err}");
 }
 
 #[test]

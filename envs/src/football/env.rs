@@ -259,6 +259,10 @@ impl MultiAgentEnv for FootballEnv {
     fn name(&self) -> &str {
         self.scenario.name
     }
+
+    fn as_render(&self) -> Option<&dyn crate::replay::Render> {
+        Some(self)
+    }
 }
 
 impl crate::replay::Render for FootballEnv {

@@ -254,6 +254,10 @@ impl MultiAgentEnv for SkirmishEnv {
     fn name(&self) -> &str {
         self.scenario.name
     }
+
+    fn as_render(&self) -> Option<&dyn crate::replay::Render> {
+        Some(self)
+    }
 }
 
 impl crate::replay::Render for SkirmishEnv {

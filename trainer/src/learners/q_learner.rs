@@ -368,6 +368,11 @@ impl QLearner {
         self.online().agent.valid()
     }
 
+    /// APS's teacher without autodiff (to record the intention matrix); `None` for QMIX / VDN.
+    pub fn acting_teacher(&self) -> Option<crate::aps::Teacher> {
+        self.online().aps.as_ref().map(|m| m.teacher.valid())
+    }
+
     /// Replaces all learner state (used when loading a checkpoint).
     pub fn restore(&mut self, online: QNetworks, target: QNetworks, optim: ModuleOptimizer) {
         self.online = Some(online);
