@@ -9,6 +9,9 @@
       onnx.checker, then runs onnxruntime closed-loop on random observations and masks and
       writes a recording of its own decisions, for `export verify` to replay through the Rust
       runtime (the two must agree within 1e-5).
+  onnx_check.py --onnx agent.onnx --record rec.jsonl --latency 50
+      also times onnxruntime per step (one agent's decision per session.run, one intra-op
+      thread, as a robot would call it): median and fastest pass in ns per decision.
 
 Needs: pip install onnx onnxruntime numpy
 """
@@ -67,6 +70,33 @@ def replay(sess, d_h, path, tol):
     return max_dq <= tol and agree == lines
 
 
+def latency(onnx_path, path, d_h, repeats):
+    """ns per decision of session.run over the recording's decisions, one thread."""
+    import time
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(onnx_path, sess_options=opts, providers=["CPUExecutionProvider"])
+    rows = [json.loads(r) for r in open(path) if r.strip()]
+    feeds = [(r["agent"], r["t"] == 0, {
+        "obs": np.asarray(r["obs"], dtype=np.float32).reshape(1, -1),
+        "last_action": np.asarray([-1 if r["last_action"] is None else r["last_action"]], dtype=np.int64),
+        "agent_id": np.asarray([r["agent"]], dtype=np.int64)}) for r in rows]
+    def one_pass():
+        hidden = {}
+        start = time.perf_counter_ns()
+        for agent, first, feed in feeds:
+            if first or agent not in hidden:
+                hidden[agent] = np.zeros((1, d_h), dtype=np.float32)
+            feed["h"] = hidden[agent]
+            _, hidden[agent] = sess.run(None, feed)
+        return (time.perf_counter_ns() - start) / max(len(feeds), 1)
+    one_pass()
+    times = sorted(one_pass() for _ in range(max(repeats, 1)))
+    return {"onnxruntime": ort.__version__, "decisions": len(feeds), "repeats": repeats,
+            "ns_per_decision_median": times[len(times) // 2], "ns_per_decision_min": times[0]}
+
+
 def synthesize(sess, d_o, d_h, n_actions, n_agents, out, episodes, steps, seed):
     rng = np.random.default_rng(seed)
     with open(out, "w") as f:
@@ -101,10 +131,13 @@ def main():
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tol", type=float, default=1e-5)
+    p.add_argument("--latency", type=int, metavar="REPEATS", help="with --record: also time onnxruntime")
     a = p.parse_args()
     sess, d_o, d_h, n_actions = load(a.onnx)
     if a.record:
         ok = replay(sess, d_h, a.record, a.tol)
+        if a.latency:
+            print(json.dumps({"latency": latency(a.onnx, a.record, d_h, a.latency)}))
     elif a.synthesize:
         n_agents = a.agents
         if n_agents is None:

@@ -134,7 +134,7 @@ fn main() -> Result<(), Box<dyn Error>> {
     let [weights_path, recording_path] = positional[..] else {
         return Err(
             "usage: int8_vs_f32 WEIGHTS_F32 RECORDING.jsonl [--int8 FILE] \
-                    [--recurrent-bits N] [--write-int8 OUT]"
+                    [--recurrent-bits N] [--write-int8 OUT] [--time REPEATS]"
                 .into(),
         );
     };
@@ -156,6 +156,9 @@ fn main() -> Result<(), Box<dyn Error>> {
     report["recurrent_bits"] = json!(options.recurrent_bits);
     report["int8_file_bytes"] = json!(int_file.len());
     report["f32_file_bytes"] = json!(f32_file.len());
+    if let Some(repeats) = arg_value(&args, "--time") {
+        report["timing"] = time_paths(&f32_file, &int_file, recording_path, repeats.parse()?)?;
+    }
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
@@ -283,6 +286,98 @@ fn compare(f32_file: &[u8], int_file: &[u8], recording: &str) -> Result<Value, B
         })),
         "recorded_q_max_abs_diff_f32": if rec_actions > 0 || rec_q_max > 0.0 { json!(rec_q_max) } else { Value::Null },
         "recorded_action_agreement_f32": ratio(rec_action_agree, rec_actions),
+    }))
+}
+
+/// One recorded decision prepared for timing: agent, episode start, f32 and Q3.12
+/// observation, mask, last action.
+type Timed = (usize, bool, Vec<f32>, Vec<i16>, Vec<bool>, Option<usize>);
+/// One decision of one path.
+type ActFn<'a> = dyn FnMut(&mut AgentState<H>, &Timed) -> Result<(), runtime::ActError> + 'a;
+
+/// Host time per decision of both paths over the recording's decisions (inputs as recorded,
+/// states reset at each `t = 0`), `repeats` passes each: median and fastest pass, in ns per
+/// decision. The int8 path is timed as a user with f32 observations calls it
+/// (`act_with_q_values`, which converts them to Q3.12) and on Q3.12 inputs (`act_fixed`).
+fn time_paths(
+    f32_file: &[u8],
+    int_file: &[u8],
+    recording: &str,
+    repeats: usize,
+) -> Result<Value, Box<dyn Error>> {
+    let text = std::fs::read_to_string(recording)?;
+    let lines: Vec<Line> = text
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(serde_json::from_str)
+        .collect::<Result<_, _>>()?;
+    let inputs: Vec<Timed> = lines
+        .iter()
+        .map(|r| {
+            let obs_q = r
+                .obs
+                .iter()
+                .map(|&v| runtime::policy::observation_to_q12(v))
+                .collect();
+            let avail = r.avail.iter().map(truthy).collect();
+            let last = r.last_action.and_then(|a| usize::try_from(a).ok());
+            (r.agent, r.t == 0, r.obs.clone(), obs_q, avail, last)
+        })
+        .collect();
+    let pf = Policy::from_bytes(f32_file)?;
+    let pq = Policy::from_bytes(int_file)?;
+    let n_agents = pf.spec().n_agents as usize;
+    let n_actions = pf.spec().n_actions as usize;
+    // One pass over every decision with `act`; returns seconds.
+    let pass = |act: &mut ActFn<'_>, policy: &Policy<'_>| -> Result<f64, Box<dyn Error>> {
+        let mut states: Vec<AgentState<H>> = (0..n_agents)
+            .map(|_| AgentState::new(policy))
+            .collect::<Result<_, _>>()?;
+        let start = std::time::Instant::now();
+        for input in &inputs {
+            let state = states.get_mut(input.0).ok_or("agent out of range")?;
+            if input.1 {
+                state.reset();
+            }
+            act(state, input)?;
+        }
+        Ok(start.elapsed().as_secs_f64())
+    };
+    let mut q = vec![0.0f32; n_actions];
+    let mut q_fixed = vec![0i32; n_actions];
+    let stats = |name: &str,
+                 policy: &Policy<'_>,
+                 act: &mut ActFn<'_>|
+     -> Result<(String, Value), Box<dyn Error>> {
+        pass(act, policy)?; // warm-up
+        let mut ns: Vec<f64> = (0..repeats.max(1))
+            .map(|_| pass(act, policy).map(|s| s * 1e9 / inputs.len().max(1) as f64))
+            .collect::<Result<_, _>>()?;
+        ns.sort_by(f64::total_cmp);
+        Ok((
+            name.to_string(),
+            json!({"ns_per_decision_median": ns[ns.len() / 2], "ns_per_decision_min": ns[0]}),
+        ))
+    };
+    let f32_path = stats("f32", &pf, &mut |s, i| {
+        pf.act_with_q_values(s, i.0, &i.2, &i.4, i.5, &mut q)
+            .map(|_| ())
+    })?;
+    let mut q2 = vec![0.0f32; n_actions];
+    let int_f32_in = stats("int8_f32_obs", &pq, &mut |s, i| {
+        pq.act_with_q_values(s, i.0, &i.2, &i.4, i.5, &mut q2)
+            .map(|_| ())
+    })?;
+    let int_fixed = stats("int8_q12_obs", &pq, &mut |s, i| {
+        pq.act_fixed_with_q_values(s, i.0, &i.3, &i.4, i.5, &mut q_fixed)
+            .map(|_| ())
+    })?;
+    Ok(json!({
+        "decisions": inputs.len(),
+        "repeats": repeats,
+        f32_path.0: f32_path.1,
+        int_f32_in.0: int_f32_in.1,
+        int_fixed.0: int_fixed.1,
     }))
 }
 

@@ -196,3 +196,118 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
         act_us_median: median(act_times),
     }
 }
+
+/// Shapes of the update-parity dump (small, so the JSON stays readable).
+pub const PARITY_SHAPES: BenchConfig = BenchConfig {
+    batch: 4,
+    steps: 8,
+    n_agents: 3,
+    obs_dim: 10,
+    n_actions: 5,
+    state_dim: 12,
+    n_envs: 1,
+    iters: 3,
+    warmup: 0,
+    aps: None,
+};
+/// GRU size, mixer embed and hypernet size of the parity dump.
+pub const PARITY_NETS: (usize, usize, usize) = (16, 8, 16);
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap_or_default()
+}
+
+/// A `Linear` as PyTorch stores it: `weight [out][in]` row-major, `bias [out]`.
+fn linear_json(l: &burn::nn::Linear) -> serde_json::Value {
+    serde_json::json!({
+        "weight": values(l.weight.val().transpose()),
+        "bias": l.bias.as_ref().map(|b| values(b.val())),
+    })
+}
+
+fn networks_json(nets: &crate::learners::QNetworks) -> serde_json::Value {
+    let a = &nets.agent;
+    let mut out = serde_json::json!({
+        "fc1": linear_json(&a.fc1),
+        "rnn_ih": linear_json(&a.rnn.ih),
+        "rnn_hh": linear_json(&a.rnn.hh),
+        "fc2": linear_json(&a.fc2),
+    });
+    if let Some(m) = &nets.mixer {
+        for (name, l) in [
+            ("hyper_w1_0", &m.hyper_w1_0),
+            ("hyper_w1_1", &m.hyper_w1_1),
+            ("hyper_b1", &m.hyper_b1),
+            ("hyper_wf_0", &m.hyper_wf_0),
+            ("hyper_wf_1", &m.hyper_wf_1),
+            ("v_0", &m.v_0),
+            ("v_1", &m.v_1),
+        ] {
+            out[name] = linear_json(l);
+        }
+    }
+    out
+}
+
+/// `trainer bench --dump-update`: the initial QMIX networks, a synthetic batch and the
+/// statistics and networks after each of [`PARITY_SHAPES`]`.iters` updates, as JSON, so that
+/// `bench/torch_update_parity.py` can redo the same updates in PyTorch on identical inputs.
+pub fn update_parity_dump(device: &Device) -> serde_json::Value {
+    let c = PARITY_SHAPES;
+    let (hidden, embed, hypernet) = PARITY_NETS;
+    let spec = AgentInputSpec {
+        obs_dim: c.obs_dim,
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        last_action: true,
+        agent_id: true,
+    };
+    let lcfg = LearnerConfig {
+        gamma: 0.99,
+        td_lambda: 0.6,
+        lr: 1e-3,
+        optim_eps: 1e-8,
+        grad_norm_clip: 10.0,
+        double_q: true,
+        target_update_interval: 200,
+    };
+    let mut learner = QLearner::new(
+        lcfg,
+        spec,
+        c.state_dim,
+        hidden,
+        Some((embed, hypernet)),
+        &mut rng_for(0, 0),
+        device,
+    );
+    let batch = synthetic_batch(&c, 1);
+    let initial = networks_json(learner.online());
+    let updates: Vec<serde_json::Value> = (0..c.iters)
+        .map(|i| {
+            let stats = learner.train(&batch, i as u64);
+            serde_json::json!({
+                "loss_td": stats.loss_td,
+                "grad_norm": stats.grad_norm,
+                "q_taken_mean": stats.q_taken_mean,
+                "target_mean": stats.target_mean,
+                "networks": networks_json(learner.online()),
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "shapes": c,
+        "hidden": hidden, "embed": embed, "hypernet": hypernet,
+        "learner": {"gamma": 0.99, "td_lambda": 0.6, "lr": 1e-3, "eps": 1e-8, "grad_norm_clip": 10.0},
+        "batch": {
+            "b": batch.b, "t": batch.t,
+            "obs": batch.obs, "state": batch.state,
+            "avail": batch.avail, "actions": batch.actions, "reward": batch.reward,
+            "terminated": batch.terminated, "filled": batch.filled,
+        },
+        "initial": initial,
+        "updates": updates,
+    })
+}

@@ -56,6 +56,10 @@ enum Command {
         /// Learner: qmix, or an APS variant (aps, aps-no-info, aps-no-contra).
         #[arg(long, default_value = "qmix")]
         algo: String,
+        /// Instead: write three QMIX updates on a small batch, with the networks before and
+        /// after, as JSON for `bench/torch_update_parity.py`.
+        #[arg(long)]
+        dump_update: Option<PathBuf>,
     },
 }
 
@@ -317,10 +321,18 @@ fn main() -> anyhow::Result<()> {
             backend,
             iters,
             algo,
+            dump_update,
         } => {
             let mut cfg = Config::default();
             cfg.set(&format!("backend={backend}"))?;
             let device = cfg.backend.device()?;
+            if let Some(path) = dump_update {
+                let dump = trainer::bench::update_parity_dump(&device);
+                std::fs::write(&path, serde_json::to_string(&dump)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("wrote {}", path.display());
+                return Ok(());
+            }
             let aps = match Algo::parse(&algo)? {
                 Algo::Qmix => None,
                 Algo::Vdn => anyhow::bail!("bench times qmix or an APS variant, not vdn"),
