@@ -34,8 +34,11 @@ impl IdentityEncoder {
     /// # Shapes
     /// - `e`: `[B, n, n]` → `c`: `[B, n, d_e]`
     pub fn forward(&self, e: Tensor<3>) -> Tensor<3> {
-        let y = relu(self.layer_1.forward(e)); // [B, n, d_e]
-        self.layer_2.forward(y) // [B, n, d_e]
+        let [b, n, _] = e.dims();
+        let y = relu(self.layer_1.forward(e.reshape([b * n, n]))); // [B·n, d_e]
+        let c = self.layer_2.forward(y); // [B·n, d_e]
+        let d_e = c.dims()[1];
+        c.reshape([b, n, d_e]) // [B, n, d_e]
     }
 }
 

@@ -101,10 +101,15 @@ impl Teacher {
         } else {
             hidden
         };
-        let h_bar = self.hidden_encoder.forward(hidden); // [B, n, d_e]
-        let q = h_bar.clone().matmul(self.w_q.val().unsqueeze::<3>()); // [B, n, d_e]
-        let k = h_bar.matmul(self.w_k.val().unsqueeze::<3>()); // [B, n, d_e]
-        let v = obs_embedding.matmul(self.w_v.val().unsqueeze::<3>()); // [B, n, d_e]
+        let d_h = hidden.dims()[2];
+        // Projections as 2-D matmuls over all B·n rows (one big matmul, not B small ones).
+        let h_bar = self.hidden_encoder.forward(hidden.reshape([b * n, d_h])); // [B·n, d_e]
+        let q = h_bar.clone().matmul(self.w_q.val()).reshape([b, n, d_e]); // [B, n, d_e]
+        let k = h_bar.matmul(self.w_k.val()).reshape([b, n, d_e]); // [B, n, d_e]
+        let v = obs_embedding
+            .reshape([b * n, d_e])
+            .matmul(self.w_v.val())
+            .reshape([b, n, d_e]); // [B, n, d_e]
         let mut scores = q.matmul(k.swap_dims(1, 2)) / (d_e as f32).sqrt(); // [B, n, n]
         if let Some(dead) = dead {
             let dead_keys = dead.unsqueeze_dim::<3>(1).expand([b, n, n]); // [B, n, n] by key j

@@ -393,31 +393,40 @@ impl QLearner {
         let t1 = bt.inputs_steps.len();
         let mut h = agent.init_hidden(b * n, ad); // [B·n, H]
         let mut hs = Vec::with_capacity(t1);
-        let mut acc = ApsLossAccumulator::new();
+        // APS: the teacher's inputs of every decision step (the last observation is not one),
+        // gathered so that the teacher and aux losses run once over all T·B rows.
+        let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher());
+        let (mut obs_embeddings, mut intentions, mut obs_steps) = (vec![], vec![], vec![]);
         for (step, x) in bt.inputs_steps.iter().enumerate() {
             let (h_next, intention) = agent.step_hidden_with_intention(x.clone(), h);
             h = h_next; // [B·n, H]
-                        // The last observation is not a decision step (no filled flag): no aux loss.
-            if let (Some((modules, cfg)), Some((obs_embedding, l))) = (aps, intention) {
-                if step + 1 < t1 && cfg.uses_teacher() {
-                    let d_e = cfg.embed_dim;
-                    let filled = bt.mask.clone().narrow(0, step * b, b); // [B]
-                    let dead = cfg.teacher_mask_dead.then(|| {
-                        let obs = x.clone().narrow(1, 0, agent.obs_dim); // [B·n, d_o]
-                        dead_agents(obs.reshape([b, n, agent.obs_dim])) // [B, n]
-                    });
-                    let out = modules.step(
-                        cfg,
-                        h.clone().reshape([b, n, agent.hidden_dim]), // [B, n, H]
-                        obs_embedding.reshape([b, n, d_e]),          // [B, n, d_e]
-                        l.reshape([b, n, d_e]),                      // [B, n, d_e]
-                        filled,
-                        dead,
-                    );
-                    acc.push(&out);
+            if let (Some(_), Some((obs_embedding, l))) = (teacher, intention) {
+                if step + 1 < t1 {
+                    obs_embeddings.push(obs_embedding); // [B·n, d_e]
+                    intentions.push(l); // [B·n, d_e]
+                    obs_steps.push(x.clone().narrow(1, 0, agent.obs_dim)); // [B·n, d_o]
                 }
             }
             hs.push(h.clone());
+        }
+        let mut acc = ApsLossAccumulator::new();
+        if let Some((modules, cfg)) = teacher.filter(|_| !intentions.is_empty()) {
+            let t = intentions.len();
+            let d_e = cfg.embed_dim;
+            let rows = |v: Vec<Tensor<2>>, d: usize| Tensor::cat(v, 0).reshape([t * b, n, d]);
+            let hidden = rows(hs[..t].to_vec(), agent.hidden_dim); // [T·B, n, H]
+            let dead = cfg
+                .teacher_mask_dead
+                .then(|| dead_agents(rows(obs_steps, agent.obs_dim))); // [T·B, n]
+            let out = modules.step(
+                cfg,
+                hidden,
+                rows(obs_embeddings, d_e), // [T·B, n, d_e]
+                rows(intentions, d_e),     // [T·B, n, d_e]
+                bt.mask.clone(),           // [T·B], time-major like the rows
+                dead,
+            );
+            acc.push(&out);
         }
         let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
         let a = agent.fc2.weight.dims()[1];
@@ -761,6 +770,95 @@ mod tests {
         let mut s = [9.0f32];
         constant.apply(&mut s);
         assert_eq!(s, [2.0]);
+    }
+
+    /// The teacher and aux losses run once over all T·B rows; that must equal running them
+    /// step by step and adding the per-step sums (padding included).
+    #[test]
+    fn aps_losses_over_all_steps_at_once_equal_the_per_step_sums() {
+        use crate::aps::{ApsConfig, ApsVariant};
+        use crate::bench::{synthetic_batch, BenchConfig, PARITY_SHAPES};
+        use crate::components::rng_state::rng_for;
+        let c = BenchConfig {
+            batch: 3,
+            steps: 5,
+            ..PARITY_SHAPES
+        };
+        let mut batch = synthetic_batch(&c, 3);
+        for t in 3..c.steps {
+            batch.filled[t] = false; // episode 0 ends after 3 steps
+        }
+        let spec = AgentInputSpec {
+            obs_dim: c.obs_dim,
+            n_agents: c.n_agents,
+            n_actions: c.n_actions,
+            last_action: true,
+            agent_id: true,
+        };
+        let lcfg = LearnerConfig {
+            gamma: 0.99,
+            td_lambda: 0.6,
+            lr: 1e-3,
+            optim_eps: 1e-8,
+            grad_norm_clip: 10.0,
+            double_q: true,
+            target_update_interval: 200,
+        };
+        let device = Device::flex();
+        let cfg = ApsConfig {
+            embed_dim: 8,
+            teacher_mask_dead: true,
+            ..ApsConfig::for_variant(ApsVariant::Aps)
+        };
+        let learner = QLearner::new(
+            lcfg,
+            spec,
+            c.state_dim,
+            16,
+            Some((8, 16)),
+            &mut rng_for(4, 0),
+            &device,
+        )
+        .with_aps(cfg, &mut rng_for(4, 1));
+        let bt = BatchTensors::new(&batch, &learner.spec, None, &learner.plain, &learner.ad);
+        let online = learner.online();
+        let modules = online.aps.as_ref().unwrap();
+        let (b, n) = (c.batch, c.n_agents);
+        let (_, losses) =
+            QLearner::unroll_online(&online.agent, Some((modules, &cfg)), &bt, b, n, &learner.ad);
+        let losses = losses.unwrap();
+
+        let agent = &online.agent;
+        let mut h = agent.init_hidden(b * n, &learner.ad);
+        let mut acc = ApsLossAccumulator::new();
+        for (step, x) in bt.inputs_steps.iter().take(c.steps).enumerate() {
+            let (h_next, intention) = agent.step_hidden_with_intention(x.clone(), h);
+            h = h_next;
+            let (obs_embedding, l) = intention.unwrap();
+            let obs = x
+                .clone()
+                .narrow(1, 0, agent.obs_dim)
+                .reshape([b, n, agent.obs_dim]);
+            acc.push(&modules.step(
+                &cfg,
+                h.clone().reshape([b, n, agent.hidden_dim]),
+                obs_embedding.reshape([b, n, 8]),
+                l.reshape([b, n, 8]),
+                bt.mask.clone().narrow(0, step * b, b),
+                Some(dead_agents(obs)),
+            ));
+        }
+        let per_step = acc.finish(&cfg, bt.mask_sum, n);
+        let value = |t: &Option<Tensor<1>>| t.clone().unwrap().into_scalar::<f32>();
+        for (all, each) in [
+            (value(&losses.info), value(&per_step.info)),
+            (value(&losses.contra), value(&per_step.contra)),
+        ] {
+            assert!(
+                all > 0.0 && (all - each).abs() <= 1e-6 * each.abs(),
+                "{all} vs {each}"
+            );
+        }
     }
 
     #[test]
