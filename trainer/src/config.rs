@@ -164,6 +164,10 @@ pub struct Config {
     /// buffer at the first update (the skirmish state has raw positions; without this QMIX
     /// did not learn 3m). `false` is pymarl's behaviour.
     pub state_norm: bool,
+    /// Floor on the per-feature std used by `state_norm` (0 = none). Features that barely move
+    /// in the early buffer (e.g. enemy alive flags before the agents learn to kill) otherwise get
+    /// scales of 10–20 and later push the mixer far out of range.
+    pub state_norm_min_std: f32,
     /// APS: weight λ_i of the information-distillation loss (the variant may zero it).
     pub lambda_info: f32,
     /// APS: weight λ_c of the contrastive loss (the variant may zero it).
@@ -242,6 +246,7 @@ impl Default for Config {
             obs_agent_id: true,
             overlap: true,
             state_norm: true,
+            state_norm_min_std: 0.0,
             lambda_info: 0.1,
             lambda_contra: 0.01,
             aps_embed_dim: 64,

@@ -328,7 +328,11 @@ impl Trainer {
             && self.learner.state_norm.is_none()
             && self.buffer.can_sample(batch_size)
         {
-            let norm = StateNorm::fit(self.buffer.episodes(), self.buffer_state_dim);
+            let norm = StateNorm::fit(
+                self.buffer.episodes(),
+                self.buffer_state_dim,
+                self.cfg.state_norm_min_std,
+            );
             self.dir.log(&format!(
                 "state_norm fitted on {} episodes",
                 self.buffer.len()

@@ -113,8 +113,9 @@ pub struct StateNorm {
 }
 
 impl StateNorm {
-    /// Fits mean and std over every state of `episodes`.
-    pub fn fit(episodes: &[crate::components::Episode], state_dim: usize) -> Self {
+    /// Fits mean and std over every state of `episodes`; a feature's scale is
+    /// `1 / max(std, min_std)` (1 for a constant feature).
+    pub fn fit(episodes: &[crate::components::Episode], state_dim: usize, min_std: f32) -> Self {
         let mut sum = vec![0.0f64; state_dim];
         let mut sq = vec![0.0f64; state_dim];
         let mut count = 0.0f64;
@@ -135,7 +136,7 @@ impl StateNorm {
             .map(|(q, s)| {
                 let var = (q / count - (s / count).powi(2)).max(0.0);
                 if var > 1e-8 {
-                    (1.0 / var.sqrt()) as f32
+                    (1.0 / var.sqrt().max(f64::from(min_std))) as f32
                 } else {
                     1.0
                 }
@@ -758,14 +759,18 @@ mod tests {
         e.state = vec![1.0, 3.0, 1.0, 3.0]; // 4 states of 1 feature
         let mut f = ep(&[0.0], true);
         f.state = vec![5.0, 5.0];
-        let all = StateNorm::fit(&[e.clone(), f], 1);
+        let all = StateNorm::fit(&[e.clone(), f.clone()], 1, 0.0);
         let mean = 18.0f32 / 6.0;
         assert!((all.mean[0] - mean).abs() < 1e-6);
         let var = (4.0 + 0.0 + 4.0 + 0.0 + 4.0 + 4.0) / 6.0; // Σ(v − 3)² / 6
         assert!((all.scale[0] - 1.0 / (var as f32).sqrt()).abs() < 1e-5);
+        // A std floor above the feature's std caps its scale; below it changes nothing.
+        let floored = StateNorm::fit(&[e.clone(), f.clone()], 1, 4.0);
+        assert_eq!(floored.scale, vec![0.25]);
+        assert_eq!(StateNorm::fit(&[e.clone(), f], 1, 0.1).scale, all.scale);
         let mut c = ep(&[0.0], true);
         c.state = vec![7.0, 7.0];
-        let constant = StateNorm::fit(&[c], 1);
+        let constant = StateNorm::fit(&[c], 1, 0.0);
         assert_eq!(constant.scale, vec![1.0]);
         let mut s = [9.0f32];
         constant.apply(&mut s);
