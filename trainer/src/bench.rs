@@ -123,8 +123,9 @@ pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
     EpisodeBatch::from_episodes(shape, &refs)
 }
 
-/// Runs the bench on `device`.
-pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
+/// A QMIX learner at the bench's shapes with pymarl2's update settings (inputs obs + last
+/// action + agent id; `nets` = GRU size, mixer embed, hypernet size), initialised from seed 0.
+pub fn bench_learner(c: &BenchConfig, nets: (usize, usize, usize), device: &Device) -> QLearner {
     let spec = AgentInputSpec {
         obs_dim: c.obs_dim,
         n_agents: c.n_agents,
@@ -141,15 +142,22 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
         double_q: true,
         target_update_interval: 200,
     };
-    let mut learner = QLearner::new(
+    let (hidden, embed, hypernet) = nets;
+    QLearner::new(
         lcfg,
         spec,
         c.state_dim,
-        64,
-        Some((32, 64)),
+        hidden,
+        Some((embed, hypernet)),
         &mut rng_for(0, 0),
         device,
-    );
+    )
+}
+
+/// Runs the bench on `device`.
+pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
+    let mut learner = bench_learner(&c, (64, 32, 64), device);
+    let spec = learner.spec;
     if let Some(variant) = c.aps {
         learner = learner.with_aps(ApsConfig::for_variant(variant), &mut rng_for(0, 1));
     }
@@ -258,31 +266,7 @@ fn networks_json(nets: &crate::learners::QNetworks) -> serde_json::Value {
 pub fn update_parity_dump(device: &Device) -> serde_json::Value {
     let c = PARITY_SHAPES;
     let (hidden, embed, hypernet) = PARITY_NETS;
-    let spec = AgentInputSpec {
-        obs_dim: c.obs_dim,
-        n_agents: c.n_agents,
-        n_actions: c.n_actions,
-        last_action: true,
-        agent_id: true,
-    };
-    let lcfg = LearnerConfig {
-        gamma: 0.99,
-        td_lambda: 0.6,
-        lr: 1e-3,
-        optim_eps: 1e-8,
-        grad_norm_clip: 10.0,
-        double_q: true,
-        target_update_interval: 200,
-    };
-    let mut learner = QLearner::new(
-        lcfg,
-        spec,
-        c.state_dim,
-        hidden,
-        Some((embed, hypernet)),
-        &mut rng_for(0, 0),
-        device,
-    );
+    let mut learner = bench_learner(&c, (hidden, embed, hypernet), device);
     let batch = synthetic_batch(&c, 1);
     let initial = networks_json(learner.online());
     let updates: Vec<serde_json::Value> = (0..c.iters)

@@ -782,7 +782,7 @@ mod tests {
     #[test]
     fn aps_losses_over_all_steps_at_once_equal_the_per_step_sums() {
         use crate::aps::{ApsConfig, ApsVariant};
-        use crate::bench::{synthetic_batch, BenchConfig, PARITY_SHAPES};
+        use crate::bench::{bench_learner, synthetic_batch, BenchConfig, PARITY_SHAPES};
         use crate::components::rng_state::rng_for;
         let c = BenchConfig {
             batch: 3,
@@ -793,38 +793,13 @@ mod tests {
         for t in 3..c.steps {
             batch.filled[t] = false; // episode 0 ends after 3 steps
         }
-        let spec = AgentInputSpec {
-            obs_dim: c.obs_dim,
-            n_agents: c.n_agents,
-            n_actions: c.n_actions,
-            last_action: true,
-            agent_id: true,
-        };
-        let lcfg = LearnerConfig {
-            gamma: 0.99,
-            td_lambda: 0.6,
-            lr: 1e-3,
-            optim_eps: 1e-8,
-            grad_norm_clip: 10.0,
-            double_q: true,
-            target_update_interval: 200,
-        };
         let device = Device::flex();
         let cfg = ApsConfig {
             embed_dim: 8,
             teacher_mask_dead: true,
             ..ApsConfig::for_variant(ApsVariant::Aps)
         };
-        let learner = QLearner::new(
-            lcfg,
-            spec,
-            c.state_dim,
-            16,
-            Some((8, 16)),
-            &mut rng_for(4, 0),
-            &device,
-        )
-        .with_aps(cfg, &mut rng_for(4, 1));
+        let learner = bench_learner(&c, (16, 8, 16), &device).with_aps(cfg, &mut rng_for(4, 1));
         let bt = BatchTensors::new(&batch, &learner.spec, None, &learner.plain, &learner.ad);
         let online = learner.online();
         let modules = online.aps.as_ref().unwrap();
