@@ -594,20 +594,26 @@ mod tests {
         }
     }
 
-    /// With the teacher, every step has a proper intention matrix (zero diagonal, rows summing
-    /// to 1), each decision carries its agent's row, and the units are drawn.
-    #[test]
-    fn attention_recordings_carry_the_teachers_matrix() {
-        let device = Device::flex();
-        let mut env = envs::make("3m").unwrap();
+    /// 3m and the agent input layout of a QMIX/APS agent on it (all features on).
+    fn env_3m() -> (Box<dyn MultiAgentEnv>, AgentInputSpec) {
+        let env = envs::make("3m").unwrap();
         let info = env.info();
-        let s = AgentInputSpec {
+        let spec = AgentInputSpec {
             obs_dim: info.obs_dim,
             n_agents: info.n_agents,
             n_actions: info.n_actions,
             last_action: true,
             agent_id: true,
         };
+        (env, spec)
+    }
+
+    /// With the teacher, every step has a proper intention matrix (zero diagonal, rows summing
+    /// to 1), each decision carries its agent's row, and the units are drawn.
+    #[test]
+    fn attention_recordings_carry_the_teachers_matrix() {
+        let device = Device::flex();
+        let (mut env, s) = env_3m();
         let agent = RnnAgent::with_intention(
             s.dim(),
             s.obs_dim,
@@ -651,15 +657,7 @@ mod tests {
     #[test]
     fn recordings_are_one_line_per_agent_and_step() {
         let device = Device::flex();
-        let mut env = envs::make("3m").unwrap();
-        let info = env.info();
-        let s = AgentInputSpec {
-            obs_dim: info.obs_dim,
-            n_agents: info.n_agents,
-            n_actions: info.n_actions,
-            last_action: true,
-            agent_id: true,
-        };
+        let (mut env, s) = env_3m();
         let agent = RnnAgent::new(s.dim(), 16, s.n_actions, &mut rng_for(1, 0), &device);
         let lines = record_episodes(&agent, &s, env.as_mut(), 2, 7, &device).unwrap();
         assert_eq!(lines.len() % 3, 0);
