@@ -16,52 +16,78 @@ fn u32_at(b: &[u8], at: usize) -> usize {
     u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
 }
 
-#[test]
-fn host_replay_of_the_firmware_episode_matches_the_recording() {
-    let weights = data("weights.bin");
-    let episode = data("episode.bin");
-    let policy = Policy::from_bytes(&weights).unwrap();
-    assert_eq!(&episode[..4], b"APSE");
+/// Replays a firmware episode file on the host: checks its magic and dimensions against the
+/// policy, that every decision gives the recorded action, and the CRC-32 of every Q-value.
+/// `obs_bytes` per observation entry, `decode` reads one, `act` decides (writing Q-values) and
+/// `q_bytes` serialises one Q-value for the CRC.
+fn replay<O: Copy + Default, Q: Copy + Default>(
+    policy: &Policy<'_>,
+    episode: &[u8],
+    magic: &[u8; 4],
+    obs_bytes: usize,
+    decode: fn(&[u8]) -> O,
+    act: impl Fn(&mut AgentState<64>, usize, &[O], &[bool], Option<usize>, &mut [Q]) -> usize,
+    q_bytes: fn(Q) -> [u8; 4],
+) {
+    assert_eq!(&episode[..4], magic);
     let (steps, agents, obs_dim, n_actions) = (
-        u32_at(&episode, 4),
-        u32_at(&episode, 8),
-        u32_at(&episode, 12),
-        u32_at(&episode, 16),
+        u32_at(episode, 4),
+        u32_at(episode, 8),
+        u32_at(episode, 12),
+        u32_at(episode, 16),
     );
     assert_eq!(policy.spec().obs_dim as usize, obs_dim);
     assert_eq!(policy.spec().n_actions as usize, n_actions);
     let mut states: Vec<AgentState<64>> = (0..agents)
-        .map(|_| AgentState::new(&policy).unwrap())
+        .map(|_| AgentState::new(policy).unwrap())
         .collect();
     let mut last = vec![None; agents];
     let mut crc = Crc32::new();
-    let record = obs_dim * 4 + n_actions + 1;
+    let record = obs_dim * obs_bytes + n_actions + 1;
     let mut at = 20;
     for _ in 0..steps {
         for agent in 0..agents {
             let rec = &episode[at..at + record];
             at += record;
-            let obs: Vec<f32> = rec[..obs_dim * 4]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            let obs: Vec<O> = rec[..obs_dim * obs_bytes]
+                .chunks_exact(obs_bytes)
+                .map(decode)
                 .collect();
-            let avail: Vec<bool> = rec[obs_dim * 4..record - 1]
+            let avail: Vec<bool> = rec[obs_dim * obs_bytes..record - 1]
                 .iter()
                 .map(|&b| b != 0)
                 .collect();
-            let mut q = vec![0.0; n_actions];
-            let d = policy
-                .act_with_q_values(&mut states[agent], agent, &obs, &avail, last[agent], &mut q)
-                .unwrap();
-            assert_eq!(d.action, usize::from(rec[record - 1]));
-            for v in &q {
-                crc.update(&v.to_le_bytes());
+            let mut q = vec![Q::default(); n_actions];
+            let action = act(&mut states[agent], agent, &obs, &avail, last[agent], &mut q);
+            assert_eq!(action, usize::from(rec[record - 1]));
+            for &v in &q {
+                crc.update(&q_bytes(v));
             }
-            last[agent] = Some(d.action);
+            last[agent] = Some(action);
         }
     }
-    assert_eq!(crc.finish() as usize, u32_at(&episode, at));
+    assert_eq!(crc.finish() as usize, u32_at(episode, at));
     assert_eq!(at + 4, episode.len());
+}
+
+#[test]
+fn host_replay_of_the_firmware_episode_matches_the_recording() {
+    let weights = data("weights.bin");
+    let policy = Policy::from_bytes(&weights).unwrap();
+    replay(
+        &policy,
+        &data("episode.bin"),
+        b"APSE",
+        4,
+        |c| f32::from_le_bytes(c.try_into().unwrap()),
+        |state, agent, obs, avail, last, q| {
+            policy
+                .act_with_q_values(state, agent, obs, avail, last, q)
+                .unwrap()
+                .action
+        },
+        f32::to_le_bytes,
+    );
 }
 
 /// The int8 firmware's data: the integer path on the host gives the recorded actions and the
@@ -69,55 +95,22 @@ fn host_replay_of_the_firmware_episode_matches_the_recording() {
 #[test]
 fn host_replay_of_the_int8_firmware_episode_matches_the_recording() {
     let weights = data("weights_int8.bin");
-    let episode = data("episode_int8.bin");
     let policy = Policy::from_bytes(&weights).unwrap();
     assert_eq!(policy.numeric_kind(), runtime::format::NumericKind::Int8);
-    assert_eq!(&episode[..4], b"APSQ");
-    let (steps, agents, obs_dim, n_actions) = (
-        u32_at(&episode, 4),
-        u32_at(&episode, 8),
-        u32_at(&episode, 12),
-        u32_at(&episode, 16),
+    replay(
+        &policy,
+        &data("episode_int8.bin"),
+        b"APSQ",
+        2,
+        |c| i16::from_le_bytes([c[0], c[1]]),
+        |state, agent, obs, avail, last, q| {
+            policy
+                .act_fixed_with_q_values(state, agent, obs, avail, last, q)
+                .unwrap()
+                .action
+        },
+        i32::to_le_bytes,
     );
-    let mut states: Vec<AgentState<64>> = (0..agents)
-        .map(|_| AgentState::new(&policy).unwrap())
-        .collect();
-    let mut last = vec![None; agents];
-    let mut crc = Crc32::new();
-    let record = obs_dim * 2 + n_actions + 1;
-    let mut at = 20;
-    for _ in 0..steps {
-        for agent in 0..agents {
-            let rec = &episode[at..at + record];
-            at += record;
-            let obs: Vec<i16> = rec[..obs_dim * 2]
-                .chunks_exact(2)
-                .map(|c| i16::from_le_bytes([c[0], c[1]]))
-                .collect();
-            let avail: Vec<bool> = rec[obs_dim * 2..record - 1]
-                .iter()
-                .map(|&b| b != 0)
-                .collect();
-            let mut q = vec![0i32; n_actions];
-            let d = policy
-                .act_fixed_with_q_values(
-                    &mut states[agent],
-                    agent,
-                    &obs,
-                    &avail,
-                    last[agent],
-                    &mut q,
-                )
-                .unwrap();
-            assert_eq!(d.action, usize::from(rec[record - 1]));
-            for v in &q {
-                crc.update(&v.to_le_bytes());
-            }
-            last[agent] = Some(d.action);
-        }
-    }
-    assert_eq!(crc.finish() as usize, u32_at(&episode, at));
-    assert_eq!(at + 4, episode.len());
 }
 
 /// The committed int8 weights are exactly the quantiser's output for the committed f32 ones.
