@@ -337,9 +337,13 @@ pub fn record(
                 );
             }
             let input = Tensor::<2>::from_data(TensorData::new(x.clone(), [n, d]), device);
-            let (q, h_next) = agent.forward(input, h); // [n, A], [n, H]
-            let attention =
-                probe.map(|probe| intention_matrix(agent, probe, &obs, h_next.clone(), n, o));
+            // One agent step; its ō (APS) also feeds the teacher's V.
+            let (h_next, intention) = agent.step_hidden_with_intention(input, h); // [n, H]
+            let q = agent.q_values(h_next.clone()); // [n, A]
+            let attention = probe.map(|probe| {
+                let obs_embedding = intention.map(|(obs_embedding, _)| obs_embedding);
+                intention_matrix(probe, &obs, obs_embedding, h_next.clone(), n, o)
+            });
             h = h_next;
             let q = to_vec(q);
             let mut actions = vec![0; n];
@@ -392,11 +396,12 @@ fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 /// The teacher's `e` for one step of one environment, row-major `[n·n]`.
 ///
 /// # Shapes
-/// - `obs`: `[n·d_o]` (agent-major), `hidden`: `[n, H]` (h^t after this step's GRU)
+/// - `obs`: `[n·d_o]` (agent-major), `obs_embedding`: `[n, d_e]` (ō of this step, if the
+///   agent has an intention encoder), `hidden`: `[n, H]` (h^t after this step's GRU)
 fn intention_matrix(
-    agent: &RnnAgent,
     probe: AttentionProbe<'_>,
     obs: &[f32],
+    obs_embedding: Option<Tensor<2>>,
     hidden: Tensor<2>,
     n: usize,
     obs_dim: usize,
@@ -406,8 +411,8 @@ fn intention_matrix(
     let obs = Tensor::<3>::from_data(TensorData::new(obs.to_vec(), [1, n, obs_dim]), &device);
     let d_e = probe.teacher.embed_dim();
     // ō only feeds V (and so z); e needs the hidden states alone.
-    let obs_embedding = match &agent.intention {
-        Some(encoder) => encoder.forward(obs.clone()).0, // [1, n, d_e]
+    let obs_embedding = match obs_embedding {
+        Some(o) => o.reshape([1, n, d_e]), // [1, n, d_e]
         None => Tensor::zeros([1, n, d_e], &device),
     };
     let dead = probe.mask_dead.then(|| dead_agents(obs)); // [1, n]
