@@ -41,6 +41,8 @@ pub struct BenchConfig {
     pub warmup: usize,
     /// APS variant on top of QMIX (`None`: plain QMIX), to price APS's teacher and losses.
     pub aps: Option<ApsVariant>,
+    /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (`QLearner::bptt`).
+    pub autodiff_unroll: bool,
 }
 
 impl Default for BenchConfig {
@@ -56,6 +58,7 @@ impl Default for BenchConfig {
             iters: 20,
             warmup: 3,
             aps: None,
+            autodiff_unroll: false,
         }
     }
 }
@@ -161,6 +164,7 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
     if let Some(variant) = c.aps {
         learner = learner.with_aps(ApsConfig::for_variant(variant), &mut rng_for(0, 1));
     }
+    learner.bptt = !c.autodiff_unroll;
     let batch = synthetic_batch(&c, 1);
     let mut times = Vec::with_capacity(c.iters);
     for i in 0..c.warmup + c.iters {
@@ -217,6 +221,7 @@ pub const PARITY_SHAPES: BenchConfig = BenchConfig {
     iters: 3,
     warmup: 0,
     aps: None,
+    autodiff_unroll: false,
 };
 /// GRU size, mixer embed and hypernet size of the parity dump.
 pub const PARITY_NETS: (usize, usize, usize) = (16, 8, 16);

@@ -10,6 +10,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use trainer::training::{self, Progress};
 use trainer::{Algo, Config};
 
+/// mimalloc keeps freed pages for reuse; glibc's malloc returns the learner's large per-update
+/// buffers to the kernel and faults them in again every update (measured 135 → 84 ms per QMIX
+/// update, `trainer bench`).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// QMIX / VDN trainer (pymarl2 defaults) on burn.
 #[derive(Parser, Debug)]
 #[command(version, about)]
@@ -56,6 +62,9 @@ enum Command {
         /// Learner: qmix, or an APS variant (aps, aps-no-info, aps-no-contra).
         #[arg(long, default_value = "qmix")]
         algo: String,
+        /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (the default).
+        #[arg(long)]
+        autodiff_unroll: bool,
         /// Instead: write three QMIX updates on a small batch, with the networks before and
         /// after, as JSON for `bench/torch_update_parity.py`.
         #[arg(long)]
@@ -321,6 +330,7 @@ fn main() -> anyhow::Result<()> {
             backend,
             iters,
             algo,
+            autodiff_unroll,
             dump_update,
         } => {
             let mut cfg = Config::default();
@@ -341,6 +351,7 @@ fn main() -> anyhow::Result<()> {
             let bench = trainer::bench::BenchConfig {
                 iters,
                 aps,
+                autodiff_unroll,
                 ..Default::default()
             };
             let report = trainer::bench::run(bench, &device, &backend);

@@ -4,7 +4,12 @@
 //!   separate from the network so that APS can add its intention encoder in front of it.
 //! - [`rnn_agent`]: the shared Q network fc1 → ReLU → GRU cell → fc2, a burn `Module` saved in
 //!   its own file in every checkpoint.
+//! - [`gru_sequence`]: the learner's fast path through the recurrence — the GRU over a whole
+//!   sequence on plain buffers with a hand-written BPTT (checked against autodiff), using the
+//!   vectorisable gate functions of [`fast_math`].
 
+pub mod fast_math;
+pub mod gru_sequence;
 pub mod input;
 pub mod rnn_agent;
 

@@ -7,6 +7,13 @@
 //!   → TD(λ) targets (time-limit endings bootstrap) → masked MSE
 //!   → global grad-norm clip → Adam → hard target update every N episodes
 //! ```
+//!
+//! The recurrence runs outside burn's autodiff graph ([`gru_sequence`]): the input side (fc1,
+//! the GRU input gates, APS's intention encoder) is one graph over all `(T+1)·B·n` rows, the
+//! GRU is unrolled on plain buffers, the head (fc2, mixer, TD loss) is a second graph on the
+//! hidden states as a leaf, and the GRU's hand-written BPTT connects the two backward passes.
+//! Same update, ≈ 2× faster; the per-op autodiff unroll stays for APS with
+//! `teacher_detach_hidden = false` (L_info then reaches the GRU) and as the test reference.
 
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -15,7 +22,7 @@ use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::agents::{gru_sequence, AgentInputSpec, RnnAgent};
 use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
 use crate::components::EpisodeBatch;
 use crate::mixers::{mix, QMixer};
@@ -158,6 +165,10 @@ struct BatchTensors {
     inputs_steps: Vec<Tensor<2>>,
     /// `[(T+1)·B·n, d_in]` plain.
     inputs_all: Tensor<2>,
+    /// The same on the autodiff device (a constant).
+    inputs_all_ad: Tensor<2>,
+    /// T + 1.
+    steps: usize,
     /// `[T, B, n, 1]`
     actions: Tensor<4, Int>,
     /// `[T+1, B, n, A]` true where unavailable.
@@ -204,6 +215,8 @@ impl BatchTensors {
             .chunks_exact(rows * d)
             .map(|c| Tensor::from_data(TensorData::new(c.to_vec(), [rows, d]), ad))
             .collect();
+        let inputs_all_ad =
+            Tensor::from_data(TensorData::new(inputs.clone(), [(t + 1) * rows, d]), ad);
         let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
         let mut actions = vec![0i64; t * b * n]; // [T, B, n]
         let mut mask = vec![0.0f32; t * b]; // [T, B]
@@ -236,6 +249,8 @@ impl BatchTensors {
         Self {
             inputs_steps,
             inputs_all,
+            inputs_all_ad,
+            steps: t + 1,
             actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),
             unavail: Tensor::from_data(TensorData::new(unavail, [t + 1, b, n, a]), plain),
             states: Tensor::from_data(TensorData::new(states, [t + 1, b, sd]), plain),
@@ -264,6 +279,9 @@ pub struct QLearner {
     pub state_norm: Option<StateNorm>,
     /// APS hyper-parameters; `None` for QMIX / VDN.
     pub aps: Option<ApsConfig>,
+    /// Unroll the GRU with the hand-written BPTT (the default; see the module doc). `false`
+    /// records every step in burn's autodiff graph instead — same update, slower.
+    pub bptt: bool,
 }
 
 impl std::fmt::Debug for QLearner {
@@ -311,6 +329,7 @@ impl QLearner {
             updates: 0,
             state_norm: None,
             aps: None,
+            bptt: true,
         }
     }
 
@@ -436,28 +455,88 @@ impl QLearner {
         (q, losses)
     }
 
-    /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
-    /// the recurrent half per step.
-    fn unroll_target(
+    /// The online unroll of the fast path: the input graph over all rows at once, the GRU on
+    /// plain buffers ([`gru_sequence::forward`]), Q from the hidden states as a new leaf; with
+    /// APS the teacher (on detached h, so no gradient reaches the GRU) and its losses.
+    /// [`Recurrence::backward`] finishes the gradient.
+    fn unroll_online_bptt(
         agent: &RnnAgent,
+        aps: Option<(&ApsModules, &ApsConfig)>,
         bt: &BatchTensors,
         b: usize,
         n: usize,
-        plain: &Device,
-    ) -> Tensor<4> {
-        let t1 = bt.inputs_steps.len();
-        let rows = b * n;
+        ad: &Device,
+    ) -> (Tensor<4>, Option<ApsLosses>, Recurrence) {
+        let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
+        let (x_all, intention) = agent.encode_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, d_in (+ d_e)]
+        let gi_all = agent.rnn.ih.forward(relu(agent.fc1.forward(x_all))); // [(T+1)·B·n, 3H]
+        let (w_hh, b_hh) = hidden_weights(agent); // [H, 3H], [3H]
+        let gi = gi_all
+            .clone()
+            .detach()
+            .without_autodiff()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor");
+        let tape = gru_sequence::forward(&gi, &w_hh, &b_hh, rows, t1, true);
+        let h_leaf = Tensor::<2>::from_data(
+            TensorData::new(tape.outputs().to_vec(), [t1 * rows, hd]),
+            ad,
+        )
+        .require_grad(); // [(T+1)·B·n, H]
+
+        let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
+        let mut acc = ApsLossAccumulator::new();
+        if let (Some((modules, cfg)), Some((obs_embedding, l))) = (teacher, intention) {
+            // The teacher reads the decision steps 0..T (the last observation is not one).
+            let t = t1 - 1;
+            let d_e = cfg.embed_dim;
+            let first_t = |x: Tensor<2>, d: usize| x.narrow(0, 0, t * rows).reshape([t * b, n, d]);
+            let hidden = h_leaf.clone().detach(); // [T+1·B·n, H]
+            let dead = cfg.teacher_mask_dead.then(|| {
+                let obs = bt.inputs_all_ad.clone().narrow(1, 0, agent.obs_dim);
+                dead_agents(first_t(obs, agent.obs_dim))
+            }); // [T·B, n]
+            let out = modules.step(
+                cfg,
+                first_t(hidden, hd),         // [T·B, n, H]
+                first_t(obs_embedding, d_e), // [T·B, n, d_e]
+                first_t(l, d_e),             // [T·B, n, d_e]
+                bt.mask.clone(),             // [T·B], time-major like the rows
+                dead,
+            );
+            acc.push(&out);
+        }
+        let a = agent.fc2.weight.dims()[1];
+        let q = agent.q_values(h_leaf.clone()).reshape([t1, b, n, a]); // [T+1, B, n, A]
+        let losses = aps.map(|(_, cfg)| acc.finish(cfg, bt.mask_sum, n));
+        let recurrence = Recurrence {
+            gi_all,
+            h_leaf,
+            tape,
+            w_hh,
+        };
+        (q, losses, recurrence)
+    }
+
+    /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
+    /// the recurrence on plain buffers.
+    fn unroll_target(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize) -> Tensor<4> {
+        let (t1, rows) = (bt.steps, b * n);
         let (x_all, _) = agent.encode_input(bt.inputs_all.clone()); // [(T+1)·B·n, d_in (+ d_e)]
         let y_all = relu(agent.fc1.forward(x_all)); // [(T+1)·B·n, H]
         let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
-        let mut h = agent.init_hidden(rows, plain);
-        let mut hs = Vec::with_capacity(t1);
-        for step in 0..t1 {
-            let gi = gi_all.clone().narrow(0, step * rows, rows); // [B·n, 3H]
-            h = agent.rnn.forward_from_input_gates(gi, h);
-            hs.push(h.clone());
-        }
-        let h_all: Tensor<3> = Tensor::stack(hs, 0); // [T+1, B·n, H]
+        let device = gi_all.device();
+        let gi = gi_all
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor");
+        let (w_hh, b_hh) = hidden_weights(agent);
+        let tape = gru_sequence::forward(&gi, &w_hh, &b_hh, rows, t1, false);
+        let h_all = Tensor::<2>::from_data(
+            TensorData::new(tape.outputs().to_vec(), [t1 * rows, agent.hidden_dim]),
+            &device,
+        ); // [(T+1)·B·n, H]
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
@@ -478,7 +557,14 @@ impl QLearner {
 
         // Online Qs with gradient, and the chosen action values.
         let aps = online.aps.as_ref().zip(self.aps.as_ref());
-        let (q_all, aps_losses) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad); // [T+1, B, n, A]
+        let bptt = self.bptt && self.aps.as_ref().is_none_or(|c| c.teacher_detach_hidden);
+        let (q_all, aps_losses, recurrence) = if bptt {
+            let (q, l, r) = Self::unroll_online_bptt(&online.agent, aps, &bt, b, n, &self.ad);
+            (q, l, Some(r))
+        } else {
+            let (q, l) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad);
+            (q, l, None)
+        }; // [T+1, B, n, A]
         let chosen = q_all
             .clone()
             .narrow(0, 0, t)
@@ -488,7 +574,7 @@ impl QLearner {
         let q_tot = mix(online.mixer.as_ref(), chosen, states_now); // [T·B]
 
         // Targets, without gradient.
-        let tq_all = Self::unroll_target(&self.target.agent, &bt, b, n, &self.plain); // [T+1, B, n, A]
+        let tq_all = Self::unroll_target(&self.target.agent, &bt, b, n); // [T+1, B, n, A]
         let unavail_next = bt.unavail.clone().narrow(0, 1, t); // [T, B, n, A]
         let tq_next = tq_all.narrow(0, 1, t); // [T, B, n, A]
         let tq_best = if self.cfg.double_q {
@@ -535,12 +621,21 @@ impl QLearner {
             .as_ref()
             .map_or((0.0, 0.0), |l| (scalar(&l.info), scalar(&l.contra)));
         // L = L_TD + λ_i L_info + λ_c L_contra (exactly L_TD when both λ are 0).
-        let loss = match aps_losses.as_ref().and_then(|l| l.weighted.clone()) {
-            Some(aux) => loss_td.clone() + aux,
+        let aux = aps_losses.as_ref().and_then(|l| l.weighted.clone()); // [1]
+        let loss = match aux.clone() {
+            Some(aux) => loss_td.clone() + aux.detach(),
             None => loss_td.clone(),
         }; // [1]
-        let grads = loss.backward();
-        let mut grads = GradientsParams::from_grads(grads, &online);
+        let mut grads = match recurrence {
+            Some(recurrence) => recurrence.backward(&loss_td, aux, &online, &self.plain),
+            None => {
+                let total = match aux {
+                    Some(aux) => loss_td.clone() + aux,
+                    None => loss_td.clone(),
+                };
+                GradientsParams::from_grads(total.backward(), &online)
+            }
+        };
         let grad_norm = clip_global_grad_norm(&online, &mut grads, self.cfg.grad_norm_clip);
         let online = self.optim.step(self.cfg.lr, online, grads);
 
@@ -566,6 +661,92 @@ impl QLearner {
         }
         self.online = Some(online);
         stats
+    }
+}
+
+/// The plain-device recurrent weights of `agent`'s GRU: `W_hh` `[H, 3H]` and `b_hh` `[3H]`.
+fn hidden_weights(agent: &RnnAgent) -> (Tensor<2>, Vec<f32>) {
+    let hh = &agent.rnn.hh;
+    let w = hh.weight.val().detach().without_autodiff(); // [H, 3H]
+    let b = match &hh.bias {
+        Some(b) => b
+            .val()
+            .detach()
+            .without_autodiff()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor"),
+        None => vec![0.0; w.dims()[1]],
+    };
+    (w, b)
+}
+
+/// What the fast path keeps between the online forward pass and the backward pass.
+struct Recurrence {
+    /// GRU input gates of every row, in the input graph, `[(T+1)·B·n, 3H]`.
+    gi_all: Tensor<2>,
+    /// Hidden states as the head graph's leaf, `[(T+1)·B·n, H]`.
+    h_leaf: Tensor<2>,
+    tape: gru_sequence::GruTape,
+    /// `[H, 3H]`, plain.
+    w_hh: Tensor<2>,
+}
+
+impl Recurrence {
+    /// The gradient of `loss_td + aux` over all of `online`'s parameters, through the head graph,
+    /// the hand-written BPTT and the input graph (`Σ gi ⊙ dL/dgi` back-propagates the chain
+    /// rule into fc1, W_ih and the intention encoder, together with `aux`).
+    fn backward(
+        self,
+        loss_td: &Tensor<1>,
+        aux: Option<Tensor<1>>,
+        online: &QNetworks,
+        plain: &Device,
+    ) -> GradientsParams {
+        let mut head = loss_td.backward();
+        let dh = self
+            .h_leaf
+            .grad_remove(&mut head)
+            .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
+            .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [(T+1)·B·n, H]
+        let mut grads = GradientsParams::from_grads(head, online);
+        let g = gru_sequence::backward(&self.tape, &dh, &self.w_hh);
+        let [rows, three_h] = self.gi_all.dims();
+        let dgi = Tensor::<2>::from_data(TensorData::new(g.gi, [rows, three_h]), plain);
+        let surrogate = (self.gi_all * dgi).sum(); // [1]
+        let surrogate = match aux {
+            Some(aux) => surrogate + aux,
+            None => surrogate,
+        };
+        let inputs = GradientsParams::from_grads(surrogate.backward(), online);
+        online.visit(&mut MergeGrads {
+            into: &mut grads,
+            from: inputs,
+        });
+        let hh = &online.agent.rnn.hh;
+        grads.register(hh.weight.id, g.w_hh);
+        if let Some(bias) = &hh.bias {
+            grads.register(bias.id, g.b_hh);
+        }
+        grads
+    }
+}
+
+/// Moves every gradient of `from` into `into`, adding where both have one.
+struct MergeGrads<'a> {
+    into: &'a mut GradientsParams,
+    from: GradientsParams,
+}
+
+impl ModuleVisitor for MergeGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.from.remove::<D>(param.id) {
+            let sum = match self.into.remove::<D>(param.id) {
+                Some(a) => a + g,
+                None => g,
+            };
+            self.into.register::<D>(param.id, sum);
+        }
     }
 }
 
@@ -838,6 +1019,90 @@ mod tests {
                 all > 0.0 && (all - each).abs() <= 1e-6 * each.abs(),
                 "{all} vs {each}"
             );
+        }
+    }
+
+    /// Every parameter value of `m`, in visiting order.
+    fn flat_params<M: Module>(m: &M) -> Vec<f32> {
+        struct Flat(Vec<f32>);
+        impl ModuleVisitor for Flat {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let v = param.val().into_data().try_into_vec::<f32>().unwrap();
+                self.0.extend(v);
+            }
+        }
+        let mut flat = Flat(vec![]);
+        m.visit(&mut flat);
+        flat.0
+    }
+
+    /// The fast path (hand-written BPTT) and the per-op autodiff unroll give the same updates:
+    /// three consecutive updates of QMIX and of APS (with dead-agent masking), on a batch with a
+    /// padded episode.
+    #[test]
+    fn bptt_update_equals_the_autodiff_unroll() {
+        use crate::aps::{ApsConfig, ApsVariant};
+        use crate::bench::{bench_learner, synthetic_batch, BenchConfig, PARITY_SHAPES};
+        use crate::components::rng_state::rng_for;
+        let c = BenchConfig {
+            batch: 3,
+            steps: 6,
+            ..PARITY_SHAPES
+        };
+        let mut batch = synthetic_batch(&c, 5);
+        for t in 4..c.steps {
+            batch.filled[t] = false; // episode 0 ends after 4 steps
+        }
+        let device = Device::flex();
+        let aps = ApsConfig {
+            embed_dim: 8,
+            teacher_mask_dead: true,
+            ..ApsConfig::for_variant(ApsVariant::Aps)
+        };
+        for with_aps in [false, true] {
+            let make = |bptt: bool| {
+                let mut l = bench_learner(&c, (16, 8, 16), &device);
+                if with_aps {
+                    l = l.with_aps(aps, &mut rng_for(4, 1));
+                }
+                l.bptt = bptt;
+                l
+            };
+            let (mut fast, mut reference) = (make(true), make(false));
+            assert_eq!(flat_params(fast.online()), flat_params(reference.online()));
+            for update in 0..3 {
+                let a = fast.train(&batch, update);
+                let b = reference.train(&batch, update);
+                let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * y.abs().max(1e-3);
+                for (name, x, y) in [
+                    ("loss", a.loss, b.loss),
+                    ("grad_norm", a.grad_norm, b.grad_norm),
+                    ("q_taken_mean", a.q_taken_mean, b.q_taken_mean),
+                    ("loss_info", a.loss_info, b.loss_info),
+                    ("loss_contra", a.loss_contra, b.loss_contra),
+                ] {
+                    assert!(
+                        close(x, y),
+                        "aps {with_aps} update {update} {name}: {x} vs {y}"
+                    );
+                }
+                assert!(a.grad_norm > 0.0);
+                if with_aps {
+                    assert!(a.loss_info > 0.0 && a.loss_contra > 0.0);
+                }
+            }
+            let (pa, pb) = (flat_params(fast.online()), flat_params(reference.online()));
+            let worst = pa
+                .iter()
+                .zip(&pb)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "aps {with_aps}: params differ by {worst}");
+            let moved = pa
+                .iter()
+                .zip(flat_params(make(true).online()))
+                .any(|(x, y)| *x != y);
+            assert!(moved, "the updates changed nothing");
         }
     }
 
