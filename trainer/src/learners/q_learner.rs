@@ -161,8 +161,6 @@ impl StateNorm {
 
 /// A sampled batch as time-major tensors.
 struct BatchTensors {
-    /// `T + 1` tensors `[B·n, d_in]` on the autodiff device (constants).
-    inputs_steps: Vec<Tensor<2>>,
     /// `[(T+1)·B·n, d_in]` plain.
     inputs_all: Tensor<2>,
     /// The same on the autodiff device (a constant).
@@ -181,6 +179,12 @@ struct BatchTensors {
 }
 
 impl BatchTensors {
+    /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant slice).
+    fn input_step(&self, step: usize) -> Tensor<2> {
+        let rows = self.inputs_all_ad.dims()[0] / self.steps;
+        self.inputs_all_ad.clone().narrow(0, step * rows, rows)
+    }
+
     fn new(
         batch: &EpisodeBatch,
         spec: &AgentInputSpec,
@@ -211,10 +215,6 @@ impl BatchTensors {
                 }
             }
         }
-        let inputs_steps = inputs
-            .chunks_exact(rows * d)
-            .map(|c| Tensor::from_data(TensorData::new(c.to_vec(), [rows, d]), ad))
-            .collect();
         let inputs_all_ad =
             Tensor::from_data(TensorData::new(inputs.clone(), [(t + 1) * rows, d]), ad);
         let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
@@ -247,7 +247,6 @@ impl BatchTensors {
         }
         let mask_sum = mask.iter().sum::<f32>().max(1.0);
         Self {
-            inputs_steps,
             inputs_all,
             inputs_all_ad,
             steps: t + 1,
@@ -410,14 +409,15 @@ impl QLearner {
         n: usize,
         ad: &Device,
     ) -> (Tensor<4>, Option<ApsLosses>) {
-        let t1 = bt.inputs_steps.len();
+        let t1 = bt.steps;
         let mut h = agent.init_hidden(b * n, ad); // [B·n, H]
         let mut hs = Vec::with_capacity(t1);
         // APS: the teacher's inputs of every decision step (the last observation is not one),
         // gathered so that the teacher and aux losses run once over all T·B rows.
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher());
         let (mut obs_embeddings, mut intentions, mut obs_steps) = (vec![], vec![], vec![]);
-        for (step, x) in bt.inputs_steps.iter().enumerate() {
+        for step in 0..t1 {
+            let x = bt.input_step(step); // [B·n, d_in]
             let (h_next, intention) = agent.step_hidden_with_intention(x.clone(), h);
             h = h_next; // [B·n, H]
             if let (Some(_), Some((obs_embedding, l))) = (teacher, intention) {
@@ -919,14 +919,15 @@ mod tests {
         let chosen = q.narrow(0, 0, 2).gather(3, bt.actions.clone());
         let chosen = chosen.into_data().try_into_vec::<f32>().unwrap();
         assert_eq!(chosen, vec![2.0, 4.0, 10.0, 15.0]);
-        let unavail = bt.unavail.into_data().iter::<bool>().collect::<Vec<_>>();
-        assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
-        // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
-        let x1 = bt.inputs_steps[1]
+        let unavail = bt
+            .unavail
             .clone()
             .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+            .iter::<bool>()
+            .collect::<Vec<_>>();
+        assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
+        // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
+        let x1 = bt.input_step(1).into_data().try_into_vec::<f32>().unwrap();
         assert_eq!(&x1[6..12], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
         assert_eq!(
             bt.mask.into_data().try_into_vec::<f32>().unwrap(),
@@ -992,7 +993,8 @@ mod tests {
         let agent = &online.agent;
         let mut h = agent.init_hidden(b * n, &learner.ad);
         let mut acc = ApsLossAccumulator::new();
-        for (step, x) in bt.inputs_steps.iter().take(c.steps).enumerate() {
+        for step in 0..c.steps {
+            let x = bt.input_step(step);
             let (h_next, intention) = agent.step_hidden_with_intention(x.clone(), h);
             h = h_next;
             let (obs_embedding, l) = intention.unwrap();
