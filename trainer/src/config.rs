@@ -168,6 +168,10 @@ pub struct Config {
     /// in the early buffer (e.g. enemy alive flags before the agents learn to kill) otherwise get
     /// scales of 10–20 and later push the mixer far out of range.
     pub state_norm_min_std: f32,
+    /// Rewards are multiplied by this before they enter the replay buffer (logged returns stay
+    /// in env units). 1 = pymarl. JaxMARL's Q-learning baselines use 10 on SMAX, "to the original
+    /// scale of SMAC" (max return ≈ 20), which pymarl2's hyper-parameters were tuned for.
+    pub reward_scale: f32,
     /// APS: weight λ_i of the information-distillation loss (the variant may zero it).
     pub lambda_info: f32,
     /// APS: weight λ_c of the contrastive loss (the variant may zero it).
@@ -247,6 +251,7 @@ impl Default for Config {
             overlap: true,
             state_norm: true,
             state_norm_min_std: 0.0,
+            reward_scale: 1.0,
             lambda_info: 0.1,
             lambda_contra: 0.01,
             aps_embed_dim: 64,
@@ -371,6 +376,13 @@ impl Config {
         if self.n_envs == 0 {
             return bad("n_envs", self.n_envs.to_string(), "must be ≥ 1");
         }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return bad(
+                "reward_scale",
+                self.reward_scale.to_string(),
+                "must be finite and > 0",
+            );
+        }
         if self.batch_size == 0 || self.batch_size > self.buffer_size {
             return bad(
                 "batch_size",
@@ -485,6 +497,14 @@ mod tests {
             ..Config::default()
         };
         assert!(c.validate().is_err());
+        for scale in [0.0, -1.0, f32::NAN] {
+            let c = Config {
+                reward_scale: scale,
+                ..Config::default()
+            };
+            let err = c.validate().unwrap_err();
+            assert!(err.to_string().contains("reward_scale"), "{err}");
+        }
         assert!(Config::default().validate().is_ok());
     }
 }

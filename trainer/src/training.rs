@@ -374,7 +374,7 @@ impl Trainer {
         for e in episodes {
             self.state.t_env += e.len as u64;
             self.state.episode += 1;
-            self.buffer.insert(e.clone());
+            self.buffer.insert(scaled_rewards(e, self.cfg.reward_scale));
         }
     }
 
@@ -566,4 +566,35 @@ pub fn evaluate(
         return_std: var.sqrt(),
         ep_length_mean: played.iter().map(|e| e.len as f32).sum::<f32>() / k,
     })
+}
+
+/// The episode as the learner sees it: rewards times `scale` (`reward_scale`).
+fn scaled_rewards(e: &Episode, scale: f32) -> Episode {
+    let mut e = e.clone();
+    if scale != 1.0 {
+        e.reward.iter_mut().for_each(|r| *r *= scale);
+    }
+    e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reward_scale_multiplies_only_the_learners_rewards() {
+        let e = Episode {
+            len: 2,
+            reward: vec![0.5, -0.25],
+            episode_return: 0.25,
+            ..Episode::new()
+        };
+        let scaled = scaled_rewards(&e, 10.0);
+        assert_eq!(scaled.reward, vec![5.0, -2.5]);
+        assert_eq!(
+            scaled.episode_return, 0.25,
+            "logged returns stay in env units"
+        );
+        assert_eq!(scaled_rewards(&e, 1.0).reward, e.reward);
+    }
 }
