@@ -184,6 +184,9 @@ pub struct Config {
     pub teacher_detach_hidden: bool,
     /// APS: also mask dead agents' keys (all-zero observation) in the teacher's attention.
     pub teacher_mask_dead: bool,
+    /// APS, not in the paper: the identity encoder sees only each row's n − 1 partner entries
+    /// of e (see `ApsConfig::contra_partners_only`).
+    pub contra_partners_only: bool,
 }
 
 impl Config {
@@ -211,6 +214,7 @@ impl Config {
                 info_kl: self.info_kl,
                 teacher_detach_hidden: self.teacher_detach_hidden,
                 teacher_mask_dead: self.teacher_mask_dead,
+                contra_partners_only: self.contra_partners_only,
             }
             .with_variant(variant),
         )
@@ -258,6 +262,7 @@ impl Default for Config {
             info_kl: crate::aps::InfoKl::StudentTeacher,
             teacher_detach_hidden: true,
             teacher_mask_dead: false,
+            contra_partners_only: false,
         }
     }
 }

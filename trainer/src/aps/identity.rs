@@ -32,10 +32,10 @@ impl IdentityEncoder {
     /// Identity embeddings of the rows of `e`.
     ///
     /// # Shapes
-    /// - `e`: `[B, n, n]` → `c`: `[B, n, d_e]`
+    /// - `e`: `[B, n, m]` (rows of e, m = n or n − 1 with `contra_partners_only`) → `c`: `[B, n, d_e]`
     pub fn forward(&self, e: Tensor<3>) -> Tensor<3> {
-        let [b, n, _] = e.dims();
-        let y = relu(self.layer_1.forward(e.reshape([b * n, n]))); // [B·n, d_e]
+        let [b, n, m] = e.dims();
+        let y = relu(self.layer_1.forward(e.reshape([b * n, m]))); // [B·n, d_e]
         let c = self.layer_2.forward(y); // [B·n, d_e]
         let d_e = c.dims()[1];
         c.reshape([b, n, d_e]) // [B, n, d_e]

@@ -36,7 +36,7 @@ pub use losses::{
 pub use teacher::{dead_agents, Teacher};
 
 use burn::module::Module;
-use burn::tensor::{Bool, Device, Tensor};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -90,6 +90,11 @@ pub struct ApsConfig {
     pub teacher_detach_hidden: bool,
     /// Also mask the keys of dead agents (all-zero observation) in the teacher's attention.
     pub teacher_mask_dead: bool,
+    /// Not in the paper (off by default): feed the identity encoder only the off-diagonal
+    /// entries of each row of e (its n − 1 partners). With the masked zero on the diagonal a
+    /// row tells its agent apart even when the attention is uniform, so `L_contra` can be
+    /// satisfied without any partner preference (seen on 5m_vs_6m); without it, it cannot.
+    pub contra_partners_only: bool,
 }
 
 impl Default for ApsConfig {
@@ -101,6 +106,7 @@ impl Default for ApsConfig {
             info_kl: InfoKl::StudentTeacher,
             teacher_detach_hidden: true,
             teacher_mask_dead: false,
+            contra_partners_only: false,
         }
     }
 }
@@ -175,9 +181,14 @@ impl ApsModules {
             rng,
             device,
         );
+        let identity_inputs = if cfg.contra_partners_only {
+            n_agents - 1
+        } else {
+            n_agents
+        };
         let identity = cfg
             .uses_contra()
-            .then(|| IdentityEncoder::new(n_agents, cfg.embed_dim, rng, device));
+            .then(|| IdentityEncoder::new(identity_inputs, cfg.embed_dim, rng, device));
         Self { teacher, identity }
     }
 
@@ -205,10 +216,17 @@ impl ApsModules {
             .uses_info()
             .then(|| info_loss_step_sum(intention, z, filled.clone(), cfg.info_kl));
         let contra_sum = match (&self.identity, cfg.uses_contra()) {
-            (Some(identity), true) => Some(contrastive_loss_step_sum(
-                identity.forward(e.clone()), // [B, n, d_e]
-                filled,
-            )),
+            (Some(identity), true) => {
+                let rows = if cfg.contra_partners_only {
+                    off_diagonal(e.clone()) // [B, n, n − 1]
+                } else {
+                    e.clone() // [B, n, n]
+                };
+                Some(contrastive_loss_step_sum(
+                    identity.forward(rows), // [B, n, d_e]
+                    filled,
+                ))
+            }
             _ => None,
         };
         ApsStep {
@@ -217,6 +235,22 @@ impl ApsModules {
             contra_sum,
         }
     }
+}
+
+/// Each row of `e` without its diagonal entry: agent i's attention over its n − 1 partners,
+/// in index order.
+///
+/// # Shapes
+/// - `e`: `[B, n, n]` → `[B, n, n − 1]`
+pub fn off_diagonal(e: Tensor<3>) -> Tensor<3> {
+    let [b, n, _] = e.dims();
+    let idx: Vec<i64> = (0..n)
+        .flat_map(|i| (0..n).filter(move |&j| j != i).map(|j| j as i64))
+        .collect();
+    let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [n, n - 1]), &e.device())
+        .unsqueeze::<3>()
+        .expand([b, n, n - 1]); // [B, n, n − 1]
+    e.gather(2, idx)
 }
 
 /// Adds up the per-step sums of a whole unroll.
@@ -312,6 +346,59 @@ mod tests {
         assert!(m.identity.is_none());
         let m = ApsModules::new(&ApsConfig::default(), 3, 8, &mut rng_for(0, 0), &device);
         assert!(m.identity.is_some());
+    }
+
+    #[test]
+    fn off_diagonal_keeps_partners_in_index_order() {
+        let device = Device::flex();
+        let e: Vec<f32> = (0..9).map(|k| k as f32).collect();
+        let e = Tensor::<3>::from_data(TensorData::new(e, [1, 3, 3]), &device);
+        let rows = off_diagonal(e).into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(rows, vec![1.0, 2.0, 3.0, 5.0, 6.0, 7.0]);
+    }
+
+    /// The degenerate solution `contra_partners_only` removes: uniform attention (zero on the
+    /// masked diagonal) is separable by agent when the diagonal is kept, and gives every agent
+    /// the same identity (L_contra = log n, chance level) when only partners are seen.
+    #[test]
+    fn uniform_attention_only_satisfies_contra_through_the_diagonal() {
+        let device = Device::flex();
+        let (b, n) = (2, 4);
+        let uniform: Vec<f32> = (0..b * n * n)
+            .map(|k| {
+                if (k / n) % n == k % n {
+                    0.0
+                } else {
+                    1.0 / (n - 1) as f32
+                }
+            })
+            .collect();
+        let e = Tensor::<3>::from_data(TensorData::new(uniform, [b, n, n]), &device);
+        let filled = Tensor::<1>::ones([b], &device);
+        let chance = (b * n) as f32 * (n as f32).ln();
+        let loss = |partners_only: bool| {
+            let cfg = ApsConfig {
+                contra_partners_only: partners_only,
+                ..ApsConfig::default()
+            };
+            let m = ApsModules::new(&cfg, n, 8, &mut rng_for(5, 0), &device);
+            let rows = if partners_only {
+                off_diagonal(e.clone())
+            } else {
+                e.clone()
+            };
+            let c = m.identity.unwrap().forward(rows);
+            contrastive_loss_step_sum(c, filled.clone()).into_scalar::<f32>()
+        };
+        assert!(
+            (loss(true) - chance).abs() < 1e-4 * chance,
+            "{} vs {chance}",
+            loss(true)
+        );
+        assert!(
+            (loss(false) - chance).abs() > 1e-3,
+            "rows with the diagonal are separable"
+        );
     }
 
     #[test]
