@@ -959,28 +959,44 @@ mod tests {
         assert_eq!(s, [2.0]);
     }
 
+    /// A 3-episode batch of `steps` steps at the parity shapes whose episode 0 ends after
+    /// `ends_after` steps (the rest is padding).
+    fn small_batch_with_padding(
+        steps: usize,
+        ends_after: usize,
+        seed: u64,
+    ) -> (crate::bench::BenchConfig, EpisodeBatch) {
+        use crate::bench::{synthetic_batch, BenchConfig, PARITY_SHAPES};
+        let c = BenchConfig {
+            batch: 3,
+            steps,
+            ..PARITY_SHAPES
+        };
+        let mut batch = synthetic_batch(&c, seed);
+        for t in ends_after..c.steps {
+            batch.filled[t] = false;
+        }
+        (c, batch)
+    }
+
+    /// APS with a small embedding and dead-agent masking (every code path of the teacher).
+    fn small_aps_config() -> ApsConfig {
+        ApsConfig {
+            embed_dim: 8,
+            teacher_mask_dead: true,
+            ..ApsConfig::for_variant(crate::aps::ApsVariant::Aps)
+        }
+    }
+
     /// The teacher and aux losses run once over all T·B rows; that must equal running them
     /// step by step and adding the per-step sums (padding included).
     #[test]
     fn aps_losses_over_all_steps_at_once_equal_the_per_step_sums() {
-        use crate::aps::{ApsConfig, ApsVariant};
-        use crate::bench::{bench_learner, synthetic_batch, BenchConfig, PARITY_SHAPES};
+        use crate::bench::bench_learner;
         use crate::components::rng_state::rng_for;
-        let c = BenchConfig {
-            batch: 3,
-            steps: 5,
-            ..PARITY_SHAPES
-        };
-        let mut batch = synthetic_batch(&c, 3);
-        for t in 3..c.steps {
-            batch.filled[t] = false; // episode 0 ends after 3 steps
-        }
+        let (c, batch) = small_batch_with_padding(5, 3, 3);
         let device = Device::flex();
-        let cfg = ApsConfig {
-            embed_dim: 8,
-            teacher_mask_dead: true,
-            ..ApsConfig::for_variant(ApsVariant::Aps)
-        };
+        let cfg = small_aps_config();
         let learner = bench_learner(&c, (16, 8, 16), &device).with_aps(cfg, &mut rng_for(4, 1));
         let bt = BatchTensors::new(&batch, &learner.spec, None, &learner.plain, &learner.ad);
         let online = learner.online();
@@ -1043,24 +1059,11 @@ mod tests {
     /// padded episode.
     #[test]
     fn bptt_update_equals_the_autodiff_unroll() {
-        use crate::aps::{ApsConfig, ApsVariant};
-        use crate::bench::{bench_learner, synthetic_batch, BenchConfig, PARITY_SHAPES};
+        use crate::bench::bench_learner;
         use crate::components::rng_state::rng_for;
-        let c = BenchConfig {
-            batch: 3,
-            steps: 6,
-            ..PARITY_SHAPES
-        };
-        let mut batch = synthetic_batch(&c, 5);
-        for t in 4..c.steps {
-            batch.filled[t] = false; // episode 0 ends after 4 steps
-        }
+        let (c, batch) = small_batch_with_padding(6, 4, 5);
         let device = Device::flex();
-        let aps = ApsConfig {
-            embed_dim: 8,
-            teacher_mask_dead: true,
-            ..ApsConfig::for_variant(ApsVariant::Aps)
-        };
+        let aps = small_aps_config();
         for with_aps in [false, true] {
             let make = |bptt: bool| {
                 let mut l = bench_learner(&c, (16, 8, 16), &device);
