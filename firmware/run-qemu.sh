@@ -30,7 +30,8 @@ case "${1:-f32}" in
 esac
 echo "run-qemu.sh: variant ${1:-f32}"
 cargo build --release "${features[@]}"
-elf=target/thumbv7em-none-eabihf/release/aps-firmware-demo
+# Honour CARGO_TARGET_DIR (relative paths are relative to this directory, as cargo reads them).
+elf="${CARGO_TARGET_DIR:-target}/thumbv7em-none-eabihf/release/aps-firmware-demo"
 
 if command -v arm-none-eabi-size >/dev/null 2>&1; then size_tool=arm-none-eabi-size
 elif command -v llvm-size >/dev/null 2>&1; then size_tool=llvm-size
