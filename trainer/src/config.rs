@@ -164,10 +164,11 @@ pub struct Config {
     /// buffer at the first update (the skirmish state has raw positions; without this QMIX
     /// did not learn 3m). `false` is pymarl's behaviour.
     pub state_norm: bool,
-    /// Floor on the per-feature std used by `state_norm` (0 = none; default 0.5). Features that
+    /// Floor on the per-feature std used by `state_norm` (0 = none, the default). Features that
     /// barely move in the early buffer (e.g. enemy alive flags before the agents learn to kill)
     /// otherwise get scales of 10–20 and later push the mixer far out of range: QMIX diverged on
-    /// 5m_vs_6m and learned 2s3z in 1 of 3 seeds without the floor, 2 of 3 with it.
+    /// 5m_vs_6m and learned 2s3z in 1 of 3 seeds without the floor, 2 of 3 with 0.5 — which,
+    /// however, slows early learning on 3m (see docs/results.md), hence not the default.
     pub state_norm_min_std: f32,
     /// Rewards are multiplied by this before they enter the replay buffer (logged returns stay
     /// in env units). 1 = pymarl. JaxMARL's Q-learning baselines use 10 on SMAX, "to the original
@@ -255,7 +256,7 @@ impl Default for Config {
             obs_agent_id: true,
             overlap: true,
             state_norm: true,
-            state_norm_min_std: 0.5,
+            state_norm_min_std: 0.0,
             reward_scale: 1.0,
             lambda_info: 0.1,
             lambda_contra: 0.01,
