@@ -602,14 +602,7 @@ mod tests {
     /// 3m and the agent input layout of a QMIX/APS agent on it (all features on).
     fn env_3m() -> (Box<dyn MultiAgentEnv>, AgentInputSpec) {
         let env = envs::make("3m").unwrap();
-        let info = env.info();
-        let spec = AgentInputSpec {
-            obs_dim: info.obs_dim,
-            n_agents: info.n_agents,
-            n_actions: info.n_actions,
-            last_action: true,
-            agent_id: true,
-        };
+        let spec = crate::training::input_spec(&crate::Config::default(), &env.info());
         (env, spec)
     }
 

@@ -42,8 +42,8 @@ impl GruCell {
         self.forward_from_input_gates(self.ih.forward(x), h)
     }
 
-    /// One step from precomputed input gates `gi = ih(x)` (the target unroll computes them for
-    /// all steps in one matmul).
+    /// One step from precomputed input gates `gi = ih(x)` (the reference for
+    /// [`gru_sequence`](super::gru_sequence), which runs the same step on plain buffers).
     ///
     /// # Shapes
     /// - `gi`: `[R, 3H]`, `h`: `[R, H]` → `[R, H]`

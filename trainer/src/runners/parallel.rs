@@ -262,14 +262,9 @@ mod tests {
         let envs: Vec<_> = (0..n_envs)
             .map(|_| envs::make("two_step").unwrap())
             .collect();
+        // The default config's layout: obs + last action + agent id.
         let info = envs[0].info();
-        let spec = AgentInputSpec {
-            obs_dim: info.obs_dim,
-            n_agents: info.n_agents,
-            n_actions: info.n_actions,
-            last_action: true,
-            agent_id: true,
-        };
+        let spec = crate::training::input_spec(&crate::Config::default(), &info);
         let device = Device::flex();
         let agent = RnnAgent::new(
             spec.dim(),
