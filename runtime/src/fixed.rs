@@ -41,6 +41,7 @@
 //! sums, saturating stores), so results are bit-identical on every target.
 
 pub use crate::fixed_table::SIGMOID_Q24;
+use crate::format::Fc1Layout;
 
 /// Fraction bits of activations and pre-activations (Q3.12 / Q.12).
 pub const ACT_FRAC_BITS: u32 = 12;
@@ -418,6 +419,8 @@ pub struct QNet<'a> {
     pub encoder: Option<(QLinear<'a>, QLinear<'a>)>,
     /// `fc1`, `[d_h][d_x]`.
     pub fc1: QLinear<'a>,
+    /// Which `fc1` columns read which part of the agent input (from the header, at load).
+    pub fc1_layout: Fc1Layout,
     /// GRU input side, `i8`, `[3 d_h][d_h]`.
     pub gru_ih: QLinear<'a>,
     /// GRU hidden side, `i16`, `[3 d_h][d_h]`.
@@ -426,30 +429,24 @@ pub struct QNet<'a> {
     pub fc2: QLinear<'a>,
 }
 
-/// Where the one-hot and intention columns of `fc1` start, and the chosen entries.
-#[derive(Debug, Clone, Copy)]
-pub struct Fc1Inputs {
-    /// Observation length (the observation columns are `0..obs_dim`).
-    pub obs_dim: usize,
-    /// Column of the previous action's one-hot entry, if any.
-    pub action_col: Option<usize>,
-    /// Column of the agent id's one-hot entry, if any.
-    pub agent_col: Option<usize>,
-    /// First intention column (`d_x` when there is none).
-    pub intention_col: usize,
-}
-
 /// `ReLU` then saturation to a Q3.12 `i16`.
 fn relu_i16(v: i32) -> i16 {
     saturate_i16(v.max(0))
 }
 
 impl QNet<'_> {
-    /// One step up to the new hidden state: reads `h` (Q0.15) and writes `h'` into it; `obs`
-    /// is Q3.12. `H` bounds `d_h` and `d_e` (the caller has checked every length; mismatched
+    /// One step up to the new hidden state: reads `h` (Q0.15) and writes `h'` into it, for
+    /// agent `agent_id` after `last_action` (`None` at the first step); `obs` is Q3.12. `H`
+    /// bounds `d_h` and `d_e` (the caller has checked every length, id and action; mismatched
     /// lengths use common prefixes and never panic). Q-values then come from
     /// [`q_value`](Self::q_value).
-    pub fn step<const H: usize>(&self, obs: &[i16], inputs: Fc1Inputs, h: &mut [i16]) {
+    pub fn step<const H: usize>(
+        &self,
+        obs: &[i16],
+        agent_id: usize,
+        last_action: Option<usize>,
+        h: &mut [i16],
+    ) {
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))), both Q3.12.
         let mut acc = [0i32; H];
         let mut embed = [0i16; H];
@@ -474,6 +471,9 @@ impl QNet<'_> {
         };
 
         // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
+        let layout = &self.fc1_layout;
+        let action_col = layout.action_col(last_action);
+        let agent_col = layout.agent_col(agent_id);
         let d_h = self.fc1.rows().min(H).min(h.len());
         let mut y = [0i16; H];
         let y = y.get_mut(..d_h).unwrap_or(&mut []);
@@ -489,12 +489,12 @@ impl QNet<'_> {
         let finish = |r: usize, obs_sum: i32, intention_sum: i32| -> i16 {
             let row = self.fc1.row_i8(r);
             let acc = obs_sum
-                .wrapping_add(one_hot(row, inputs.action_col))
-                .wrapping_add(one_hot(row, inputs.agent_col))
+                .wrapping_add(one_hot(row, action_col))
+                .wrapping_add(one_hot(row, agent_col))
                 .wrapping_add(intention_sum);
             relu_i16(self.fc1.finish(r, acc))
         };
-        let (o_end, l_start) = (inputs.obs_dim, inputs.intention_col);
+        let (o_end, l_start) = (layout.obs_end, layout.intention_start());
         let mut blocks = y.chunks_exact_mut(3);
         let mut r = 0;
         for block in &mut blocks {
@@ -550,13 +550,8 @@ impl QNet<'_> {
 }
 
 /// Index and value of the largest `q[a]` with `avail[a]`; ties go to the lowest index. `None`
-/// when nothing is available.
+/// when nothing is available. The `i32` entry point of the one masked-argmax rule,
+/// [`crate::kernels::argmax_masked_generic`].
 pub fn argmax_masked_i32(q: &[i32], avail: &[bool]) -> Option<(usize, i32)> {
-    let mut best: Option<(usize, i32)> = None;
-    for (a, (&v, &ok)) in q.iter().zip(avail).enumerate() {
-        if ok && best.is_none_or(|(_, b)| v > b) {
-            best = Some((a, v));
-        }
-    }
-    best
+    crate::kernels::argmax_masked_generic(q.iter().copied(), avail)
 }

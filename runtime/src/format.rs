@@ -278,6 +278,65 @@ pub struct Header {
     pub tensors: heapless::Vec<TensorEntry, MAX_TENSORS>,
 }
 
+/// Where the parts of the agent input `x = [o, onehot(a_prev), onehot(i), l]` sit among `fc1`'s
+/// columns, as consecutive ranges: observation `0..obs_end`, previous-action one-hot
+/// `obs_end..last_action_end`, agent-id one-hot `last_action_end..agent_id_end`, intention
+/// `agent_id_end..d_x`; a part the model does not read is an empty range. `x` is never built:
+/// both networks ([`crate::float::F32Net`], [`crate::fixed::QNet`]) run `fc1` as a dot product
+/// over the observation columns, one column gather per one-hot and a dot product over the
+/// intention columns. Computed once from the header when a policy loads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fc1Layout {
+    /// End of the observation columns (`d_o`).
+    pub obs_end: usize,
+    /// End of the previous action's one-hot (`n_actions` columns, or none).
+    pub last_action_end: usize,
+    /// End of the agent id's one-hot (`n_agents` columns, or none): the first intention column.
+    pub agent_id_end: usize,
+}
+
+impl Fc1Layout {
+    /// The layout of `spec`'s agent input (the parts its features select, in the order of
+    /// `x`; saturating, so an unchecked spec gives a layout rather than a panic).
+    pub fn new(spec: &ModelSpec) -> Self {
+        let dim = |v: u32| usize::try_from(v).unwrap_or(usize::MAX);
+        let f = spec.features;
+        let part = |on: bool, len: u32| if on { dim(len) } else { 0 };
+        let obs_end = dim(spec.obs_dim);
+        let last_action_end = obs_end.saturating_add(part(f.last_action, spec.n_actions));
+        let agent_id_end = last_action_end.saturating_add(part(f.agent_id, spec.n_agents));
+        Fc1Layout {
+            obs_end,
+            last_action_end,
+            agent_id_end,
+        }
+    }
+
+    /// The column of `last_action`'s one-hot entry: `None` at the first step (`last_action`
+    /// is `None`, an all-zero one-hot), when the model does not read the previous action, or
+    /// for an action outside the one-hot.
+    #[inline]
+    pub fn action_col(&self, last_action: Option<usize>) -> Option<usize> {
+        last_action
+            .map(|a| self.obs_end.saturating_add(a))
+            .filter(|&c| c < self.last_action_end)
+    }
+
+    /// The column of agent `agent_id`'s one-hot entry: `None` when the model does not read the
+    /// agent id, or for an id outside the one-hot.
+    #[inline]
+    pub fn agent_col(&self, agent_id: usize) -> Option<usize> {
+        Some(self.last_action_end.saturating_add(agent_id)).filter(|&c| c < self.agent_id_end)
+    }
+
+    /// The first intention column (the intention columns run to the end of the row, `d_x`;
+    /// there are none without the intention encoder).
+    #[inline]
+    pub fn intention_start(&self) -> usize {
+        self.agent_id_end
+    }
+}
+
 impl ModelSpec {
     /// Length `d_x` of the agent input `x`.
     pub fn input_dim(&self) -> u64 {
@@ -710,6 +769,44 @@ mod writer {
     }
 
     impl<'t> F32Weights<'t> {
+        /// The weights of a model with input `features`, each tensor taken from `get` by id
+        /// (`get` returns the tensor in the runtime's layout, row-major `[out][in]`; the
+        /// encoder's four tensors are asked for only when `features.intention_encoder`).
+        /// Nothing is checked here: a missing tensor can be returned as `&[]`, and
+        /// [`write_f32`] (or [`quantize_int8`](crate::format::quantize_int8)) then reports
+        /// its length against the spec.
+        ///
+        /// ```
+        /// # use runtime::format::{F32Weights, InputFeatures, TensorId};
+        /// let tensors: Vec<(TensorId, Vec<f32>)> = Vec::new(); // e.g. decoded from a file
+        /// let get = |id: TensorId| -> &[f32] {
+        ///     tensors.iter().find(|(t, _)| *t == id).map_or(&[][..], |(_, v)| v.as_slice())
+        /// };
+        /// let features = InputFeatures {
+        ///     last_action: true,
+        ///     agent_id: true,
+        ///     intention_encoder: false,
+        /// };
+        /// let weights = F32Weights::from_lookup(features, get);
+        /// assert!(weights.input_encoder.is_none() && weights.fc1.weight.is_empty());
+        /// ```
+        pub fn from_lookup(features: InputFeatures, get: impl Fn(TensorId) -> &'t [f32]) -> Self {
+            let lin = |weight: TensorId, bias: TensorId| LinearF32 {
+                weight: get(weight),
+                bias: get(bias),
+            };
+            let encoder = features.intention_encoder;
+            F32Weights {
+                input_encoder: encoder
+                    .then(|| lin(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
+                intention: encoder.then(|| lin(TensorId::IntentionWeight, TensorId::IntentionBias)),
+                fc1: lin(TensorId::Fc1Weight, TensorId::Fc1Bias),
+                gru_ih: lin(TensorId::GruWeightIh, TensorId::GruBiasIh),
+                gru_hh: lin(TensorId::GruWeightHh, TensorId::GruBiasHh),
+                fc2: lin(TensorId::Fc2Weight, TensorId::Fc2Bias),
+            }
+        }
+
         pub(crate) fn tensor(&self, id: TensorId) -> Option<&'t [f32]> {
             let (layer, weight) = match id {
                 TensorId::InputEncoderWeight => (self.input_encoder, true),

@@ -303,14 +303,133 @@ pub fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]) {
     }
 }
 
-/// Index and value of the largest `q[a]` with `avail[a]`; ties go to the lowest index and NaN
-/// is never chosen. `None` when no available action has a non-NaN value.
-pub fn argmax_masked(q: impl IntoIterator<Item = f32>, avail: &[bool]) -> Option<(usize, f32)> {
-    let mut best: Option<(usize, f32)> = None;
+/// The masked argmax rule of both paths: the index and value of the largest `q[a]` with
+/// `avail[a]`; ties go to the lowest index, and a value that does not compare with itself (an
+/// f32 NaN) is never chosen, not even as the first available one. `None` when no available
+/// action has a comparable value. `q` and `avail` are read over their common prefix.
+///
+/// Generic over the value type so that the f32 path ([`argmax_masked`]) and the integer path
+/// ([`crate::fixed::argmax_masked_i32`], `Policy::act_fixed`) share one implementation; for a
+/// totally ordered type such as `i32` every value compares with itself, so only the mask and
+/// the ties matter. No allocation, no `std`.
+pub fn argmax_masked_generic<T: PartialOrd + Copy>(
+    q: impl IntoIterator<Item = T>,
+    avail: &[bool],
+) -> Option<(usize, T)> {
+    let mut best: Option<(usize, T)> = None;
     for (a, (v, &ok)) in q.into_iter().zip(avail).enumerate() {
-        if ok && !v.is_nan() && best.is_none_or(|(_, b)| v > b) {
+        // `partial_cmp` with itself is `None` exactly for NaN; a strict `>` keeps the first
+        // of equal values.
+        let comparable = v.partial_cmp(&v).is_some();
+        if ok && comparable && best.is_none_or(|(_, b)| v > b) {
             best = Some((a, v));
         }
     }
     best
+}
+
+/// Index and value of the largest `q[a]` with `avail[a]`; ties go to the lowest index and NaN
+/// is never chosen. `None` when no available action has a non-NaN value. The f32 entry point
+/// of [`argmax_masked_generic`] (which states and tests the rule); a slice `q` is passed as
+/// `q.iter().copied()`.
+///
+/// ```
+/// use runtime::kernels::argmax_masked;
+/// let q = [f32::NAN, 2.0, 5.0, 2.0];
+/// assert_eq!(argmax_masked(q.iter().copied(), &[true, true, false, true]), Some((1, 2.0)));
+/// ```
+pub fn argmax_masked(q: impl IntoIterator<Item = f32>, avail: &[bool]) -> Option<(usize, f32)> {
+    argmax_masked_generic(q, avail)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{argmax_masked, argmax_masked_generic};
+
+    const NAN: f32 = f32::NAN;
+
+    #[test]
+    fn ties_go_to_the_lowest_index() {
+        assert_eq!(argmax_masked([2.0, 2.0], &[true, true]), Some((0, 2.0)));
+        assert_eq!(
+            argmax_masked([1.0, 3.0, 3.0, 3.0], &[true, false, true, true]),
+            Some((2, 3.0))
+        );
+        // -0.0 == 0.0: a tie, so the first stays.
+        let best = argmax_masked([-0.0, 0.0], &[true, true]).map(|(a, v)| (a, v.to_bits()));
+        assert_eq!(best, Some((0, (-0.0f32).to_bits())));
+        assert_eq!(
+            argmax_masked_generic([7i32, 7, 7], &[true, true, true]),
+            Some((0, 7))
+        );
+    }
+
+    #[test]
+    fn unavailable_actions_are_never_chosen() {
+        assert_eq!(
+            argmax_masked([1.0, 5.0, 3.0], &[true, false, true]),
+            Some((2, 3.0))
+        );
+        assert_eq!(
+            argmax_masked([f32::INFINITY, -4.0], &[false, true]),
+            Some((1, -4.0))
+        );
+        assert_eq!(
+            argmax_masked([f32::NEG_INFINITY], &[true]),
+            Some((0, f32::NEG_INFINITY))
+        );
+        // Only the common prefix of `q` and `avail` is read.
+        assert_eq!(argmax_masked([1.0, 9.0], &[true]), Some((0, 1.0)));
+        assert_eq!(argmax_masked([1.0], &[false, true]), None);
+    }
+
+    #[test]
+    fn nan_is_never_chosen() {
+        // First available value.
+        assert_eq!(argmax_masked([NAN, -1.0], &[true, true]), Some((1, -1.0)));
+        assert_eq!(
+            argmax_masked([NAN, f32::NEG_INFINITY], &[true, true]),
+            Some((1, f32::NEG_INFINITY))
+        );
+        // In the middle: neither taken nor breaking the comparison after it.
+        assert_eq!(
+            argmax_masked([1.0, NAN, 2.0, NAN, 0.5], &[true; 5]),
+            Some((2, 2.0))
+        );
+        assert_eq!(
+            argmax_masked([3.0, NAN, 2.0], &[true, true, true]),
+            Some((0, 3.0))
+        );
+        // Only NaN available.
+        assert_eq!(argmax_masked([NAN, NAN], &[true, true]), None);
+        assert_eq!(argmax_masked([NAN, 5.0], &[true, false]), None);
+    }
+
+    #[test]
+    fn nothing_available_gives_none() {
+        assert_eq!(argmax_masked([1.0, 2.0], &[false, false]), None);
+        assert_eq!(argmax_masked([], &[]), None);
+        assert_eq!(argmax_masked_generic([1i32, 2], &[false, false]), None);
+        assert_eq!(argmax_masked_generic::<i32>([], &[]), None);
+    }
+
+    #[test]
+    fn integer_values() {
+        assert_eq!(
+            argmax_masked_generic([-5i32, 9, 3, 9], &[true, false, true, true]),
+            Some((3, 9))
+        );
+        assert_eq!(
+            argmax_masked_generic([i32::MIN, i32::MIN], &[true, true]),
+            Some((0, i32::MIN))
+        );
+        assert_eq!(
+            argmax_masked_generic([i32::MAX, 0], &[false, true]),
+            Some((1, 0))
+        );
+        assert_eq!(
+            crate::fixed::argmax_masked_i32(&[4, -2, 4], &[false, true, true]),
+            Some((2, 4))
+        );
+    }
 }

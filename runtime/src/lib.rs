@@ -9,10 +9,17 @@
 //! - [`policy`]: [`Policy::from_bytes`] validates a file; [`Policy::act`] takes a decision.
 //! - [`state`]: [`AgentState`], the caller-owned per-agent GRU state of compile-time size.
 //! - [`kernels`]: scalar reference kernels (dot, linear, ReLU, sigmoid/tanh via `libm`, the
-//!   PyTorch GRU cell, masked argmax) and their accuracy contract.
-//! - [`fixed`]: the integer path (numeric kind 1): `i8`/`i16` weights with per-row
-//!   requantisation, Q3.12 activations, Q0.15 state, table sigmoid/tanh; no floating point.
-//!   The quantiser is [`format::quantize_int8`] (with `std`).
+//!   PyTorch GRU cell) and their accuracy contract, and the one masked-argmax rule of both
+//!   paths ([`kernels::argmax_masked_generic`]; ties to the lowest index, NaN never chosen).
+//! - [`float`]: the f32 path (numeric kind 0): [`float::F32Net`], the agent network on the
+//!   kernels, reading little-endian f32 weights in place.
+//! - [`fixed`]: the integer path (numeric kind 1): [`fixed::QNet`], `i8`/`i16` weights with
+//!   per-row requantisation, Q3.12 activations, Q0.15 state, table sigmoid/tanh; no floating
+//!   point. The quantiser is [`format::quantize_int8`] (with `std`).
+//!
+//!   Both networks have the same API (`step` to the new hidden state, then `q_value` per
+//!   action) and read `fc1`'s columns at the [`format::Fc1Layout`] computed on load; a
+//!   [`Policy`] checks the arguments and dispatches to the one of its kind.
 //! - `testing` (with `std`): deterministic random models for tests, benches and demos.
 //! - [`error`]: the flat error enums [`LoadError`], [`ActError`] and [`WriteError`].
 //!
@@ -51,6 +58,7 @@ extern crate std;
 pub mod error;
 pub mod fixed;
 mod fixed_table;
+pub mod float;
 pub mod format;
 pub mod kernels;
 pub mod policy;

@@ -11,12 +11,18 @@
 //! ```
 //!
 //! `x` is never materialised: `fc1` runs as a dot product over `o`, a column gather for each
-//! one-hot and a dot product over `l`.
+//! one-hot and a dot product over `l`, at the columns of the [`Fc1Layout`] computed on load.
+//!
+//! The two numeric kinds are two networks with the same shape of API, a `step` to `h'` and a
+//! `q_value` per action: [`F32Net`] and [`QNet`]. A [`Policy`] checks the arguments,
+//! dispatches to the network of its kind and takes the masked argmax
+//! ([`kernels::argmax_masked_generic`], one rule for both).
 
 use crate::error::{ActError, LoadError};
-use crate::fixed::{self, Fc1Inputs, QLinear, QNet};
-use crate::format::{self, ModelSpec, NumericKind, TensorId};
-use crate::kernels::{self, F32Le, GruParams, MatrixLe};
+use crate::fixed::{self, QLinear, QNet};
+use crate::float::{F32Net, LinearLe};
+use crate::format::{self, Fc1Layout, ModelSpec, NumericKind, TensorId};
+use crate::kernels::{self, GruParams};
 use crate::state::AgentState;
 
 /// A greedy decision.
@@ -54,15 +60,16 @@ pub fn q12_to_f32(q: i32) -> f32 {
     q as f32 / fixed::ACT_ONE as f32
 }
 
+/// A header dimension as `usize` (`parse` bounded it by [`format::MAX_DIM`]).
+fn dim(v: u32) -> usize {
+    v as usize
+}
+
 /// A loaded policy borrowing its weights file (`'a`: flash or a buffer); copies no weights.
 #[derive(Debug, Clone, Copy)]
 pub struct Policy<'a> {
+    // Dimensions are read from `spec` (no copies: the FFI stores a `Policy` in 512 bytes).
     spec: ModelSpec,
-    obs_dim: usize,
-    n_actions: usize,
-    n_agents: usize,
-    d_h: usize,
-    d_e: usize,
     weight_bytes: u64,
     net: Net<'a>,
 }
@@ -71,20 +78,6 @@ pub struct Policy<'a> {
 enum Net<'a> {
     F32(F32Net<'a>),
     Int8(QNet<'a>),
-}
-
-#[derive(Debug, Clone, Copy)]
-struct F32Net<'a> {
-    encoder: Option<(Linear<'a>, Linear<'a>)>,
-    fc1: Linear<'a>,
-    gru: GruParams<'a>,
-    fc2: Linear<'a>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Linear<'a> {
-    w: MatrixLe<'a>,
-    b: F32Le<'a>,
 }
 
 /// Where the f32 entry points write Q-values.
@@ -102,11 +95,9 @@ impl<'a> Policy<'a> {
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, LoadError> {
         let parsed = format::parse(bytes)?;
         let spec = parsed.spec;
-        let dim = |v: u32| v as usize; // <= MAX_DIM, checked by `parse`
-        let (obs_dim, n_actions, n_agents, d_h, d_e) = (
+        let (obs_dim, n_actions, d_h, d_e) = (
             dim(spec.obs_dim),
             dim(spec.n_actions),
-            dim(spec.n_agents),
             dim(spec.d_h),
             dim(spec.d_e),
         );
@@ -135,6 +126,7 @@ impl<'a> Policy<'a> {
             (TensorId::GruWeightHh, TensorId::GruBiasHh, 3 * d_h, d_h),
             (TensorId::Fc2Weight, TensorId::Fc2Bias, n_actions, d_h),
         ];
+        let fc1_layout = Fc1Layout::new(&spec);
         let net = match spec.numeric_kind {
             NumericKind::Int8 => {
                 let q = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
@@ -150,6 +142,7 @@ impl<'a> Policy<'a> {
                 Net::Int8(QNet {
                     encoder,
                     fc1: q(fc1)?,
+                    fc1_layout,
                     gru_ih: q(gru_ih)?,
                     gru_hh: q(gru_hh)?,
                     fc2: q(fc2)?,
@@ -157,12 +150,7 @@ impl<'a> Policy<'a> {
             }
             _ => {
                 let linear = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
-                    Ok(Linear {
-                        w: MatrixLe::new(bytes_of(w), rows, cols).ok_or(internal)?,
-                        b: F32Le::new(bytes_of(b))
-                            .filter(|b| b.len() == rows)
-                            .ok_or(internal)?,
-                    })
+                    LinearLe::new(bytes_of(w), bytes_of(b), rows, cols).ok_or(internal)
                 };
                 let encoder = if spec.features.intention_encoder {
                     Some((linear(encoder_ids[0])?, linear(encoder_ids[1])?))
@@ -174,6 +162,7 @@ impl<'a> Policy<'a> {
                 Net::F32(F32Net {
                     encoder,
                     fc1: linear(fc1)?,
+                    fc1_layout,
                     gru: GruParams {
                         w_ih: ih.w,
                         b_ih: ih.b,
@@ -186,11 +175,6 @@ impl<'a> Policy<'a> {
         };
         Ok(Policy {
             spec,
-            obs_dim,
-            n_actions,
-            n_agents,
-            d_h,
-            d_e,
             weight_bytes,
             net,
         })
@@ -313,6 +297,18 @@ impl<'a> Policy<'a> {
         self.decide_fixed(state, agent_id, obs_q12, avail, last_action, q_len, sink)
     }
 
+    fn obs_dim(&self) -> usize {
+        dim(self.spec.obs_dim)
+    }
+
+    fn n_actions(&self) -> usize {
+        dim(self.spec.n_actions)
+    }
+
+    fn d_h(&self) -> usize {
+        dim(self.spec.d_h)
+    }
+
     fn check<const H: usize>(
         &self,
         state: &AgentState<H>,
@@ -322,36 +318,32 @@ impl<'a> Policy<'a> {
         last_action: Option<usize>,
         q_len: Option<usize>,
     ) -> Result<(), ActError> {
-        if obs_len != self.obs_dim {
+        let (obs_dim, n_actions, d_h) = (self.obs_dim(), self.n_actions(), self.d_h());
+        let (n_agents, d_e) = (dim(self.spec.n_agents), dim(self.spec.d_e));
+        if obs_len != obs_dim {
             return Err(ActError::ObservationLength {
-                expected: self.obs_dim,
+                expected: obs_dim,
                 actual: obs_len,
             });
         }
-        if avail.len() != self.n_actions {
+        if avail.len() != n_actions {
             return Err(ActError::MaskLength {
-                expected: self.n_actions,
+                expected: n_actions,
                 actual: avail.len(),
             });
         }
         if !avail.iter().any(|&a| a) {
             return Err(ActError::NoAvailableAction);
         }
-        if agent_id >= self.n_agents {
-            return Err(ActError::AgentIdOutOfRange {
-                agent_id,
-                n_agents: self.n_agents,
-            });
+        if agent_id >= n_agents {
+            return Err(ActError::AgentIdOutOfRange { agent_id, n_agents });
         }
-        if let Some(action) = last_action.filter(|&a| a >= self.n_actions) {
-            return Err(ActError::LastActionOutOfRange {
-                action,
-                n_actions: self.n_actions,
-            });
+        if let Some(action) = last_action.filter(|&a| a >= n_actions) {
+            return Err(ActError::LastActionOutOfRange { action, n_actions });
         }
-        if state.width() != self.d_h {
+        if state.width() != d_h {
             return Err(ActError::StateMismatch {
-                expected: self.d_h,
+                expected: d_h,
                 actual: state.width(),
             });
         }
@@ -361,23 +353,23 @@ impl<'a> Policy<'a> {
                 requested: state.numeric_kind(),
             });
         }
-        if self.spec.features.intention_encoder && self.d_e > H {
+        if self.spec.features.intention_encoder && d_e > H {
             return Err(ActError::StateCapacity {
                 dim: crate::error::Dim::Embed,
-                needed: self.d_e,
+                needed: d_e,
                 capacity: H,
             });
         }
-        if self.d_h > H {
+        if d_h > H {
             return Err(ActError::StateCapacity {
                 dim: crate::error::Dim::Hidden,
-                needed: self.d_h,
+                needed: d_h,
                 capacity: H,
             });
         }
-        if let Some(actual) = q_len.filter(|&n| n < self.n_actions) {
+        if let Some(actual) = q_len.filter(|&n| n < n_actions) {
             return Err(ActError::QBufferTooShort {
-                needed: self.n_actions,
+                needed: n_actions,
                 actual,
             });
         }
@@ -399,7 +391,7 @@ impl<'a> Policy<'a> {
     ) -> Result<Decision, ActError> {
         if obs.len() > MAX_INT8_OBS {
             return Err(ActError::ObservationLength {
-                expected: self.obs_dim,
+                expected: self.obs_dim(),
                 actual: obs.len(),
             });
         }
@@ -449,38 +441,17 @@ impl<'a> Policy<'a> {
         };
         let obs_len = obs_q12.len();
         self.check(state, agent_id, obs_len, avail, last_action, q_len)?;
-        let features = self.spec.features;
-        let action_col = self.obs_dim;
-        let agent_col = action_col
-            + if features.last_action {
-                self.n_actions
-            } else {
-                0
-            };
-        let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
-        let inputs = Fc1Inputs {
-            obs_dim: self.obs_dim,
-            action_col: last_action
-                .filter(|_| features.last_action)
-                .map(|a| action_col + a),
-            agent_col: features.agent_id.then_some(agent_col + agent_id),
-            intention_col,
-        };
-        net.step::<H>(obs_q12, inputs, state.hidden_q15_mut());
+        net.step::<H>(obs_q12, agent_id, last_action, state.hidden_q15_mut());
         let h = state.hidden_q15();
-        let q = (0..self.n_actions).map(|a| net.q_value(a, h));
-        let mut best: Option<(usize, i32)> = None;
-        let mut consider = |a: usize, v: i32| {
-            if avail.get(a).copied().unwrap_or(false) && best.is_none_or(|(_, b)| v > b) {
-                best = Some((a, v));
-            }
-        };
-        for (a, v) in q.enumerate() {
+        let q = (0..self.n_actions()).map(|a| {
+            let v = net.q_value(a, h);
             sink(a, v);
-            consider(a, v);
-        }
-        // `check` guaranteed an available action, and every i32 compares.
-        best.map(|(action, q_value)| DecisionFixed { action, q_value })
+            v
+        });
+        // `check` guaranteed an available action (and `avail` one entry per action, so `sink`
+        // sees every Q-value), and every i32 compares.
+        kernels::argmax_masked_generic(q, avail)
+            .map(|(action, q_value)| DecisionFixed { action, q_value })
             .ok_or(ActError::NoAvailableAction)
     }
 
@@ -494,7 +465,7 @@ impl<'a> Policy<'a> {
         q_values: QOut<'_>,
     ) -> Result<Decision, ActError> {
         if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
-            if obs.len() == self.obs_dim {
+            if obs.len() == self.obs_dim() {
                 return Err(ActError::NonFiniteObservation { index });
             }
         }
@@ -516,90 +487,11 @@ impl<'a> Policy<'a> {
             QOut::F32(q) => Some(q.len()),
         };
         self.check(state, agent_id, obs.len(), avail, last_action, q_len)?;
-        let features = self.spec.features;
-
-        // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
-        let mut embed = [0.0f32; H]; // [d_e]
-        let mut intention = [0.0f32; H]; // [d_e]
-        let intention = match &net.encoder {
-            Some((f_xi, f_phi)) => {
-                let embed = embed.get_mut(..self.d_e).unwrap_or(&mut []);
-                kernels::linear(f_xi.w, f_xi.b, obs, embed);
-                kernels::relu_in_place(embed);
-                let l = intention.get_mut(..self.d_e).unwrap_or(&mut []);
-                kernels::linear(f_phi.w, f_phi.b, embed, l);
-                &*l
-            }
-            None => &[][..],
-        };
-
-        // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
-        let action_col = self.obs_dim;
-        let agent_col = action_col
-            + if features.last_action {
-                self.n_actions
-            } else {
-                0
-            };
-        let intention_col = agent_col + if features.agent_id { self.n_agents } else { 0 };
-        let mut y = [0.0f32; H]; // [d_h]
-        let y = y.get_mut(..self.d_h).unwrap_or(&mut []);
-        let d_x = net.fc1.w.cols();
-        let segment = |r: usize, start: usize, end: usize| net.fc1.w.row(r).slice(start, end);
-        // Adds the one-hot columns and the bias to row r's sums, in a fixed order.
-        let finish = |r: usize, obs_sum: f32, intention_sum: Option<f32>| -> f32 {
-            let row = net.fc1.w.row(r);
-            let mut acc = obs_sum;
-            if features.last_action {
-                if let Some(a) = last_action {
-                    acc += row.get(action_col + a).unwrap_or(0.0);
-                }
-            }
-            if features.agent_id {
-                acc += row.get(agent_col + agent_id).unwrap_or(0.0);
-            }
-            if let Some(s) = intention_sum {
-                acc += s;
-            }
-            kernels::relu(acc + net.fc1.b.get(r).unwrap_or(0.0))
-        };
-        let has_intention = !intention.is_empty();
-        let mut blocks = y.chunks_exact_mut(4);
-        let mut r = 0;
-        for block in &mut blocks {
-            let rows = [r, r + 1, r + 2, r + 3];
-            let obs_sums = kernels::dot4(rows.map(|r| segment(r, 0, self.obs_dim)), obs);
-            let intention_sums = if has_intention {
-                kernels::dot4(rows.map(|r| segment(r, intention_col, d_x)), intention).map(Some)
-            } else {
-                [None; 4]
-            };
-            let sums = obs_sums.into_iter().zip(intention_sums);
-            for (k, (y_k, (o, l))) in block.iter_mut().zip(sums).enumerate() {
-                *y_k = finish(r + k, o, l);
-            }
-            r += 4;
-        }
-        for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
-            let row = r + k;
-            let l =
-                has_intention.then(|| kernels::dot(segment(row, intention_col, d_x), intention));
-            *y_k = finish(row, kernels::dot(segment(row, 0, self.obs_dim), obs), l);
-        }
-
-        // h' = GRUCell(y, h).
-        let mut h_new = [0.0f32; H]; // [d_h]
-        let h_new = h_new.get_mut(..self.d_h).unwrap_or(&mut []);
-        kernels::gru_cell(&net.gru, y, state.hidden(), h_new);
-        for (h, &v) in state.hidden_mut().iter_mut().zip(h_new.iter()) {
-            *h = v;
-        }
+        net.step::<H>(obs, agent_id, last_action, state.hidden_mut());
 
         // Q = fc2(h'), greedy over the available actions.
         let h = state.hidden();
-        let q = (0..self.n_actions)
-            .zip(net.fc2.b.iter())
-            .map(|(a, b)| kernels::dot(net.fc2.w.row(a), h) + b);
+        let q = (0..self.n_actions()).map(|a| net.q_value(a, h));
         let best = match q_values {
             QOut::F32(out) => {
                 for (slot, v) in out.iter_mut().zip(q) {

@@ -15,7 +15,7 @@ use std::vec::Vec;
 use crate::error::WriteError;
 use crate::fixed::{self, ACT_FRAC_BITS, STATE_FRAC_BITS};
 use crate::format::{
-    self, write_raw_bytes, F32Weights, LinearF32, ModelSpec, NumericKind, ParsedFile, TensorId,
+    self, write_raw_bytes, F32Weights, ModelSpec, NumericKind, ParsedFile, TensorId,
 };
 use crate::LoadError;
 
@@ -193,19 +193,6 @@ pub fn quantize_int8_file(
             .find(|(t, _)| *t == id)
             .map_or(&[][..], |(_, v)| v.as_slice())
     };
-    let lin = |w, b| LinearF32 {
-        weight: get(w),
-        bias: get(b),
-    };
-    let encoder = parsed.spec.features.intention_encoder;
-    let weights = F32Weights {
-        input_encoder: encoder
-            .then(|| lin(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
-        intention: encoder.then(|| lin(TensorId::IntentionWeight, TensorId::IntentionBias)),
-        fc1: lin(TensorId::Fc1Weight, TensorId::Fc1Bias),
-        gru_ih: lin(TensorId::GruWeightIh, TensorId::GruBiasIh),
-        gru_hh: lin(TensorId::GruWeightHh, TensorId::GruBiasHh),
-        fc2: lin(TensorId::Fc2Weight, TensorId::Fc2Bias),
-    };
+    let weights = F32Weights::from_lookup(parsed.spec.features, get);
     quantize_int8_with(&parsed.spec, &weights, options)
 }

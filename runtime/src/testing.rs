@@ -6,7 +6,7 @@
 use std::vec::Vec;
 
 use crate::error::WriteError;
-use crate::format::{self, F32Weights, LinearF32, ModelSpec, TensorId};
+use crate::format::{self, F32Weights, ModelSpec, TensorId};
 
 /// SplitMix64: a tiny, portable, seedable generator (not for cryptography).
 #[derive(Debug, Clone)]
@@ -77,19 +77,6 @@ pub fn write_tensors(
             .map(|(_, v)| v.as_slice())
             .unwrap_or(&[])
     };
-    let lin = |w, b| LinearF32 {
-        weight: get(w),
-        bias: get(b),
-    };
-    let encoder = spec.features.intention_encoder;
-    let weights = F32Weights {
-        input_encoder: encoder
-            .then(|| lin(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
-        intention: encoder.then(|| lin(TensorId::IntentionWeight, TensorId::IntentionBias)),
-        fc1: lin(TensorId::Fc1Weight, TensorId::Fc1Bias),
-        gru_ih: lin(TensorId::GruWeightIh, TensorId::GruBiasIh),
-        gru_hh: lin(TensorId::GruWeightHh, TensorId::GruBiasHh),
-        fc2: lin(TensorId::Fc2Weight, TensorId::Fc2Bias),
-    };
+    let weights = F32Weights::from_lookup(spec.features, get);
     format::write_f32(spec, &weights)
 }

@@ -1,8 +1,7 @@
 //! Reference kernels against hand-computed values.
 
 use runtime::kernels::{
-    argmax_masked, dot, gru_cell, linear, relu, relu_in_place, sigmoid, tanh, F32Le, GruParams,
-    MatrixLe,
+    dot, gru_cell, linear, relu, relu_in_place, sigmoid, tanh, F32Le, GruParams, MatrixLe,
 };
 
 fn le(values: &[f32]) -> Vec<u8> {
@@ -100,24 +99,6 @@ fn gru_cell_update_gate_keeps_the_old_state() {
     let mut h_new = [0.0; 2];
     gru_cell(&p, &[1.0], &[0.5, -0.8], &mut h_new);
     assert_eq!(h_new, [0.25, -0.4]);
-}
-
-#[test]
-fn argmax_respects_the_mask_ties_and_nan() {
-    assert_eq!(
-        argmax_masked([1.0, 5.0, 3.0], &[true, false, true]),
-        Some((2, 3.0))
-    );
-    assert_eq!(argmax_masked([2.0, 2.0], &[true, true]), Some((0, 2.0)));
-    assert_eq!(
-        argmax_masked([f32::NAN, -1.0], &[true, true]),
-        Some((1, -1.0))
-    );
-    assert_eq!(argmax_masked([1.0, 2.0], &[false, false]), None);
-    assert_eq!(
-        argmax_masked([f32::NEG_INFINITY], &[true]),
-        Some((0, f32::NEG_INFINITY))
-    );
 }
 
 /// The multi-row kernels are bit-identical to one `dot` per row (the accuracy contract's

@@ -1,0 +1,148 @@
+//! The f32 path (numeric kind 0): the agent network on little-endian f32 weights read in place,
+//! built from the reference kernels of [`crate::kernels`] (whose accuracy contract it inherits).
+//! The counterpart of [`crate::fixed::QNet`]: [`F32Net::step`] advances the hidden state and
+//! [`F32Net::q_value`] reads one action's Q-value from it.
+
+use crate::format::Fc1Layout;
+use crate::kernels::{self, F32Le, GruParams, MatrixLe};
+
+/// A linear layer `out = W x + b` read in place: `W` row-major `[rows][cols]`, `b` `[rows]`.
+#[derive(Debug, Clone, Copy)]
+pub struct LinearLe<'a> {
+    /// Weights `[rows][cols]`.
+    pub w: MatrixLe<'a>,
+    /// Biases `[rows]`.
+    pub b: F32Le<'a>,
+}
+
+impl<'a> LinearLe<'a> {
+    /// A view of a weight tensor's bytes and its bias tensor's bytes, or `None` when the
+    /// lengths do not match `rows × cols` and `rows` f32 values.
+    pub fn new(weight: &'a [u8], bias: &'a [u8], rows: usize, cols: usize) -> Option<Self> {
+        Some(LinearLe {
+            w: MatrixLe::new(weight, rows, cols)?,
+            b: F32Le::new(bias).filter(|b| b.len() == rows)?,
+        })
+    }
+
+    /// Number of rows (outputs).
+    pub fn rows(&self) -> usize {
+        self.w.rows()
+    }
+
+    /// Number of columns (inputs).
+    pub fn cols(&self) -> usize {
+        self.w.cols()
+    }
+}
+
+/// The f32 network's layers (see [`crate::format`] for the byte layout).
+#[derive(Debug, Clone, Copy)]
+pub struct F32Net<'a> {
+    /// `f_ξ` and `f_φ`, when the intention encoder is present.
+    pub encoder: Option<(LinearLe<'a>, LinearLe<'a>)>,
+    /// `fc1`, `[d_h][d_x]`.
+    pub fc1: LinearLe<'a>,
+    /// Which `fc1` columns read which part of the agent input (from the header, at load).
+    pub fc1_layout: Fc1Layout,
+    /// The GRU cell, `[3 d_h][d_h]` on both sides.
+    pub gru: GruParams<'a>,
+    /// `fc2`, `[n_actions][d_h]`.
+    pub fc2: LinearLe<'a>,
+}
+
+impl F32Net<'_> {
+    /// One step up to the new hidden state: reads `h` and writes `h'` into it, for agent
+    /// `agent_id` after `last_action` (`None` at the first step). `H` bounds `d_h` and `d_e`
+    /// (the caller has checked every length, id and action; mismatched lengths use common
+    /// prefixes and never panic). Q-values then come from [`q_value`](Self::q_value).
+    pub fn step<const H: usize>(
+        &self,
+        obs: &[f32],
+        agent_id: usize,
+        last_action: Option<usize>,
+        h: &mut [f32],
+    ) {
+        // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
+        let mut embed = [0.0f32; H]; // [d_e]
+        let mut intention = [0.0f32; H]; // [d_e]
+        let intention = match &self.encoder {
+            Some((f_xi, f_phi)) => {
+                let d_e = f_xi.rows();
+                let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
+                kernels::linear(f_xi.w, f_xi.b, obs, embed);
+                kernels::relu_in_place(embed);
+                let l = intention.get_mut(..d_e).unwrap_or(&mut []);
+                kernels::linear(f_phi.w, f_phi.b, embed, l);
+                &*l
+            }
+            None => &[][..],
+        };
+
+        // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
+        let layout = &self.fc1_layout;
+        let action_col = layout.action_col(last_action);
+        let agent_col = layout.agent_col(agent_id);
+        let (obs_dim, intention_col) = (layout.obs_end, layout.intention_start());
+        let d_h = self.fc1.rows();
+        let mut y = [0.0f32; H]; // [d_h]
+        let y = y.get_mut(..d_h).unwrap_or(&mut []);
+        let fc1 = &self.fc1;
+        let d_x = fc1.cols();
+        let segment = |r: usize, start: usize, end: usize| fc1.w.row(r).slice(start, end);
+        // Adds the one-hot columns and the bias to row r's sums, in a fixed order.
+        let finish = |r: usize, obs_sum: f32, intention_sum: Option<f32>| -> f32 {
+            let row = fc1.w.row(r);
+            let mut acc = obs_sum;
+            if let Some(c) = action_col {
+                acc += row.get(c).unwrap_or(0.0);
+            }
+            if let Some(c) = agent_col {
+                acc += row.get(c).unwrap_or(0.0);
+            }
+            if let Some(s) = intention_sum {
+                acc += s;
+            }
+            kernels::relu(acc + fc1.b.get(r).unwrap_or(0.0))
+        };
+        let has_intention = !intention.is_empty();
+        let mut blocks = y.chunks_exact_mut(4);
+        let mut r = 0;
+        for block in &mut blocks {
+            let rows = [r, r + 1, r + 2, r + 3];
+            let obs_sums = kernels::dot4(rows.map(|r| segment(r, 0, obs_dim)), obs);
+            let intention_sums = if has_intention {
+                kernels::dot4(rows.map(|r| segment(r, intention_col, d_x)), intention).map(Some)
+            } else {
+                [None; 4]
+            };
+            let sums = obs_sums.into_iter().zip(intention_sums);
+            for (k, (y_k, (o, l))) in block.iter_mut().zip(sums).enumerate() {
+                *y_k = finish(r + k, o, l);
+            }
+            r += 4;
+        }
+        for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
+            let row = r + k;
+            let l =
+                has_intention.then(|| kernels::dot(segment(row, intention_col, d_x), intention));
+            *y_k = finish(row, kernels::dot(segment(row, 0, obs_dim), obs), l);
+        }
+
+        // h' = GRUCell(y, h).
+        let mut h_new = [0.0f32; H]; // [d_h]
+        let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+        kernels::gru_cell(&self.gru, y, h, h_new);
+        for (v, &n) in h.iter_mut().zip(h_new.iter()) {
+            *v = n;
+        }
+    }
+
+    /// `Q[a] = fc2(h)[a]` (0 for an action out of range).
+    pub fn q_value(&self, a: usize, h: &[f32]) -> f32 {
+        match self.fc2.b.get(a) {
+            Some(b) if a < self.fc2.rows() => kernels::dot(self.fc2.w.row(a), h) + b,
+            _ => 0.0,
+        }
+    }
+}
