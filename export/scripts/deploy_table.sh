@@ -4,8 +4,8 @@
 #   - runtime f32 vs the trainer (export verify),
 #   - runtime int8 vs f32 (agreement, |ΔQ|, hidden drift) and host ns per decision of both,
 #   - onnxruntime vs the trainer (onnx_check.py) and its per-step latency,
-# writing JSON under OUT_DIR/<map>/. Needs release builds of trainer, export and the runtime's
-# int8_vs_f32 example, and `pip install onnx onnxruntime numpy`.
+# writing JSON under OUT_DIR/<map>/. Needs release builds of trainer, export and export's
+# int8_vs_f32 example (`cargo build --release -p aps-trainer -p aps-export --bins --examples`), and `pip install onnx onnxruntime numpy`.
 #
 #   export/scripts/deploy_table.sh OUT_DIR EPISODES RUN_DIR[@CHECKPOINT]...
 set -euo pipefail
@@ -23,10 +23,12 @@ for spec in "$@"; do
   $E --weights "$d/weights.bin" --format onnx --to "$d/agent.onnx" >&2
   $T eval --run "$run" "${flag[@]}" --episodes "$episodes" --record "$d/recording.jsonl" > "$d/eval.json"
   $E verify --weights "$d/weights.bin" --record "$d/recording.jsonl" > "$d/verify_f32.json"
+  $E --weights "$d/weights.bin" --quantize int8 --to "$d/w8.bin" >&2
+  $E verify --weights "$d/w8.bin" --record "$d/recording.jsonl" > "$d/verify_int8.json"
   $X "$d/weights.bin" "$d/recording.jsonl" --time 20 > "$d/int8_vs_f32.json"
   $X "$d/weights.bin" "$d/recording.jsonl" --recurrent-bits 8 > "$d/int8_vs_f32_rec8.json"
   python3 export/tests/onnx_check.py --onnx "$d/agent.onnx" --record "$d/recording.jsonl" --latency 20 > "$d/onnx.json"
-  rm -f "$d/weights.bin" "$d/agent.onnx"
+  rm -f "$d/weights.bin" "$d/w8.bin" "$d/agent.onnx"
 done
 python3 - "$out" <<'PY'
 import json, pathlib, sys

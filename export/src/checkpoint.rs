@@ -4,8 +4,6 @@ use std::path::Path;
 
 use burn::module::Module;
 use trainer::deploy::DeployModel;
-use trainer::run_dir::RunDir;
-use trainer::training::{build_learner, input_spec, make_envs, TrainError};
 
 use crate::error::ExportError;
 
@@ -29,19 +27,13 @@ pub fn from_run(
     run_dir: &Path,
     t: Option<u64>,
 ) -> Result<(DeployModel, ExportSummary), ExportError> {
-    let dir = RunDir::open(run_dir).map_err(TrainError::from)?;
-    let cfg = dir.config().map_err(TrainError::from)?;
-    let (t, ckpt) = dir.checkpoint(t).map_err(TrainError::from)?;
-    let device = cfg.backend.device().map_err(TrainError::from)?;
-    let info = make_envs(&cfg, 1)?[0].info();
-    let spec = input_spec(&cfg, &info);
-    let mut learner = build_learner(&cfg, &info, &device);
-    trainer::checkpoint::load_into(&ckpt, &mut learner).map_err(TrainError::from)?;
+    let run = trainer::load_run(run_dir, t)?;
+    let learner = &run.learner;
     let online = learner.online();
-    let model = DeployModel::from_agent(&online.agent, &spec)?;
+    let model = DeployModel::from_agent(&online.agent, &run.spec)?;
     let total = online.num_params();
     let summary = ExportSummary {
-        checkpoint: t,
+        checkpoint: run.checkpoint_t,
         kept_parameters: model.parameter_count(),
         dropped_parameters: total - online.agent.num_params(),
         dropped_target_parameters: learner.target().num_params(),

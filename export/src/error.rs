@@ -11,7 +11,13 @@ pub enum ExportError {
     Deploy(#[from] trainer::deploy::DeployError),
     /// The run directory or its checkpoint could not be loaded.
     #[error(transparent)]
-    Train(#[from] trainer::training::TrainError),
+    Setup(#[from] trainer::setup::SetupError),
+    /// A recording could not be read.
+    #[error(transparent)]
+    Recording(#[from] trainer::recording::RecordingError),
+    /// The runtime's quantiser refused the model.
+    #[error("cannot quantise to int8: {0}")]
+    Quantize(runtime::WriteError),
     /// The ONNX protobuf could not be encoded.
     #[error("cannot encode the ONNX model: {0}")]
     Onnx(#[from] protobuf::Error),
@@ -22,15 +28,5 @@ pub enum ExportError {
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
-    },
-    /// A recording line is malformed.
-    #[error("{path}:{line}: {reason}")]
-    Record {
-        /// The recording.
-        path: PathBuf,
-        /// 1-based line number.
-        line: usize,
-        /// What is wrong.
-        reason: String,
     },
 }

@@ -6,7 +6,8 @@
 //!
 //! - [`checkpoint`]: a run directory's checkpoint → [`DeployModel`] (f_ξ, f_φ, fc1, GRU, fc2).
 //! - [`onnx`]: the ONNX graph (GRU op with `linear_before_reset = 1`).
-//! - [`record`]: decision recordings and `verify` (replay through the runtime).
+//! - [`record`]: `verify` (replay a decision recording through the runtime, f32 or int8).
+//! - [`quantize_int8`]: the int8 weights file through the runtime's quantiser.
 //! - [`error`]: the error type, [`ExportError`].
 
 pub mod checkpoint;
@@ -15,7 +16,22 @@ pub mod onnx;
 pub mod record;
 
 pub use error::ExportError;
-pub use trainer::deploy::{DeployModel, RecordLine};
+
+/// The runtime's int8 file of `model` (`export --quantize int8`), through the runtime's own
+/// quantiser.
+///
+/// # Errors
+/// [`ExportError::Quantize`] when the runtime refuses the model (e.g. a layer too wide for the
+/// integer path), [`ExportError::Deploy`] when the f32 file cannot be written.
+pub fn quantize_int8(
+    model: &DeployModel,
+    options: &runtime::format::QuantizeOptions,
+) -> Result<Vec<u8>, ExportError> {
+    let f32_file = model.to_weights_bin()?;
+    runtime::format::quantize_int8_file(&f32_file, options).map_err(ExportError::Quantize)
+}
+pub use trainer::deploy::DeployModel;
+pub use trainer::recording::RecordLine;
 
 #[cfg(test)]
 pub(crate) mod tests {

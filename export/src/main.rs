@@ -2,6 +2,8 @@
 //!
 //! ```text
 //! export --run runs/3m__aps__seed0__… [--checkpoint T] --to weights.bin [--format onnx]
+//! export --run runs/3m__aps__seed0__… --quantize int8 [--recurrent-bits 16] --to w8.bin
+//! export --weights weights.bin --quantize int8 --to w8.bin
 //! export --weights weights.bin --format onnx --to agent.onnx
 //! export inspect weights.bin
 //! export verify --weights weights.bin --record episodes.jsonl
@@ -14,6 +16,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use export::record::{read_record, verify};
 use export::{onnx, DeployModel};
+use runtime::format::QuantizeOptions;
 use runtime::Policy;
 
 /// Turns a trained policy into deployable files and checks them.
@@ -43,6 +46,22 @@ struct ConvertArgs {
     /// Output format.
     #[arg(long, value_enum, default_value = "bin")]
     format: Format,
+    /// Numeric kind of the weights.bin written: f32 (as trained) or int8 (the runtime's
+    /// integer path: i8 weights with per-row requantisation, no floating point at run time).
+    #[arg(long, value_enum, default_value = "f32")]
+    quantize: Quantize,
+    /// int8: bits of the recurrent weights W_hh (stored as i16; 16 keeps the full range, 8
+    /// gives an all-8-bit model).
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(2..=16))]
+    recurrent_bits: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Quantize {
+    /// Keep f32.
+    F32,
+    /// Quantise to int8 (numeric kind 1).
+    Int8,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -140,14 +159,24 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
         ),
         (None, None) => anyhow::bail!("give a source: --run DIR or --weights FILE"),
     };
-    let bytes = match args.format {
-        Format::Bin => model.to_weights_bin()?,
-        Format::Onnx => onnx::to_onnx_bytes(&model)?,
+    let bytes = match (args.format, args.quantize) {
+        (Format::Bin, Quantize::F32) => model.to_weights_bin()?,
+        (Format::Bin, Quantize::Int8) => {
+            let options = QuantizeOptions {
+                recurrent_bits: args.recurrent_bits,
+            };
+            export::quantize_int8(&model, &options)?
+        }
+        (Format::Onnx, Quantize::F32) => onnx::to_onnx_bytes(&model)?,
+        (Format::Onnx, Quantize::Int8) => {
+            anyhow::bail!("ONNX export is f32 only: drop --quantize int8 or write --format bin")
+        }
     };
     std::fs::write(to, &bytes).with_context(|| format!("cannot write {}", to.display()))?;
     let report = serde_json::json!({
         "wrote": to.display().to_string(),
         "format": format!("{:?}", args.format).to_lowercase(),
+        "numeric_kind": format!("{:?}", args.quantize).to_lowercase(),
         "bytes": bytes.len(),
         "kept": "f_xi, f_phi (APS intention encoder, if present), fc1, GRU cell, fc2",
         "kept_parameters": model.parameter_count(),

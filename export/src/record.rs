@@ -1,49 +1,20 @@
-//! Recordings of policy decisions (`trainer eval --record FILE.jsonl`) and replaying them
-//! through the runtime (`export verify`): the check to run before flashing a robot.
-//!
-//! One JSON object per line, per step and agent:
-//!
-//! ```text
-//! {"episode": 0, "t": 0, "agent": 1, "obs": [...], "avail": [true, ...],
-//!  "last_action": null, "q": [...], "action": 3, "attention": [...]}
-//! ```
-//!
-//! `last_action` is `null` at `t = 0`; `q` are the recorder's Q-values for every action;
-//! `attention` (APS only, optional) is the agent's row of the intention matrix. Lines of one
-//! episode come in step order; unknown keys are ignored.
+//! Replaying a decision recording (`trainer eval --record FILE.jsonl`, format in
+//! [`trainer::recording`]) through the runtime (`export verify`): the check to run before
+//! flashing a robot. Works on f32 and int8 weights files alike: the runtime's f32 entry point
+//! quantises the observation at its boundary for an int8 policy and reports its Q.12 values
+//! as f32.
 
-use std::io::BufRead;
 use std::path::Path;
 
 use runtime::{AgentState, Policy};
 use serde::Serialize;
-pub use trainer::deploy::RecordLine;
+pub use trainer::recording::RecordLine;
 
 use crate::error::ExportError;
 
 /// Reads a recording.
 pub fn read_record(path: &Path) -> Result<Vec<RecordLine>, ExportError> {
-    let file = std::fs::File::open(path).map_err(|source| ExportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut lines = Vec::new();
-    for (i, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|source| ExportError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let parsed: RecordLine = serde_json::from_str(&line).map_err(|e| ExportError::Record {
-            path: path.to_path_buf(),
-            line: i + 1,
-            reason: e.to_string(),
-        })?;
-        lines.push(parsed);
-    }
-    Ok(lines)
+    Ok(trainer::recording::read_decisions(path)?)
 }
 
 /// What `export verify` prints.

@@ -2,7 +2,7 @@
 //! weights load, and replaying the recorded episode on the host gives the recorded actions and
 //! the recorded CRC-32 of every Q-value's bits — the same check the firmware makes on the
 //! emulated Cortex-M4F. Regenerate the data with
-//! `cargo run -p aps-runtime --example make_demo_weights -- firmware/data`.
+//! `cargo run -p aps-export --example make_demo_weights -- firmware/data`.
 
 use runtime::format::Crc32;
 use runtime::{AgentState, Policy};

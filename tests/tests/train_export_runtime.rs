@@ -7,7 +7,8 @@ use export::record::verify;
 use runtime::Policy;
 use trainer::config::Config;
 use trainer::deploy::record_episodes;
-use trainer::training::{self, input_spec, make_envs};
+use trainer::setup::{build_learner, input_spec, make_envs};
+use trainer::training;
 
 fn tiny_config(map: &str, algo: &str) -> Config {
     let mut cfg = Config::default();
@@ -63,7 +64,7 @@ fn check_parity(algo: &str) {
     let mut env = make_envs(&cfg, 1).unwrap().pop().unwrap();
     let spec = input_spec(&cfg, &env.info());
     let device = cfg.backend.device().unwrap();
-    let mut learner = training::build_learner(&cfg, &env.info(), &device);
+    let mut learner = build_learner(&cfg, &env.info(), &device);
     trainer::checkpoint::load_into(&ckpt, &mut learner).unwrap();
     let agent = learner.acting_agent();
     let lines = record_episodes(&agent, &spec, env.as_mut(), 4, 123, &device).unwrap();
@@ -72,4 +73,19 @@ fn check_parity(algo: &str) {
     let report = verify(&policy, &lines).unwrap();
     assert_eq!(report.action_agreement, 1.0, "{report:?}");
     assert!(report.max_abs_dq < 1e-5, "{report:?}");
+
+    // The int8 file of the same checkpoint replays the same recording through the integer
+    // path: close Q-values, and the exporter refuses to read it back as f32.
+    let int8 = export::quantize_int8(&model, &Default::default()).unwrap();
+    let policy8 = Policy::from_bytes(&int8).unwrap();
+    assert_eq!(policy8.numeric_kind(), runtime::format::NumericKind::Int8);
+    let report8 = verify(&policy8, &lines).unwrap();
+    assert_eq!(report8.decisions, report.decisions);
+    assert!(
+        report8.max_abs_dq > 0.0 && report8.max_abs_dq < 0.05,
+        "{report8:?}"
+    );
+    assert!(report8.action_agreement >= 0.9, "{report8:?}");
+    let err = export::DeployModel::from_weights_bin(&int8).unwrap_err();
+    assert!(err.to_string().contains("not f32"), "{err}");
 }

@@ -19,11 +19,12 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
 use serde::{Deserialize, Serialize};
 
 use crate::components::{EpisodeShape, ReplayBuffer, RngState};
-use crate::learners::{QLearner, QNetworks};
+use crate::learners::persist::{load_module, ModuleFileError};
+use crate::learners::{Learner, LearnerCounters};
+use crate::metrics::LogAccum;
 use crate::run_dir::{io_err, RunDirError};
 
 /// Checkpoint I/O failed.
@@ -34,15 +35,8 @@ pub enum CheckpointError {
     #[error(transparent)]
     Io(#[from] RunDirError),
     /// burn could not save or load a module / optimizer record.
-    #[error("{what} {path}: {message}")]
-    Record {
-        /// `save` or `load`.
-        what: &'static str,
-        /// File.
-        path: String,
-        /// burn's message.
-        message: String,
-    },
+    #[error(transparent)]
+    Record(#[from] ModuleFileError),
     /// `state.json` is unreadable.
     #[error("bad checkpoint state {path}: {message}")]
     State {
@@ -61,59 +55,6 @@ pub enum CheckpointError {
     },
 }
 
-/// f64 as its IEEE bits in JSON: decimal text does not always parse back to the same bits, and
-/// resumed metrics must be byte-identical.
-mod f64_bits {
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_u64(v.to_bits())
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-        u64::deserialize(d).map(f64::from_bits)
-    }
-}
-
-/// Running sums for the training-statistics window (saved so resumed log lines are identical).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct LogAccum {
-    /// Episodes in the window.
-    pub episodes: u64,
-    /// Σ returns.
-    #[serde(with = "f64_bits")]
-    pub return_sum: f64,
-    /// Σ battle_won.
-    #[serde(with = "f64_bits")]
-    pub won_sum: f64,
-    /// Σ episode lengths.
-    #[serde(with = "f64_bits")]
-    pub length_sum: f64,
-    /// Updates in the window.
-    pub updates: u64,
-    /// Σ loss_td.
-    #[serde(with = "f64_bits")]
-    pub loss_td_sum: f64,
-    /// Σ grad_norm.
-    #[serde(with = "f64_bits")]
-    pub grad_norm_sum: f64,
-    /// Σ td_error_abs.
-    #[serde(with = "f64_bits")]
-    pub td_error_abs_sum: f64,
-    /// Σ q_taken_mean.
-    #[serde(with = "f64_bits")]
-    pub q_taken_sum: f64,
-    /// Σ target_mean.
-    #[serde(with = "f64_bits")]
-    pub target_sum: f64,
-    /// Σ loss_info (APS).
-    #[serde(with = "f64_bits", default)]
-    pub loss_info_sum: f64,
-    /// Σ loss_contra (APS).
-    #[serde(with = "f64_bits", default)]
-    pub loss_contra_sum: f64,
-}
-
 /// Everything besides tensors that a resume needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainerState {
@@ -129,10 +70,9 @@ pub struct TrainerState {
     pub last_log_t: u64,
     /// `t_env` of the last checkpoint.
     pub last_save_t: u64,
-    /// Learner updates so far.
-    pub updates: u64,
-    /// Episode count at the last target update.
-    pub last_target_update_episode: u64,
+    /// The learner's counters and fitted statistics (flattened into `state.json`).
+    #[serde(flatten)]
+    pub learner: LearnerCounters,
     /// Exploration RNG of the training runner.
     pub rng_actor: RngState,
     /// Exploration RNG of the test runner.
@@ -145,70 +85,13 @@ pub struct TrainerState {
     pub accum: LogAccum,
     /// Latest test win rate (for the progress bar).
     pub last_test_win: Option<f32>,
-    /// The learner's frozen mixer-state standardisation, if fitted.
-    #[serde(default)]
-    pub state_norm: Option<crate::learners::StateNorm>,
 }
 
-fn save_module<M: Module>(module: M, path: &Path) -> Result<(), CheckpointError> {
-    module.save_file(path).map_err(|e| CheckpointError::Record {
-        what: "save",
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
-}
-
-fn load_module<M: Module>(template: M, path: &Path) -> Result<M, CheckpointError> {
-    template
-        .try_load_file(path)
-        .map_err(|e| CheckpointError::Record {
-            what: "load",
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })
-}
-
-fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), CheckpointError> {
-    save_module(nets.agent.clone(), &dir.join(format!("{prefix}agent.bpk")))?;
-    if let Some(mixer) = &nets.mixer {
-        save_module(mixer.clone(), &dir.join(format!("{prefix}mixer.bpk")))?;
-    }
-    if let Some(aps) = &nets.aps {
-        save_module(aps.clone(), &dir.join(format!("{prefix}aps.bpk")))?;
-    }
-    Ok(())
-}
-
-fn load_networks(
-    template: &QNetworks,
-    dir: &Path,
-    prefix: &str,
-) -> Result<QNetworks, CheckpointError> {
-    let agent = load_module(
-        template.agent.clone(),
-        &dir.join(format!("{prefix}agent.bpk")),
-    )?;
-    let mixer = match &template.mixer {
-        Some(m) => Some(load_module(
-            m.clone(),
-            &dir.join(format!("{prefix}mixer.bpk")),
-        )?),
-        None => None,
-    };
-    let aps = match &template.aps {
-        Some(m) => Some(load_module(
-            m.clone(),
-            &dir.join(format!("{prefix}aps.bpk")),
-        )?),
-        None => None,
-    };
-    Ok(QNetworks { agent, mixer, aps })
-}
-
-/// Writes `checkpoints/{t_env}/` atomically; returns its path.
+/// Writes `checkpoints/{t_env}/` atomically: the learner's networks and optimizer, the replay
+/// buffer if given, then `state` as `state.json`; returns its path.
 pub fn save(
     checkpoints_dir: &Path,
-    learner: &QLearner,
+    learner: &dyn Learner,
     state: &TrainerState,
     buffer: Option<&ReplayBuffer>,
 ) -> Result<PathBuf, CheckpointError> {
@@ -219,17 +102,7 @@ pub fn save(
         std::fs::remove_dir_all(&tmp).map_err(io_err("remove", &tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io_err("create", &tmp))?;
-    save_networks(learner.online(), &tmp, "")?;
-    save_networks(learner.target(), &tmp, "target_")?;
-    let opt_path = tmp.join("optimizer.bpk");
-    learner
-        .optimizer()
-        .save(&opt_path)
-        .map_err(|e| CheckpointError::Record {
-            what: "save",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+    learner.save(&tmp)?;
     if let Some(buffer) = buffer {
         let path = tmp.join("buffer.bin");
         let file = std::fs::File::create(&path).map_err(io_err("create", &path))?;
@@ -262,24 +135,11 @@ pub fn load_state(dir: &Path) -> Result<TrainerState, CheckpointError> {
     })
 }
 
-/// Loads networks, target networks and optimizer into `learner`; returns the trainer state.
-pub fn load_into(dir: &Path, learner: &mut QLearner) -> Result<TrainerState, CheckpointError> {
+/// Loads a checkpoint into `learner` (networks, target networks, optimizer, counters);
+/// returns the trainer state.
+pub fn load_into(dir: &Path, learner: &mut dyn Learner) -> Result<TrainerState, CheckpointError> {
     let state = load_state(dir)?;
-    let online = load_networks(learner.online(), dir, "")?;
-    let target = load_networks(learner.target(), dir, "target_")?;
-    let opt_path = dir.join("optimizer.bpk");
-    let optim = learner
-        .fresh_optimizer()
-        .load(&opt_path)
-        .map_err(|e| CheckpointError::Record {
-            what: "load",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })?;
-    learner.restore(online, target, optim);
-    learner.updates = state.updates;
-    learner.last_target_update_episode = state.last_target_update_episode;
-    learner.state_norm = state.state_norm.clone();
+    learner.load(dir, &state.learner)?;
     Ok(state)
 }
 
@@ -288,7 +148,7 @@ pub fn load_agent(
     dir: &Path,
     template: crate::agents::RnnAgent,
 ) -> Result<crate::agents::RnnAgent, CheckpointError> {
-    load_module(template, &dir.join("agent.bpk"))
+    Ok(load_module(template, &dir.join("agent.bpk"))?)
 }
 
 /// Loads `buffer.bin` if the checkpoint has one.
@@ -312,10 +172,10 @@ pub fn load_buffer(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::{synthetic_batch, BenchConfig};
     use crate::components::rng_state::rng_for;
     use crate::config::Config;
-    use crate::training::build_learner;
+    use crate::setup::build_learner;
+    use crate::test_support::{synthetic_batch, BenchConfig};
     use burn::tensor::{Device, Tensor};
 
     fn state() -> TrainerState {
@@ -326,8 +186,11 @@ mod tests {
             last_test_t: Some(40),
             last_log_t: 40,
             last_save_t: 0,
-            updates: 3,
-            last_target_update_episode: 2,
+            learner: LearnerCounters {
+                updates: 3,
+                last_target_update_episode: 2,
+                state_norm: None,
+            },
             rng_actor: RngState::capture(&rng_for(1, 1)),
             rng_test: RngState::capture(&rng_for(1, 2)),
             rng_sample: RngState::capture(&rng_for(1, 3)),
@@ -338,7 +201,6 @@ mod tests {
                 ..LogAccum::default()
             },
             last_test_win: Some(0.5),
-            state_norm: None,
         }
     }
 

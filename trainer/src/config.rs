@@ -103,7 +103,7 @@ impl BackendKind {
 pub struct Config {
     /// Environment name, as registered in `envs::make`.
     pub map: String,
-    /// Algorithm: `qmix` or `vdn`.
+    /// Algorithm: `qmix`, `vdn`, `aps`, `aps-no-info` or `aps-no-contra`.
     pub algo: Algo,
     /// Master seed: network init, exploration, replay sampling and env seeds derive from it.
     pub seed: u64,
@@ -189,6 +189,9 @@ pub struct Config {
     /// APS, not in the paper: the identity encoder sees only each row's n − 1 partner entries
     /// of e (see `ApsConfig::contra_partners_only`).
     pub contra_partners_only: bool,
+    /// How the map is built (`[env_args]` in TOML, `--set env_args.football_reward=...`):
+    /// see `envs::EnvOptions`.
+    pub env_args: envs::EnvOptions,
 }
 
 impl Config {
@@ -265,6 +268,7 @@ impl Default for Config {
             teacher_detach_hidden: true,
             teacher_mask_dead: false,
             contra_partners_only: false,
+            env_args: envs::EnvOptions::default(),
         }
     }
 }
@@ -343,24 +347,40 @@ impl Config {
             .ok_or_else(|| ConfigError::BadOverride(assignment.into()))?;
         let (key, value) = (key.trim(), value.trim());
         let mut table = toml::Table::try_from(&*self).expect("a Config always serialises");
-        if !table.contains_key(key) {
-            return Err(ConfigError::UnknownKey {
-                key: key.into(),
-                known: table.keys().cloned().collect::<Vec<_>>().join(", "),
-            });
+        // `env_args.football_reward` names a key of the `[env_args]` table.
+        let (path, leaf) = match key.rsplit_once('.') {
+            Some((path, leaf)) => (path.split('.').collect::<Vec<_>>(), leaf),
+            None => (Vec::new(), key),
+        };
+        let unknown = |known: &toml::Table| ConfigError::UnknownKey {
+            key: key.into(),
+            known: known.keys().cloned().collect::<Vec<_>>().join(", "),
+        };
+        let mut slot = &mut table;
+        for part in path {
+            if !matches!(slot.get(part), Some(toml::Value::Table(_))) {
+                return Err(unknown(slot));
+            }
+            slot = match slot.get_mut(part) {
+                Some(toml::Value::Table(t)) => t,
+                _ => unreachable!("checked to be a table above"),
+            };
         }
+        let Some(current) = slot.get(leaf) else {
+            return Err(unknown(slot));
+        };
         let parsed = format!("v = {value}")
             .parse::<toml::Table>()
             .ok()
             .and_then(|mut t| t.remove("v"))
             .unwrap_or_else(|| toml::Value::String(value.into()));
         // Integers written for float fields (`lr=1`) are fine; the reverse is not.
-        let parsed = match (&table[key], parsed) {
+        let parsed = match (current, parsed) {
             (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
             (toml::Value::String(_), toml::Value::Integer(i)) => toml::Value::String(i.to_string()),
             (_, v) => v,
         };
-        table.insert(key.into(), parsed);
+        slot.insert(leaf.into(), parsed);
         *self = table
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::BadValue {
@@ -369,6 +389,16 @@ impl Config {
                 reason: e.message().to_string(),
             })?;
         Ok(())
+    }
+
+    /// Where the training loop keeps episodes for this algorithm: every algorithm here is an
+    /// off-policy value learner, so an episode replay of `buffer_size` sampled `batch_size`
+    /// at a time (on-policy learners will ask for a rollout instead).
+    pub fn data_plan(&self) -> crate::components::DataPlan {
+        crate::components::DataPlan::Replay {
+            capacity: self.buffer_size,
+            batch_size: self.batch_size,
+        }
     }
 
     /// Checks ranges that serde cannot.
@@ -476,6 +506,46 @@ mod tests {
         assert!(err.to_string().contains("batch_size"), "{err}");
         assert!(c.set("algo=ppo").is_err());
         assert!(c.set("no_equals_sign").is_err());
+    }
+
+    #[test]
+    fn env_args_reach_the_env_options_from_toml_and_overrides() {
+        use envs::football::FootballReward;
+        let mut c = Config::default();
+        assert_eq!(c.env_args.football_reward, FootballReward::Protocol);
+        c.set("env_args.football_reward=scoring_checkpoints")
+            .unwrap();
+        assert_eq!(
+            c.env_args.football_reward,
+            FootballReward::ScoringCheckpoints
+        );
+        let text = c.to_toml();
+        assert!(text.contains("[env_args]"), "{text}");
+        assert_eq!(Config::from_toml_str(&text, "round trip").unwrap(), c);
+        let from_file = Config::from_toml_str(
+            "map = \"academy_3_vs_1_with_keeper\"\n[env_args]\nfootball_reward = \"scoring_checkpoints\"\n",
+            "env.toml",
+        )
+        .unwrap();
+        assert_eq!(from_file.env_args, c.env_args);
+        for bad in [
+            "env_args.reward=protocol",
+            "env_arg.football_reward=protocol",
+            "lr.x=1",
+        ] {
+            let err = c.set(bad).unwrap_err();
+            assert!(
+                matches!(err, ConfigError::UnknownKey { .. }),
+                "{bad}: {err}"
+            );
+        }
+        let err = c.set("env_args.football_reward=goals").unwrap_err();
+        assert!(
+            err.to_string().contains("env_args.football_reward"),
+            "{err}"
+        );
+        let err = Config::from_toml_str("[env_args]\nreward = 1\n", "bad.toml").unwrap_err();
+        assert!(err.to_string().contains("reward"), "{err}");
     }
 
     #[test]

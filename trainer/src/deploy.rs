@@ -9,14 +9,12 @@ use std::path::Path;
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 use envs::MultiAgentEnv;
-use runtime::format::{
-    self, F32Weights, InputFeatures, LinearF32, ModelSpec, NumericKind, TensorId,
-};
-use serde::{Deserialize, Serialize};
+use runtime::format::{self, F32Weights, InputFeatures, ModelSpec, NumericKind, TensorId};
 
 use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::{dead_agents, Teacher};
-use crate::attention::AttentionStep;
+use crate::recording::{AttentionStep, RecordLine};
+use crate::setup::{load_run, make_envs, SetupError};
 
 /// Everything that can go wrong turning an agent into a deployable file.
 #[derive(Debug, thiserror::Error)]
@@ -38,10 +36,13 @@ pub enum DeployError {
     },
     /// The run directory, its config or checkpoint could not be loaded.
     #[error(transparent)]
-    Train(#[from] crate::training::TrainError),
+    Setup(#[from] SetupError),
     /// The environment failed while recording.
     #[error("environment: {0}")]
     Env(#[from] envs::EnvError),
+    /// The weights file is not f32 (the exporter converts f32 files only).
+    #[error("the weights file is {0:?}, not f32: convert the f32 file it was quantised from")]
+    NotF32(NumericKind),
     /// `--record-attention` on a run without a teacher.
     #[error("algorithm `{0}` has no teacher attention to record (use an APS run)")]
     NoTeacher(String),
@@ -171,45 +172,19 @@ impl DeployModel {
         self.tensors.iter().map(|(_, v)| v.len()).sum()
     }
 
-    fn linear(&self, weight: TensorId, bias: TensorId) -> LinearF32<'_> {
-        LinearF32 {
-            weight: self.tensor(weight),
-            bias: self.tensor(bias),
-        }
-    }
-
     /// Encodes the model in the runtime's `weights.bin` format through the runtime's own
     /// writer (which checks every length and that all weights are finite).
     pub fn to_weights_bin(&self) -> Result<Vec<u8>, DeployError> {
-        let encoder = self.spec.features.intention_encoder;
-        let weights = F32Weights {
-            input_encoder: encoder
-                .then(|| self.linear(TensorId::InputEncoderWeight, TensorId::InputEncoderBias)),
-            intention: encoder
-                .then(|| self.linear(TensorId::IntentionWeight, TensorId::IntentionBias)),
-            fc1: self.linear(TensorId::Fc1Weight, TensorId::Fc1Bias),
-            gru_ih: self.linear(TensorId::GruWeightIh, TensorId::GruBiasIh),
-            gru_hh: self.linear(TensorId::GruWeightHh, TensorId::GruBiasHh),
-            fc2: self.linear(TensorId::Fc2Weight, TensorId::Fc2Bias),
-        };
+        let weights = F32Weights::from_lookup(self.spec.features, |id| self.tensor(id));
         Ok(format::write_f32(&self.spec, &weights)?)
     }
 
-    /// Decodes a `weights.bin` (validated by the runtime's parser).
+    /// Decodes an f32 `weights.bin` (validated by the runtime's parser); an int8 file is
+    /// [`DeployError::NotF32`] (its integers are not the trained values).
     pub fn from_weights_bin(bytes: &[u8]) -> Result<Self, DeployError> {
         let parsed = format::parse(bytes)?;
-        let tensors = parsed
-            .spec
-            .tensor_table()
-            .iter()
-            .map(|&(id, _)| {
-                let values = parsed.tensors[id as usize]
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect();
-                (id, values)
-            })
-            .collect();
+        let tensors = format::decode_f32_tensors(&parsed)
+            .ok_or(DeployError::NotF32(parsed.spec.numeric_kind))?;
         Ok(Self {
             spec: parsed.spec,
             tensors,
@@ -230,46 +205,11 @@ impl DeployModel {
     }
 }
 
-/// One recorded decision: a line of `trainer eval --record FILE.jsonl`, replayed by
-/// `export verify` through the runtime.
-///
-/// ```text
-/// {"episode": 0, "t": 0, "agent": 1, "obs": [...], "avail": [true, ...],
-///  "last_action": null, "q": [...], "action": 3, "attention": [...]}
-/// ```
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecordLine {
-    /// Episode index within the recording.
-    pub episode: u64,
-    /// Step within the episode.
-    pub t: u64,
-    /// Agent id.
-    pub agent: usize,
-    /// The agent's observation.
-    pub obs: Vec<f32>,
-    /// The agent's action mask.
-    pub avail: Vec<bool>,
-    /// The agent's previous action (`None` at the first step).
-    pub last_action: Option<usize>,
-    /// The trainer's Q-values for every action.
-    pub q: Vec<f32>,
-    /// The greedy available action.
-    pub action: usize,
-    /// The agent's row of the intention matrix (APS), if recorded.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub attention: Option<Vec<f32>>,
-}
-
-/// The greedy available action: the largest Q among available actions, ties to the lowest
-/// index (the runtime's rule).
+/// The greedy available action by the runtime's rule (`runtime::kernels::argmax_masked`: the
+/// largest Q among available actions, ties to the lowest index, NaN never chosen); 0 when no
+/// available action has a value.
 pub fn greedy(q: &[f32], avail: &[bool]) -> usize {
-    let mut best: Option<(usize, f32)> = None;
-    for (a, (&v, &ok)) in q.iter().zip(avail).enumerate() {
-        if ok && best.is_none_or(|(_, b)| v > b) {
-            best = Some((a, v));
-        }
-    }
-    best.map_or(0, |(a, _)| a)
+    runtime::kernels::argmax_masked(q.iter().copied(), avail).map_or(0, |(a, _)| a)
 }
 
 /// Plays `episodes` greedy episodes with the trainer's own forward pass and records every
@@ -422,59 +362,6 @@ fn intention_matrix(
     to_vec(e)
 }
 
-/// Writes recorded lines as JSONL.
-pub fn write_record(lines: &[RecordLine], path: &Path) -> Result<(), DeployError> {
-    let io = |source| DeployError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut text = String::new();
-    for line in lines {
-        text.push_str(&serde_json::to_string(line).unwrap_or_default());
-        text.push('\n');
-    }
-    std::fs::write(path, text).map_err(io)
-}
-
-/// Checkpoint `t` of a run, loaded for acting.
-#[derive(Debug)]
-pub struct LoadedRun {
-    /// The run's resolved config.
-    pub config: crate::config::Config,
-    /// The agent's input layout.
-    pub spec: AgentInputSpec,
-    /// The acting agent (no autodiff).
-    pub agent: RnnAgent,
-    /// APS's teacher (no autodiff); `None` for QMIX / VDN.
-    pub teacher: Option<Teacher>,
-    /// The device the networks live on.
-    pub device: Device,
-}
-
-/// The acting agent, teacher and input layout of checkpoint `t` (default: the latest) of
-/// `run_dir`.
-pub fn load_run_agent(
-    run_dir: &Path,
-    t: Option<u64>,
-) -> Result<LoadedRun, crate::training::TrainError> {
-    use crate::training::{build_learner, input_spec, make_envs, TrainError};
-    let dir = crate::run_dir::RunDir::open(run_dir).map_err(TrainError::from)?;
-    let config = dir.config().map_err(TrainError::from)?;
-    let (_, ckpt) = dir.checkpoint(t).map_err(TrainError::from)?;
-    let device = config.backend.device().map_err(TrainError::from)?;
-    let info = make_envs(&config, 1)?[0].info();
-    let spec = input_spec(&config, &info);
-    let mut learner = build_learner(&config, &info, &device);
-    crate::checkpoint::load_into(&ckpt, &mut learner).map_err(TrainError::from)?;
-    Ok(LoadedRun {
-        spec,
-        agent: learner.acting_agent(),
-        teacher: learner.acting_teacher(),
-        config,
-        device,
-    })
-}
-
 /// What [`export_run`] wrote.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Exported {
@@ -486,8 +373,8 @@ pub struct Exported {
 
 /// Writes the latest checkpoint's execution path of `run_dir` to `path` as `weights.bin`.
 pub fn export_run(run_dir: &Path, path: &Path) -> Result<Exported, DeployError> {
-    let run = load_run_agent(run_dir, None)?;
-    let model = DeployModel::from_agent(&run.agent, &run.spec)?;
+    let run = load_run(run_dir, None)?;
+    let model = DeployModel::from_agent(&run.acting_agent(), &run.spec)?;
     let bytes = model.write_weights_bin(path)?;
     Ok(Exported {
         bytes,
@@ -503,8 +390,9 @@ pub fn record_run(
     episodes: usize,
     attention: bool,
 ) -> Result<Recording, DeployError> {
-    let run = load_run_agent(run_dir, t)?;
-    let probe = match (&run.teacher, attention) {
+    let run = load_run(run_dir, t)?;
+    let teacher = run.acting_teacher();
+    let probe = match (&teacher, attention) {
         (Some(teacher), true) => Some(AttentionProbe {
             teacher,
             mask_dead: run.config.aps_config().is_some_and(|c| c.teacher_mask_dead),
@@ -512,11 +400,11 @@ pub fn record_run(
         (None, true) => return Err(DeployError::NoTeacher(run.config.algo.name().into())),
         (_, false) => None,
     };
-    let mut envs = crate::training::make_envs(&run.config, 1)?;
+    let mut envs = make_envs(&run.config, 1)?;
     let env = &mut envs[0];
     let seed = run.config.seed ^ 0x5EC0_4D00_0000_0000;
     Ok(record(
-        &run.agent,
+        &run.acting_agent(),
         probe,
         &run.spec,
         env.as_mut(),
@@ -602,7 +490,7 @@ mod tests {
     /// 3m and the agent input layout of a QMIX/APS agent on it (all features on).
     fn env_3m() -> (Box<dyn MultiAgentEnv>, AgentInputSpec) {
         let env = envs::make("3m").unwrap();
-        let spec = crate::training::input_spec(&crate::Config::default(), &env.info());
+        let spec = crate::setup::input_spec(&crate::Config::default(), &env.info());
         (env, spec)
     }
 

@@ -1,28 +1,29 @@
 //! QMIX / VDN / APS trainer on burn with the pymarl component split and run directories.
 //!
-//! Main flow: [`training::train`] builds a [`runners::ParallelRunner`] over `n_envs`
-//! environments and a [`learners::QLearner`], then loops collect → store → sample → update →
-//! test → log → checkpoint, writing `runs/{map}__{algo}__seed{S}__{timestamp}/`.
+//! Main flow: [`training::train`] builds the run's parts ([`setup`]: environments, input
+//! layout, learner), then loops collect → store → update → test → log → checkpoint
+//! ([`training`]), writing `runs/{map}__{algo}__seed{S}__{timestamp}/`. [`setup::load_run`]
+//! brings a saved run back for `eval`, recordings, `weights.bin` and `export`.
 //!
-//! - [`config`]: typed config, TOML presets, `key=value` overrides.
-//! - [`components`]: episode buffer `[B, T, n, …]` with a `filled` mask, ε schedule, masked
-//!   ε-greedy action selection, RNG snapshots.
-//! - [`agents`]: input builder and the fc1 → ReLU → GRU cell → fc2 agent network.
-//! - [`aps`]: APS's intention encoder (exported), teacher, identity encoder, auxiliary losses.
-//! - [`mixers`]: QMIX hypernetwork mixer, VDN sum.
-//! - [`runners`]: N environments stepped together, one batched forward per step.
-//! - [`learners`]: the Q-learning update (double-Q, TD(λ), masked MSE, grad clip, Adam, targets).
-//! - [`training`]: the loop (actor/learner overlap with a fixed one-update lag), resume, eval.
-//! - [`run_dir`], [`checkpoint`]: the run directory and atomic checkpoints.
-//! - [`deploy`]: the execution path in the runtime's layout (`weights.bin`), recordings.
-//! - [`attention`]: recorded intention matrices (`eval --record-attention`).
-//! - [`plot`]: SVG heat maps of `e` beside unit positions, learning curves across seeds.
-//! - [`bench`]: timing of one update and one acting step.
-//! - [`init`]: deterministic parameter initialisation.
+//! Floors, bottom up (a module imports only from its own floor or below):
+//! 1. [`config`], [`init`], [`components`] (episode buffer and on-policy rollout behind one
+//!    `Experience`, ε schedule, masked ε-greedy, mixer-state standardisation, RNG snapshots).
+//! 2. [`agents`] (input layout, fc1 → ReLU → GRU → fc2, the GRU's hand-written BPTT),
+//!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
+//! 3. [`learners`]: the [`learners::Learner`] seam and the Q-learning update.
+//! 4. [`run_dir`], [`metrics`], [`checkpoint`]: the run directory, `metrics.jsonl`'s
+//!    statistics, atomic checkpoints.
+//! 5. [`runners`]: N environments stepped together, one batched forward per step.
+//! 6. [`setup`]: a run's parts from its config, and [`setup::load_run`].
+//! 7. [`training`]: the loop (actor/learner overlap with a fixed one-update lag), resume, eval;
+//!    [`deploy`]: the execution path as the runtime's `weights.bin`, greedy recordings;
+//!    [`recording`]: the decision and attention recordings' format and their one reader.
+//! 8. [`plot`]: SVG heat maps of `e` beside unit positions, learning curves across seeds;
+//!    [`bench`]: timing of one update and one acting step; [`test_support`]: synthetic batches
+//!    and learners at fixed shapes for the bench and the tests.
 
 pub mod agents;
 pub mod aps;
-pub mod attention;
 pub mod bench;
 pub mod checkpoint;
 pub mod components;
@@ -30,10 +31,15 @@ pub mod config;
 pub mod deploy;
 pub mod init;
 pub mod learners;
+pub mod metrics;
 pub mod mixers;
 pub mod plot;
+pub mod recording;
 pub mod run_dir;
 pub mod runners;
+pub mod setup;
+pub mod test_support;
 pub mod training;
 
 pub use config::{Algo, BackendKind, Config};
+pub use setup::{load_run, LoadedRun};

@@ -1,4 +1,4 @@
-//! `trainer`: train, resume, evaluate, plot and benchmark QMIX / VDN / APS.
+//! `trainer`: train, resume, evaluate, plot and benchmark QMIX / VDN / APS and its ablations.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -16,7 +16,7 @@ use trainer::{Algo, Config};
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-/// QMIX / VDN trainer (pymarl2 defaults) on burn.
+/// QMIX / VDN / APS trainer (pymarl2 defaults) on burn.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Cli {
@@ -204,7 +204,7 @@ fn run_plot(plot: PlotCommand) -> anyhow::Result<()> {
             steps,
             out,
         } => {
-            let recorded = trainer::attention::read_attention(&record)?;
+            let recorded = trainer::recording::read_attention(&record)?;
             let picked = attention::pick_steps(&recorded, episode, &steps)?;
             let title = format!("{} — episode {episode}", record.display());
             attention::draw(&picked, &title, &out)?;
@@ -321,7 +321,7 @@ fn main() -> anyhow::Result<()> {
                 )
                 .with_context(|| format!("recording {}", run.display()))?;
                 if let Some(path) = record {
-                    trainer::deploy::write_record(&recording.decisions, &path)?;
+                    trainer::recording::write_decisions(&recording.decisions, &path)?;
                     eprintln!(
                         "recorded {} decisions to {}",
                         recording.decisions.len(),
@@ -329,7 +329,7 @@ fn main() -> anyhow::Result<()> {
                     );
                 }
                 if let Some(path) = record_attention {
-                    trainer::attention::write_attention(&recording.steps, &path)?;
+                    trainer::recording::write_attention(&recording.steps, &path)?;
                     eprintln!(
                         "recorded the intention matrix of {} steps to {}",
                         recording.steps.len(),

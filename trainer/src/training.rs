@@ -10,27 +10,18 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::tensor::Device;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use crate::agents::AgentInputSpec;
-use crate::checkpoint::{self, CheckpointError, LogAccum, TrainerState};
+use crate::checkpoint::{self, CheckpointError, TrainerState};
 use crate::components::rng_state::rng_for;
-use crate::components::{Episode, EpisodeShape, EpsilonSchedule, ReplayBuffer, RngState};
-use crate::config::{Algo, Config, ConfigError};
-use crate::learners::{LearnerConfig, QLearner, StateNorm, UpdateStats};
+use crate::components::{Episode, EpisodeShape, EpsilonSchedule, Experience, RngState};
+use crate::config::{Config, ConfigError};
+use crate::learners::{Learner, LearnerCounters, UpdateStats};
+use crate::metrics::{LogAccum, TestStats};
 use crate::run_dir::{MetricsWriter, RunDir, RunDirError};
 use crate::runners::{ParallelRunner, RunMode, RunnerError};
-
-/// RNG stream ids (one per purpose, all derived from the run seed).
-mod stream {
-    pub const INIT: u64 = 0;
-    pub const ACTOR: u64 = 1;
-    pub const TEST: u64 = 2;
-    pub const SAMPLE: u64 = 3;
-    pub const EVAL: u64 = 4;
-}
+use crate::setup::{build_learner, load_run, make_envs, stream, SetupError};
 
 /// Training failed.
 #[derive(Debug, thiserror::Error)]
@@ -39,14 +30,9 @@ pub enum TrainError {
     /// Bad configuration.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// Unknown map or env failure at construction.
-    #[error("environment `{map}`: {source}")]
-    Env {
-        /// Map name.
-        map: String,
-        /// Cause.
-        source: envs::EnvError,
-    },
+    /// The run's parts (environments, a saved run) could not be built or loaded.
+    #[error(transparent)]
+    Setup(#[from] SetupError),
     /// Episode collection failed.
     #[error(transparent)]
     Runner(#[from] RunnerError),
@@ -109,60 +95,6 @@ pub struct EvalReport {
     pub ep_length_mean: f32,
 }
 
-/// `n` fresh environments of the configured map.
-pub fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, TrainError> {
-    (0..n)
-        .map(|_| {
-            envs::make(&cfg.map).map_err(|source| TrainError::Env {
-                map: cfg.map.clone(),
-                source,
-            })
-        })
-        .collect()
-}
-
-/// The agent-input layout the config asks for.
-pub fn input_spec(cfg: &Config, info: &envs::EnvInfo) -> AgentInputSpec {
-    AgentInputSpec {
-        obs_dim: info.obs_dim,
-        n_agents: info.n_agents,
-        n_actions: info.n_actions,
-        last_action: cfg.obs_last_action,
-        agent_id: cfg.obs_agent_id,
-    }
-}
-
-/// Builds a learner whose networks are initialised from the seed.
-pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLearner {
-    let lcfg = LearnerConfig {
-        gamma: cfg.gamma,
-        td_lambda: cfg.td_lambda,
-        lr: cfg.lr,
-        optim_eps: cfg.optim_eps,
-        grad_norm_clip: cfg.grad_norm_clip,
-        double_q: cfg.double_q,
-        target_update_interval: cfg.target_update_interval,
-    };
-    let mixer = match cfg.algo {
-        Algo::Vdn => None,
-        _ => Some((cfg.mixing_embed_dim, cfg.hypernet_embed)),
-    };
-    let mut rng = rng_for(cfg.seed, stream::INIT);
-    let learner = QLearner::new(
-        lcfg,
-        input_spec(cfg, info),
-        info.state_dim,
-        cfg.rnn_hidden_dim,
-        mixer,
-        &mut rng,
-        device,
-    );
-    match cfg.aps_config() {
-        Some(aps) => learner.with_aps(aps, &mut rng),
-        None => learner,
-    }
-}
-
 /// Starts a new run under `runs_base`.
 pub fn train(
     cfg: Config,
@@ -207,15 +139,14 @@ pub fn resume(
 struct Trainer {
     dir: RunDir,
     cfg: Config,
-    learner: QLearner,
+    learner: Box<dyn Learner>,
     runner: ParallelRunner,
     test_runner: ParallelRunner,
-    buffer: ReplayBuffer,
+    experience: Experience,
     sample_rng: rand_chacha::ChaCha8Rng,
     schedule: EpsilonSchedule,
     state: TrainerState,
     metrics: MetricsWriter,
-    buffer_state_dim: usize,
 }
 
 impl Trainer {
@@ -223,14 +154,14 @@ impl Trainer {
         let device = cfg.backend.device()?;
         let envs = make_envs(&cfg, cfg.n_envs)?;
         let info = envs[0].info();
-        let spec = input_spec(&cfg, &info);
+        let spec = crate::setup::input_spec(&cfg, &info);
         let shape = EpisodeShape {
             n_agents: info.n_agents,
             n_actions: info.n_actions,
             obs_dim: info.obs_dim,
             state_dim: info.state_dim,
         };
-        let mut learner = build_learner(&cfg, &info, &device);
+        let mut learner: Box<dyn Learner> = Box::new(build_learner(&cfg, &info, &device));
         let mut state = TrainerState {
             t_env: 0,
             episode: 0,
@@ -238,28 +169,26 @@ impl Trainer {
             last_test_t: None,
             last_log_t: 0,
             last_save_t: 0,
-            updates: 0,
-            last_target_update_episode: 0,
+            learner: LearnerCounters::default(),
             rng_actor: RngState::capture(&rng_for(cfg.seed, stream::ACTOR)),
             rng_test: RngState::capture(&rng_for(cfg.seed, stream::TEST)),
             rng_sample: RngState::capture(&rng_for(cfg.seed, stream::SAMPLE)),
             metrics_bytes: 0,
             accum: LogAccum::default(),
             last_test_win: None,
-            state_norm: None,
         };
-        let mut buffer = ReplayBuffer::new(shape, cfg.buffer_size);
+        let mut experience = Experience::new(cfg.data_plan(), shape);
         if let Some(ckpt) = &resume_from {
-            state = checkpoint::load_into(ckpt, &mut learner)?;
+            state = checkpoint::load_into(ckpt, learner.as_mut())?;
             if let Some(b) = checkpoint::load_buffer(ckpt, shape)? {
-                buffer = b;
+                experience.restore_replay(b);
             }
             dir.log(&format!(
                 "resumed from {} (t_env {}, episode {}, buffer {} episodes)",
                 ckpt.display(),
                 state.t_env,
                 state.episode,
-                buffer.len()
+                experience.episodes().len()
             ));
         } else {
             dir.log(&format!(
@@ -309,12 +238,11 @@ impl Trainer {
             learner,
             runner,
             test_runner,
-            buffer,
+            experience,
             sample_rng,
             schedule,
             state,
             metrics,
-            buffer_state_dim: shape.state_dim,
         })
     }
 
@@ -323,35 +251,25 @@ impl Trainer {
         let acting = self.learner.acting_agent();
         let mode = RunMode::Train { epsilon };
         let first = self.state.episode;
-        let batch_size = self.cfg.batch_size;
-        if self.cfg.state_norm
-            && self.learner.state_norm.is_none()
-            && self.buffer.can_sample(batch_size)
-        {
-            let norm = StateNorm::fit(
-                self.buffer.episodes(),
-                self.buffer_state_dim,
-                self.cfg.state_norm_min_std,
-            );
-            self.dir.log(&format!(
-                "state_norm fitted on {} episodes",
-                self.buffer.len()
-            ));
-            self.learner.state_norm = Some(norm);
+        if self.experience.ready() {
+            if let Some(line) = self.learner.prepare(self.experience.episodes()) {
+                self.dir.log(&line);
+            }
         }
-        if self.cfg.overlap {
-            // Learner on this thread, on the buffer as it was; actor on another, with the
-            // parameters of the previous update. Joined before anything reads either result.
-            let can_train = self.buffer.can_sample(batch_size);
+        if self.cfg.overlap && self.experience.allows_overlap() {
+            // Learner on this thread, on the stored episodes as they were; actor on another,
+            // with the parameters of the previous update. Joined before anything reads either
+            // result.
+            let can_train = self.experience.ready();
             let runner = &mut self.runner;
             let learner = &mut self.learner;
-            let buffer = &self.buffer;
+            let experience = &mut self.experience;
             let sample_rng = &mut self.sample_rng;
             let episode_num = self.state.episode;
             let (episodes, stats) = std::thread::scope(|s| {
                 let actor = s.spawn(move || runner.run(&acting, mode, first));
                 let stats = can_train.then(|| {
-                    let batch = buffer.sample(batch_size, sample_rng);
+                    let batch = experience.next_batch(sample_rng);
                     learner.train(&batch, episode_num)
                 });
                 (actor.join(), stats)
@@ -362,8 +280,8 @@ impl Trainer {
         } else {
             let episodes = self.runner.run(&acting, mode, first)?;
             self.add_episodes(&episodes);
-            let stats = self.buffer.can_sample(batch_size).then(|| {
-                let batch = self.buffer.sample(batch_size, &mut self.sample_rng);
+            let stats = self.experience.ready().then(|| {
+                let batch = self.experience.next_batch(&mut self.sample_rng);
                 self.learner.train(&batch, self.state.episode)
             });
             Ok((episodes, stats))
@@ -374,11 +292,12 @@ impl Trainer {
         for e in episodes {
             self.state.t_env += e.len as u64;
             self.state.episode += 1;
-            self.buffer.insert(scaled_rewards(e, self.cfg.reward_scale));
+            self.experience
+                .insert(scaled_rewards(e, self.cfg.reward_scale));
         }
     }
 
-    fn test(&mut self) -> Result<(f32, f32, f32), TrainError> {
+    fn test(&mut self) -> Result<TestStats, TrainError> {
         let agent = self.learner.acting_agent();
         let want = self.cfg.test_nepisode;
         let mut played: Vec<Episode> = Vec::with_capacity(want);
@@ -389,26 +308,23 @@ impl Trainer {
             self.state.test_episode += eps.len() as u64;
             played.extend(eps.into_iter().take(want - played.len()));
         }
-        let k = played.len().max(1) as f32;
-        let ret = played.iter().map(|e| e.episode_return).sum::<f32>() / k;
-        let won = played.iter().filter(|e| e.battle_won).count() as f32 / k;
-        let len = played.iter().map(|e| e.len as f32).sum::<f32>() / k;
-        Ok((ret, won, len))
+        Ok(TestStats::of(&played))
     }
 
     fn save(&mut self) -> Result<(), TrainError> {
-        self.state.updates = self.learner.updates;
-        self.state.last_target_update_episode = self.learner.last_target_update_episode;
+        self.state.learner = self.learner.counters();
         self.state.rng_actor = RngState::capture(&self.runner.rng);
         self.state.rng_test = RngState::capture(&self.test_runner.rng);
         self.state.rng_sample = RngState::capture(&self.sample_rng);
         self.state.metrics_bytes = self.metrics.bytes();
         self.state.last_save_t = self.state.t_env;
-        self.state.state_norm = self.learner.state_norm.clone();
-        let buffer = self.cfg.checkpoint_buffer.then_some(&self.buffer);
+        let buffer = self
+            .experience
+            .replay()
+            .filter(|_| self.cfg.checkpoint_buffer);
         let path = checkpoint::save(
             &self.dir.checkpoints_dir(),
-            &self.learner,
+            self.learner.as_ref(),
             &self.state,
             buffer,
         )?;
@@ -416,28 +332,16 @@ impl Trainer {
         Ok(())
     }
 
+    /// Train → test when due → log when due → checkpoint when due, until `t_max`.
     fn run(mut self, on_progress: &mut dyn FnMut(&Progress)) -> Result<RunSummary, TrainError> {
         let started = Instant::now();
         let t_start = self.state.t_env;
         while self.state.t_env < self.cfg.t_max {
             let epsilon = self.schedule.value(self.state.t_env);
             let (episodes, stats) = self.iterate(epsilon)?;
-            let acc = &mut self.state.accum;
-            for e in &episodes {
-                acc.episodes += 1;
-                acc.return_sum += f64::from(e.episode_return);
-                acc.won_sum += f64::from(u8::from(e.battle_won));
-                acc.length_sum += e.len as f64;
-            }
-            if let Some(s) = stats {
-                acc.updates += 1;
-                acc.loss_td_sum += f64::from(s.loss_td);
-                acc.grad_norm_sum += f64::from(s.grad_norm);
-                acc.td_error_abs_sum += f64::from(s.td_error_abs);
-                acc.q_taken_sum += f64::from(s.q_taken_mean);
-                acc.target_sum += f64::from(s.target_mean);
-                acc.loss_info_sum += f64::from(s.loss_info);
-                acc.loss_contra_sum += f64::from(s.loss_contra);
+            self.state.accum.add_episodes(&episodes);
+            if let Some(s) = &stats {
+                self.state.accum.add_update(s);
             }
 
             let t = self.state.t_env;
@@ -447,40 +351,22 @@ impl Trainer {
                 .last_test_t
                 .is_none_or(|last| t - last >= self.cfg.test_interval);
             if test_due {
-                let (ret, won, len) = self.test()?;
+                let test = self.test()?;
                 self.state.last_test_t = Some(t);
-                self.state.last_test_win = Some(won);
-                record.insert("test_return_mean".into(), json!(ret));
-                record.insert("test_battle_won_mean".into(), json!(won));
-                record.insert("test_ep_length_mean".into(), json!(len));
+                self.state.last_test_win = Some(test.won_mean);
+                test.write(&mut record);
             }
             let done = t >= self.cfg.t_max;
             if t - self.state.last_log_t >= self.cfg.log_interval || done {
                 let acc = std::mem::take(&mut self.state.accum);
-                let k = acc.episodes.max(1) as f64;
-                record.insert("return_mean".into(), json!(acc.return_sum / k));
-                record.insert("battle_won_mean".into(), json!(acc.won_sum / k));
-                record.insert("ep_length_mean".into(), json!(acc.length_sum / k));
-                record.insert("epsilon".into(), json!(epsilon));
-                if acc.updates > 0 {
-                    let u = acc.updates as f64;
-                    record.insert("loss_td".into(), json!(acc.loss_td_sum / u));
-                    record.insert("grad_norm".into(), json!(acc.grad_norm_sum / u));
-                    record.insert("td_error_abs".into(), json!(acc.td_error_abs_sum / u));
-                    record.insert("q_taken_mean".into(), json!(acc.q_taken_sum / u));
-                    record.insert("target_mean".into(), json!(acc.target_sum / u));
-                    if self.cfg.algo.is_aps() {
-                        record.insert("loss_info".into(), json!(acc.loss_info_sum / u));
-                        record.insert("loss_contra".into(), json!(acc.loss_contra_sum / u));
-                    }
-                }
+                acc.write_means(epsilon, self.cfg.algo.is_aps(), &mut record);
                 self.state.last_log_t = t;
                 let elapsed = started.elapsed().as_secs_f64();
                 self.dir.log(&format!(
                     "t_env {t} episode {} updates {} return_mean {:.3} test_won {} eps {epsilon:.3} | {:.0} steps/s, {elapsed:.0} s",
                     self.state.episode,
-                    self.learner.updates,
-                    acc.return_sum / k,
+                    self.learner.updates(),
+                    acc.return_mean(),
                     self.state.last_test_win.map_or("-".into(), |w| format!("{w:.3}")),
                     (t - t_start) as f64 / elapsed.max(1e-9),
                 ));
@@ -525,23 +411,15 @@ pub fn evaluate(
     checkpoint_t: Option<u64>,
     episodes: usize,
 ) -> Result<EvalReport, TrainError> {
-    let dir = RunDir::open(run_dir)?;
-    let cfg = dir.config()?;
-    let (t, ckpt) = dir.checkpoint(checkpoint_t)?;
-    let device = cfg.backend.device()?;
-    let envs = make_envs(&cfg, cfg.n_envs.min(episodes.max(1)))?;
-    let info = envs[0].info();
-    let spec = input_spec(&cfg, &info);
-    // The full learner template knows every algorithm's architecture (APS's intention
-    // encoder included); only its agent is used.
-    let mut learner = build_learner(&cfg, &info, &device);
-    checkpoint::load_into(&ckpt, &mut learner)?;
-    let agent = learner.acting_agent();
+    let run = load_run(run_dir, checkpoint_t)?;
+    let cfg = &run.config;
+    let envs = make_envs(cfg, cfg.n_envs.min(episodes.max(1)))?;
+    let agent = run.acting_agent();
     let eval_seed = cfg.seed ^ 0x0E7A_1000_0000_0000;
     let mut runner = ParallelRunner::new(
         envs,
-        spec,
-        device,
+        run.spec,
+        run.device.clone(),
         eval_seed,
         rng_for(cfg.seed, stream::EVAL),
     );
@@ -550,21 +428,21 @@ pub fn evaluate(
         let eps = runner.run(&agent, RunMode::Test, played.len() as u64)?;
         played.extend(eps.into_iter().take(episodes - played.len()));
     }
+    let stats = TestStats::of(&played);
     let k = played.len().max(1) as f32;
-    let mean = played.iter().map(|e| e.episode_return).sum::<f32>() / k;
     let var = played
         .iter()
-        .map(|e| (e.episode_return - mean).powi(2))
+        .map(|e| (e.episode_return - stats.return_mean).powi(2))
         .sum::<f32>()
         / k;
     Ok(EvalReport {
         run_dir: run_dir.to_path_buf(),
-        checkpoint: t,
+        checkpoint: run.checkpoint_t,
         episodes: played.len(),
-        win_rate: played.iter().filter(|e| e.battle_won).count() as f32 / k,
-        return_mean: mean,
+        win_rate: stats.won_mean,
+        return_mean: stats.return_mean,
         return_std: var.sqrt(),
-        ep_length_mean: played.iter().map(|e| e.len as f32).sum::<f32>() / k,
+        ep_length_mean: stats.ep_length_mean,
     })
 }
 

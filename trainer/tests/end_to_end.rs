@@ -315,8 +315,8 @@ fn aps_smoke_three_losses_are_finite_and_logged() {
     // The teacher's intention matrices are recorded, read back and drawn; curves too.
     let rec = trainer::deploy::record_run(&root, None, 1, true).unwrap();
     let path = tmp.path().join("attention.jsonl");
-    trainer::attention::write_attention(&rec.steps, &path).unwrap();
-    let steps = trainer::attention::read_attention(&path).unwrap();
+    trainer::recording::write_attention(&rec.steps, &path).unwrap();
+    let steps = trainer::recording::read_attention(&path).unwrap();
     assert_eq!(steps, rec.steps);
     assert!(steps
         .iter()

@@ -12,7 +12,12 @@
 //! `r = σ(gi_r + gh_r)`, `z = σ(gi_z + gh_z)`, `n = tanh(gi_n + r ⊙ gh_n)`, `h' = n + z ⊙ (h − n)`,
 //! where `gh = h W_hh + b_hh`.
 
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
+
+use super::RnnAgent;
 
 use super::fast_math::{sigmoid, tanh};
 
@@ -237,6 +242,134 @@ fn matmul_plain(x: &[f32], rows: usize, w: &Tensor<2>, device: &Device) -> Vec<f
         .into_data()
         .try_into_vec::<f32>()
         .expect("f32 tensor")
+}
+
+/// The plain-device recurrent weights of a GRU's hidden linear: `W_hh` `[H, 3H]` and `b_hh`
+/// `[3H]` (zeros without a bias).
+pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
+    let w = hh.weight.val().detach().without_autodiff(); // [H, 3H]
+    let b = match &hh.bias {
+        Some(b) => b
+            .val()
+            .detach()
+            .without_autodiff()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor"),
+        None => vec![0.0; w.dims()[1]],
+    };
+    (w, b)
+}
+
+/// The hidden states of `agent`'s GRU over `steps` steps of `rows` rows, without gradient:
+/// `gi_all` `[steps·rows, 3H]` (plain device) → `[steps·rows, H]`.
+pub fn hidden_states(agent: &RnnAgent, gi_all: Tensor<2>, rows: usize, steps: usize) -> Tensor<2> {
+    let device = gi_all.device();
+    let gi = gi_all
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor");
+    let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh);
+    let tape = forward(&gi, &w_hh, &b_hh, rows, steps, false);
+    Tensor::<2>::from_data(
+        TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
+        &device,
+    )
+}
+
+/// The online recurrence of the learner's fast path, between its forward and backward pass:
+/// the GRU input gates stay in the input graph, the hidden states are the head graph's leaf.
+#[derive(Debug)]
+pub struct Recurrence {
+    /// GRU input gates of every row, in the input graph, `[steps·rows, 3H]`.
+    gi_all: Tensor<2>,
+    /// Hidden states as the head graph's leaf, `[steps·rows, H]`.
+    h_leaf: Tensor<2>,
+    tape: GruTape,
+    /// `[H, 3H]`, plain.
+    w_hh: Tensor<2>,
+}
+
+/// The gradients [`Recurrence::backward`] produces, over one module's parameters.
+#[derive(Debug)]
+pub struct RecurrenceGrads {
+    /// Through the head graph, plus `W_hh` and `b_hh` from the BPTT.
+    pub head: GradientsParams,
+    /// Through the input graph (fc1, `W_ih`, the intention encoder) and the input-side loss.
+    pub inputs: GradientsParams,
+}
+
+impl Recurrence {
+    /// Runs `agent`'s GRU over `gi_all` `[steps·rows, 3H]` (autodiff device) on plain buffers;
+    /// the hidden states become a new leaf on `ad` ([`hidden`](Self::hidden)).
+    pub fn forward(
+        agent: &RnnAgent,
+        gi_all: Tensor<2>,
+        rows: usize,
+        steps: usize,
+        ad: &Device,
+    ) -> Self {
+        let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
+        let gi = gi_all
+            .clone()
+            .detach()
+            .without_autodiff()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor");
+        let tape = forward(&gi, &w_hh, &b_hh, rows, steps, true);
+        let h_leaf = Tensor::<2>::from_data(
+            TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
+            ad,
+        )
+        .require_grad(); // [steps·rows, H]
+        Self {
+            gi_all,
+            h_leaf,
+            tape,
+            w_hh,
+        }
+    }
+
+    /// The hidden states `[steps·rows, H]`, the head graph's leaf.
+    pub fn hidden(&self) -> Tensor<2> {
+        self.h_leaf.clone()
+    }
+
+    /// The gradient of `head_loss + input_loss` over `module`'s parameters, through the head
+    /// graph, the hand-written BPTT and the input graph (`Σ gi ⊙ dL/dgi` back-propagates the
+    /// chain rule into the input side, together with `input_loss`); `hh` is the GRU's hidden
+    /// linear inside `module`. The caller merges the two halves.
+    pub fn backward<M: Module>(
+        self,
+        head_loss: &Tensor<1>,
+        input_loss: Option<Tensor<1>>,
+        module: &M,
+        hh: &Linear,
+        plain: &Device,
+    ) -> RecurrenceGrads {
+        let mut head = head_loss.backward();
+        let dh = self
+            .h_leaf
+            .grad_remove(&mut head)
+            .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
+            .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
+        let mut head = GradientsParams::from_grads(head, module);
+        let g = backward(&self.tape, &dh, &self.w_hh);
+        let [rows, three_h] = self.gi_all.dims();
+        let dgi = Tensor::<2>::from_data(TensorData::new(g.gi, [rows, three_h]), plain);
+        let surrogate = (self.gi_all * dgi).sum(); // [1]
+        let surrogate = match input_loss {
+            Some(aux) => surrogate + aux,
+            None => surrogate,
+        };
+        let inputs = GradientsParams::from_grads(surrogate.backward(), module);
+        head.register(hh.weight.id, g.w_hh);
+        if let Some(bias) = &hh.bias {
+            head.register(bias.id, g.b_hh);
+        }
+        RecurrenceGrads { head, inputs }
+    }
 }
 
 #[cfg(test)]

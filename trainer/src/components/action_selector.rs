@@ -29,7 +29,8 @@ pub enum SelectError {
 }
 
 /// Picks one action per row of `q` (`[rows, n_actions]`, row-major) among the available ones:
-/// with probability `epsilon` uniformly at random, otherwise the argmax (first on ties).
+/// with probability `epsilon` uniformly at random, otherwise the greedy action by the runtime's
+/// rule (`runtime::kernels::argmax_masked`: first on ties, NaN never chosen).
 ///
 /// Exactly two random numbers are drawn per row whatever the outcome, so the stream's position
 /// never depends on the Q-values.
@@ -69,13 +70,10 @@ pub fn select_actions<R: Rng>(
                 .map(|(i, _)| i)
                 .expect("pick < n_avail")
         } else {
-            let mut best = usize::MAX;
-            for (i, (&v, &a)) in qs.iter().zip(mask).enumerate() {
-                if a && (best == usize::MAX || v > qs[best]) {
-                    best = i;
-                }
-            }
-            best
+            // The runtime's rule (ties to the lowest index, NaN never chosen); an all-NaN row
+            // falls back to its first available action.
+            runtime::kernels::argmax_masked(qs.iter().copied(), mask)
+                .map_or_else(|| mask.iter().position(|&a| a).unwrap_or(0), |(a, _)| a)
         };
     }
     Ok(())

@@ -1,10 +1,21 @@
-//! Learners: the gradient updates (pymarl's `learners/`).
+//! Learners: the gradient updates (pymarl's `learners/`), behind the [`Learner`] seam the
+//! training loop drives.
 //!
-//! - [`q_learner`]: QMIX / VDN — double-Q, TD(λ) targets, masked MSE, global grad-norm clip,
-//!   Adam, hard target updates; one file, top to bottom.
+//! - [`q_learner`]: QMIX / VDN / APS — double-Q, TD(λ) targets, masked MSE, global grad-norm
+//!   clip, Adam, hard target updates; the algorithm, top to bottom.
+//! - [`batch`]: a sampled episode batch as time-major tensors.
+//! - [`td_lambda`]: TD(λ) targets with time-limit bootstrapping.
+//! - [`grad`]: gradient merging and the global grad-norm clip.
+//! - [`learner`]: the [`Learner`] trait (what the loop asks of any algorithm).
+//! - [`persist`]: networks and optimizer as burn record files in a checkpoint.
 
+pub mod batch;
+pub mod grad;
+pub mod learner;
+pub mod persist;
 pub mod q_learner;
+pub mod td_lambda;
 
-pub use q_learner::{
-    td_lambda_targets, LearnerConfig, QLearner, QNetworks, StateNorm, UpdateStats,
-};
+pub use learner::{Learner, LearnerCounters};
+pub use q_learner::{LearnerConfig, QLearner, QNetworks, UpdateStats};
+pub use td_lambda::{td_lambda_targets, td_lambda_targets_time_major};

@@ -15,17 +15,27 @@
 //! Same update, ≈ 2× faster; the per-op autodiff unroll stays for APS with
 //! `teacher_detach_hidden = false` (L_info then reaches the GRU) and as the test reference.
 
-use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use std::path::Path;
+
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::relu;
-use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::agents::{gru_sequence, AgentInputSpec, RnnAgent};
+use crate::agents::gru_sequence::{self, Recurrence};
+use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
-use crate::components::EpisodeBatch;
+use crate::components::{Episode, EpisodeBatch, StateNorm};
+
+use super::batch::BatchTensors;
+use super::td_lambda::td_lambda_targets_time_major;
 use crate::mixers::{mix, QMixer};
+
+use super::grad::{clip_global_grad_norm, merge_grads};
+use super::learner::{Learner, LearnerCounters};
+use super::persist::{self, ModuleFileError};
 
 /// The trainable networks: the shared agent, (QMIX, APS) the mixer and (APS) the
 /// training-only teacher and identity encoder.
@@ -79,186 +89,6 @@ pub struct UpdateStats {
     pub loss_contra: f32,
 }
 
-/// TD(λ) targets for a batch-major `[B, T]` batch.
-///
-/// `next_q[b, t]` is the target network's value of the state after step t. With `G_L = Q_L` at
-/// an episode's last observation,
-/// `G_t = r_t + γ (1 − term_t) ((1 − λ) Q_{t+1} + λ G_{t+1})`: a time-limit ending (not
-/// terminated) bootstraps from the final state, a terminal ending does not. Padded steps get 0.
-pub fn td_lambda_targets(
-    batch: &EpisodeBatch,
-    next_q: &[f32],
-    gamma: f32,
-    lambda: f32,
-) -> Vec<f32> {
-    let (b, t) = (batch.b, batch.t);
-    assert_eq!(next_q.len(), b * t, "next_q must be [B, T]");
-    let mut out = vec![0.0; b * t];
-    for e in 0..b {
-        let len = batch.lens[e];
-        let at = |s: usize| e * t + s;
-        let mut g_next = if len > 0 { next_q[at(len - 1)] } else { 0.0 };
-        for s in (0..len).rev() {
-            let q_next = next_q[at(s)];
-            let not_done = if batch.terminated[at(s)] { 0.0 } else { 1.0 };
-            let g = batch.reward[at(s)]
-                + gamma * not_done * ((1.0 - lambda) * q_next + lambda * g_next);
-            out[at(s)] = g;
-            g_next = g;
-        }
-    }
-    out
-}
-
-/// Per-feature standardisation of the global state fed to the mixers, `(s − mean) · scale`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct StateNorm {
-    /// Per-feature mean.
-    pub mean: Vec<f32>,
-    /// Per-feature 1 / std (1 where the feature is constant).
-    pub scale: Vec<f32>,
-}
-
-impl StateNorm {
-    /// Fits mean and std over every state of `episodes`; a feature's scale is
-    /// `1 / max(std, min_std)` (1 for a constant feature).
-    pub fn fit(episodes: &[crate::components::Episode], state_dim: usize, min_std: f32) -> Self {
-        let mut sum = vec![0.0f64; state_dim];
-        let mut sq = vec![0.0f64; state_dim];
-        let mut count = 0.0f64;
-        for e in episodes {
-            for s in e.state.chunks_exact(state_dim) {
-                for (k, &v) in s.iter().enumerate() {
-                    sum[k] += f64::from(v);
-                    sq[k] += f64::from(v) * f64::from(v);
-                }
-                count += 1.0;
-            }
-        }
-        let count = count.max(1.0);
-        let mean: Vec<f32> = sum.iter().map(|s| (s / count) as f32).collect();
-        let scale = sq
-            .iter()
-            .zip(&sum)
-            .map(|(q, s)| {
-                let var = (q / count - (s / count).powi(2)).max(0.0);
-                if var > 1e-8 {
-                    (1.0 / var.sqrt().max(f64::from(min_std))) as f32
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        Self { mean, scale }
-    }
-
-    fn apply(&self, s: &mut [f32]) {
-        for ((v, m), c) in s.iter_mut().zip(&self.mean).zip(&self.scale) {
-            *v = (*v - m) * c;
-        }
-    }
-}
-
-/// A sampled batch as time-major tensors.
-struct BatchTensors {
-    /// `[(T+1)·B·n, d_in]` plain.
-    inputs_all: Tensor<2>,
-    /// The same on the autodiff device (a constant).
-    inputs_all_ad: Tensor<2>,
-    /// T + 1.
-    steps: usize,
-    /// `[T, B, n, 1]`
-    actions: Tensor<4, Int>,
-    /// `[T+1, B, n, A]` true where unavailable.
-    unavail: Tensor<4, Bool>,
-    /// `[T+1, B, S]`
-    states: Tensor<3>,
-    /// `[T·B]` time-major filled mask.
-    mask: Tensor<1>,
-    mask_sum: f32,
-}
-
-impl BatchTensors {
-    /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant slice).
-    fn input_step(&self, step: usize) -> Tensor<2> {
-        let rows = self.inputs_all_ad.dims()[0] / self.steps;
-        self.inputs_all_ad.clone().narrow(0, step * rows, rows)
-    }
-
-    fn new(
-        batch: &EpisodeBatch,
-        spec: &AgentInputSpec,
-        norm: Option<&StateNorm>,
-        plain: &Device,
-        ad: &Device,
-    ) -> Self {
-        let (b, t) = (batch.b, batch.t);
-        let s = batch.shape;
-        let (n, o, a, sd) = (s.n_agents, s.obs_dim, s.n_actions, s.state_dim);
-        let d = spec.dim();
-        let rows = b * n;
-        // [T+1, B, n, d_in]
-        let mut inputs = vec![0.0f32; (t + 1) * rows * d];
-        for step in 0..=t {
-            for e in 0..b {
-                for i in 0..n {
-                    let obs_at = ((e * (t + 1) + step) * n + i) * o;
-                    let last =
-                        (step > 0).then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
-                    let out_at = ((step * b + e) * n + i) * d;
-                    spec.write(
-                        &batch.obs[obs_at..obs_at + o],
-                        last,
-                        i,
-                        &mut inputs[out_at..out_at + d],
-                    );
-                }
-            }
-        }
-        let inputs_all_ad =
-            Tensor::from_data(TensorData::new(inputs.clone(), [(t + 1) * rows, d]), ad);
-        let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
-        let mut actions = vec![0i64; t * b * n]; // [T, B, n]
-        let mut mask = vec![0.0f32; t * b]; // [T, B]
-        for step in 0..t {
-            for e in 0..b {
-                mask[step * b + e] = batch.filled[e * t + step] as u8 as f32;
-                for i in 0..n {
-                    actions[(step * b + e) * n + i] = batch.actions[(e * t + step) * n + i] as i64;
-                }
-            }
-        }
-        let mut unavail = vec![false; (t + 1) * b * n * a]; // [T+1, B, n, A]
-        let mut states = vec![0.0f32; (t + 1) * b * sd]; // [T+1, B, S]
-        for step in 0..=t {
-            for e in 0..b {
-                let src = (e * (t + 1) + step) * n * a;
-                let dst = (step * b + e) * n * a;
-                for k in 0..n * a {
-                    unavail[dst + k] = !batch.avail[src + k];
-                }
-                let src = (e * (t + 1) + step) * sd;
-                let dst = (step * b + e) * sd;
-                states[dst..dst + sd].copy_from_slice(&batch.state[src..src + sd]);
-                if let Some(norm) = norm {
-                    norm.apply(&mut states[dst..dst + sd]);
-                }
-            }
-        }
-        let mask_sum = mask.iter().sum::<f32>().max(1.0);
-        Self {
-            inputs_all,
-            inputs_all_ad,
-            steps: t + 1,
-            actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),
-            unavail: Tensor::from_data(TensorData::new(unavail, [t + 1, b, n, a]), plain),
-            states: Tensor::from_data(TensorData::new(states, [t + 1, b, sd]), plain),
-            mask: Tensor::from_data(TensorData::new(mask, [t * b]), plain),
-            mask_sum,
-        }
-    }
-}
-
 /// The QMIX / VDN learner: online networks, target networks, Adam.
 pub struct QLearner {
     /// Hyper-parameters.
@@ -276,6 +106,11 @@ pub struct QLearner {
     pub updates: u64,
     /// Mixer state standardisation (fitted once, then frozen; part of the checkpoint).
     pub state_norm: Option<StateNorm>,
+    /// `Some(min_std)`: fit [`state_norm`](Self::state_norm) with that std floor on the
+    /// stored episodes before the first update (`state_norm = true`); `None`: never.
+    pub state_norm_fit: Option<f32>,
+    /// Global state size (the mixer's input).
+    pub state_dim: usize,
     /// APS hyper-parameters; `None` for QMIX / VDN.
     pub aps: Option<ApsConfig>,
     /// Unroll the GRU with the hand-written BPTT (the default; see the module doc). `false`
@@ -327,6 +162,8 @@ impl QLearner {
             last_target_update_episode: 0,
             updates: 0,
             state_norm: None,
+            state_norm_fit: None,
+            state_dim,
             aps: None,
             bptt: true,
         }
@@ -470,20 +307,8 @@ impl QLearner {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
         let (x_all, intention) = agent.encode_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, d_in (+ d_e)]
         let gi_all = agent.rnn.ih.forward(relu(agent.fc1.forward(x_all))); // [(T+1)·B·n, 3H]
-        let (w_hh, b_hh) = hidden_weights(agent); // [H, 3H], [3H]
-        let gi = gi_all
-            .clone()
-            .detach()
-            .without_autodiff()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor");
-        let tape = gru_sequence::forward(&gi, &w_hh, &b_hh, rows, t1, true);
-        let h_leaf = Tensor::<2>::from_data(
-            TensorData::new(tape.outputs().to_vec(), [t1 * rows, hd]),
-            ad,
-        )
-        .require_grad(); // [(T+1)·B·n, H]
+        let recurrence = Recurrence::forward(agent, gi_all, rows, t1, ad);
+        let h_leaf = recurrence.hidden(); // [(T+1)·B·n, H]
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
         let mut acc = ApsLossAccumulator::new();
@@ -510,12 +335,6 @@ impl QLearner {
         let a = agent.fc2.weight.dims()[1];
         let q = agent.q_values(h_leaf.clone()).reshape([t1, b, n, a]); // [T+1, B, n, A]
         let losses = aps.map(|(_, cfg)| acc.finish(cfg, bt.mask_sum, n));
-        let recurrence = Recurrence {
-            gi_all,
-            h_leaf,
-            tape,
-            w_hh,
-        };
         (q, losses, recurrence)
     }
 
@@ -526,17 +345,7 @@ impl QLearner {
         let (x_all, _) = agent.encode_input(bt.inputs_all.clone()); // [(T+1)·B·n, d_in (+ d_e)]
         let y_all = relu(agent.fc1.forward(x_all)); // [(T+1)·B·n, H]
         let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
-        let device = gi_all.device();
-        let gi = gi_all
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor");
-        let (w_hh, b_hh) = hidden_weights(agent);
-        let tape = gru_sequence::forward(&gi, &w_hh, &b_hh, rows, t1, false);
-        let h_all = Tensor::<2>::from_data(
-            TensorData::new(tape.outputs().to_vec(), [t1 * rows, agent.hidden_dim]),
-            &device,
-        ); // [(T+1)·B·n, H]
+        let h_all = gru_sequence::hidden_states(agent, gi_all, rows, t1); // [(T+1)·B·n, H]
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
@@ -594,19 +403,8 @@ impl QLearner {
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 tensor"); // [T, B]
-        let mut next_bm = vec![0.0f32; b * t]; // [B, T]
-        for step in 0..t {
-            for e in 0..b {
-                next_bm[e * t + step] = next_tot[step * b + e];
-            }
-        }
-        let targets_bm = td_lambda_targets(batch, &next_bm, self.cfg.gamma, self.cfg.td_lambda);
-        let mut targets_tm = vec![0.0f32; t * b]; // [T, B]
-        for step in 0..t {
-            for e in 0..b {
-                targets_tm[step * b + e] = targets_bm[e * t + step];
-            }
-        }
+        let targets_tm =
+            td_lambda_targets_time_major(batch, &next_tot, self.cfg.gamma, self.cfg.td_lambda); // [T, B]
         let target_sum: f32 = targets_tm.iter().sum();
         let targets = Tensor::<1>::from_data(TensorData::new(targets_tm, [t * b]), &self.plain);
 
@@ -627,7 +425,13 @@ impl QLearner {
             None => loss_td.clone(),
         }; // [1]
         let mut grads = match recurrence {
-            Some(recurrence) => recurrence.backward(&loss_td, aux, &online, &self.plain),
+            Some(recurrence) => {
+                let hh = &online.agent.rnn.hh;
+                let g = recurrence.backward(&loss_td, aux, &online, hh, &self.plain);
+                let mut grads = g.head;
+                merge_grads(&online, &mut grads, g.inputs);
+                grads
+            }
             None => {
                 let total = match aux {
                     Some(aux) => loss_td.clone() + aux,
@@ -664,309 +468,61 @@ impl QLearner {
     }
 }
 
-/// The plain-device recurrent weights of `agent`'s GRU: `W_hh` `[H, 3H]` and `b_hh` `[3H]`.
-fn hidden_weights(agent: &RnnAgent) -> (Tensor<2>, Vec<f32>) {
-    let hh = &agent.rnn.hh;
-    let w = hh.weight.val().detach().without_autodiff(); // [H, 3H]
-    let b = match &hh.bias {
-        Some(b) => b
-            .val()
-            .detach()
-            .without_autodiff()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor"),
-        None => vec![0.0; w.dims()[1]],
-    };
-    (w, b)
-}
-
-/// What the fast path keeps between the online forward pass and the backward pass.
-struct Recurrence {
-    /// GRU input gates of every row, in the input graph, `[(T+1)·B·n, 3H]`.
-    gi_all: Tensor<2>,
-    /// Hidden states as the head graph's leaf, `[(T+1)·B·n, H]`.
-    h_leaf: Tensor<2>,
-    tape: gru_sequence::GruTape,
-    /// `[H, 3H]`, plain.
-    w_hh: Tensor<2>,
-}
-
-impl Recurrence {
-    /// The gradient of `loss_td + aux` over all of `online`'s parameters, through the head graph,
-    /// the hand-written BPTT and the input graph (`Σ gi ⊙ dL/dgi` back-propagates the chain
-    /// rule into fc1, W_ih and the intention encoder, together with `aux`).
-    fn backward(
-        self,
-        loss_td: &Tensor<1>,
-        aux: Option<Tensor<1>>,
-        online: &QNetworks,
-        plain: &Device,
-    ) -> GradientsParams {
-        let mut head = loss_td.backward();
-        let dh = self
-            .h_leaf
-            .grad_remove(&mut head)
-            .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
-            .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [(T+1)·B·n, H]
-        let mut grads = GradientsParams::from_grads(head, online);
-        let g = gru_sequence::backward(&self.tape, &dh, &self.w_hh);
-        let [rows, three_h] = self.gi_all.dims();
-        let dgi = Tensor::<2>::from_data(TensorData::new(g.gi, [rows, three_h]), plain);
-        let surrogate = (self.gi_all * dgi).sum(); // [1]
-        let surrogate = match aux {
-            Some(aux) => surrogate + aux,
-            None => surrogate,
-        };
-        let inputs = GradientsParams::from_grads(surrogate.backward(), online);
-        online.visit(&mut MergeGrads {
-            into: &mut grads,
-            from: inputs,
-        });
-        let hh = &online.agent.rnn.hh;
-        grads.register(hh.weight.id, g.w_hh);
-        if let Some(bias) = &hh.bias {
-            grads.register(bias.id, g.b_hh);
-        }
-        grads
+impl Learner for QLearner {
+    fn acting_agent(&self) -> RnnAgent {
+        QLearner::acting_agent(self)
     }
-}
 
-/// Moves every gradient of `from` into `into`, adding where both have one.
-struct MergeGrads<'a> {
-    into: &'a mut GradientsParams,
-    from: GradientsParams,
-}
+    fn prepare(&mut self, episodes: &[Episode]) -> Option<String> {
+        let min_std = self.state_norm_fit?;
+        if self.state_norm.is_some() {
+            return None;
+        }
+        self.state_norm = Some(StateNorm::fit(episodes, self.state_dim, min_std));
+        Some(format!("state_norm fitted on {} episodes", episodes.len()))
+    }
 
-impl ModuleVisitor for MergeGrads<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if let Some(g) = self.from.remove::<D>(param.id) {
-            let sum = match self.into.remove::<D>(param.id) {
-                Some(a) => a + g,
-                None => g,
-            };
-            self.into.register::<D>(param.id, sum);
+    fn train(&mut self, batch: &EpisodeBatch, episode_num: u64) -> UpdateStats {
+        QLearner::train(self, batch, episode_num)
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    fn counters(&self) -> LearnerCounters {
+        LearnerCounters {
+            updates: self.updates,
+            last_target_update_episode: self.last_target_update_episode,
+            state_norm: self.state_norm.clone(),
         }
     }
-}
 
-/// Collects the squared norms of every parameter's gradient.
-struct GradNormVisitor<'a> {
-    grads: &'a GradientsParams,
-    squares: Vec<Tensor<1>>,
-}
-
-impl ModuleVisitor for GradNormVisitor<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if let Some(g) = self.grads.get::<D>(param.id) {
-            self.squares.push(g.without_autodiff().square().sum());
-        }
+    fn save(&self, dir: &Path) -> Result<(), ModuleFileError> {
+        persist::save_q_learner(self, dir)
     }
-}
 
-/// Collects parameter ids.
-struct ParamIds(Vec<(ParamId, usize)>);
-
-impl ModuleVisitor for ParamIds {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push((param.id, D));
-    }
-}
-
-/// Scales every gradient by `min(1, max_norm / ‖g‖)` where ‖g‖ is the norm over all parameters
-/// together (PyTorch `clip_grad_norm_`), and returns ‖g‖ before clipping.
-pub fn clip_global_grad_norm<M: Module>(
-    module: &M,
-    grads: &mut GradientsParams,
-    max_norm: f32,
-) -> f32 {
-    let mut norms = GradNormVisitor {
-        grads,
-        squares: Vec::new(),
-    };
-    module.visit(&mut norms);
-    if norms.squares.is_empty() {
-        return 0.0;
-    }
-    let total = Tensor::cat(norms.squares, 0)
-        .sum()
-        .into_scalar::<f32>()
-        .sqrt();
-    let coef = max_norm / (total + 1e-6);
-    if coef < 1.0 {
-        let mut ids = ParamIds(Vec::new());
-        module.visit(&mut ids);
-        for (id, rank) in ids.0 {
-            match rank {
-                1 => scale_grad::<1>(grads, id, coef),
-                2 => scale_grad::<2>(grads, id, coef),
-                3 => scale_grad::<3>(grads, id, coef),
-                4 => scale_grad::<4>(grads, id, coef),
-                _ => unreachable!("parameters here have rank ≤ 4"),
-            }
-        }
-    }
-    total
-}
-
-fn scale_grad<const D: usize>(grads: &mut GradientsParams, id: ParamId, coef: f32) {
-    if let Some(g) = grads.remove::<D>(id) {
-        grads.register::<D>(id, g * coef);
+    fn load(&mut self, dir: &Path, counters: &LearnerCounters) -> Result<(), ModuleFileError> {
+        persist::load_q_learner(dir, self)?;
+        self.updates = counters.updates;
+        self.last_target_update_episode = counters.last_target_update_episode;
+        self.state_norm = counters.state_norm.clone();
+        Ok(())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::components::{Episode, EpisodeShape};
-
-    const SHAPE: EpisodeShape = EpisodeShape {
-        n_agents: 1,
-        n_actions: 1,
-        obs_dim: 1,
-        state_dim: 1,
-    };
-
-    fn ep(rewards: &[f32], terminal: bool) -> Episode {
-        let l = rewards.len();
-        Episode {
-            len: l,
-            obs: vec![0.0; l + 1],
-            state: vec![0.0; l + 1],
-            avail: vec![true; l + 1],
-            actions: vec![0; l],
-            reward: rewards.to_vec(),
-            terminated: (0..l).map(|s| terminal && s + 1 == l).collect(),
-            episode_return: rewards.iter().sum(),
-            battle_won: false,
-        }
-    }
-
-    #[test]
-    fn td_lambda_hand_computed() {
-        // Episode 0: 3 steps, terminal. Episode 1: 2 steps, time limit (bootstraps), padded.
-        let e0 = ep(&[1.0, 2.0, 3.0], true);
-        let e1 = ep(&[1.0, 1.0], false);
-        let batch = EpisodeBatch::from_episodes(SHAPE, &[&e0, &e1]);
-        assert_eq!(batch.t, 3);
-        // next_q[b, t] = value of the state after step t.
-        let next_q = [10.0, 20.0, 30.0, /* e1 */ 5.0, 6.0, 99.0];
-        let (g, l) = (0.5f32, 0.6f32);
-        let out = td_lambda_targets(&batch, &next_q, g, l);
-        // e0: terminal at t=2 → G2 = 3.
-        let g2 = 3.0;
-        let g1 = 2.0 + g * ((1.0 - l) * 20.0 + l * g2);
-        let g0 = 1.0 + g * ((1.0 - l) * 10.0 + l * g1);
-        // e1: time limit at t=1 → G1 = r + γ Q(s_2) (full bootstrap), padded t=2 → 0.
-        let h1 = 1.0 + g * 6.0;
-        let h0 = 1.0 + g * ((1.0 - l) * 5.0 + l * h1);
-        let expect = [g0, g1, g2, h0, h1, 0.0];
-        for (o, e) in out.iter().zip(expect) {
-            assert!((o - e).abs() < 1e-5, "{out:?} vs {expect:?}");
-        }
-    }
-
-    #[test]
-    fn td_lambda_zero_is_one_step_and_one_is_monte_carlo() {
-        let e = ep(&[1.0, 2.0, 3.0], true);
-        let batch = EpisodeBatch::from_episodes(SHAPE, &[&e]);
-        let next_q = [4.0, 5.0, 6.0];
-        let one_step = td_lambda_targets(&batch, &next_q, 0.9, 0.0);
-        assert_eq!(one_step, vec![1.0 + 0.9 * 4.0, 2.0 + 0.9 * 5.0, 3.0]);
-        let mc = td_lambda_targets(&batch, &next_q, 0.9, 1.0);
-        let expect = [1.0 + 0.9 * (2.0 + 0.9 * 3.0), 2.0 + 0.9 * 3.0, 3.0];
-        for (o, e) in mc.iter().zip(expect) {
-            assert!((o - e).abs() < 1e-5);
-        }
-    }
-
-    #[test]
-    fn batch_tensors_index_the_right_actions_and_masks() {
-        // i64 action indices must survive the backend's int dtype (i32 on flex).
-        let shape = EpisodeShape {
-            n_agents: 2,
-            n_actions: 3,
-            obs_dim: 1,
-            state_dim: 1,
-        };
-        let mut e = Episode {
-            len: 2,
-            obs: vec![0.0; 6],
-            state: vec![0.0, 1.0, 2.0],
-            avail: vec![true; 18],
-            actions: vec![2, 1, 0, 2],
-            reward: vec![0.0; 2],
-            terminated: vec![false, true],
-            episode_return: 0.0,
-            battle_won: false,
-        };
-        e.avail[6 + 1] = false; // step 1, agent 0, action 1
-        let batch = EpisodeBatch::from_episodes(shape, &[&e]);
-        let spec = AgentInputSpec {
-            obs_dim: 1,
-            n_agents: 2,
-            n_actions: 3,
-            last_action: true,
-            agent_id: true,
-        };
-        let device = Device::flex();
-        let bt = BatchTensors::new(&batch, &spec, None, &device, &device.clone().autodiff());
-        // Q[t, b, i, a] = 10 t + 3 i + a, so the gathered value names its index.
-        let q: Vec<f32> = (0..3 * 2 * 3)
-            .map(|k| (10 * (k / 6) + (k % 6)) as f32)
-            .collect();
-        let q = Tensor::<4>::from_data(TensorData::new(q, [3, 1, 2, 3]), &device);
-        let chosen = q.narrow(0, 0, 2).gather(3, bt.actions.clone());
-        let chosen = chosen.into_data().try_into_vec::<f32>().unwrap();
-        assert_eq!(chosen, vec![2.0, 4.0, 10.0, 15.0]);
-        let unavail = bt
-            .unavail
-            .clone()
-            .into_data()
-            .iter::<bool>()
-            .collect::<Vec<_>>();
-        assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
-        // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
-        let x1 = bt.input_step(1).into_data().try_into_vec::<f32>().unwrap();
-        assert_eq!(&x1[6..12], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
-        assert_eq!(
-            bt.mask.into_data().try_into_vec::<f32>().unwrap(),
-            vec![1.0, 1.0]
-        );
-    }
-
-    #[test]
-    fn state_norm_standardises_and_keeps_constant_features() {
-        let mut e = ep(&[0.0, 0.0, 0.0], true);
-        e.state = vec![1.0, 3.0, 1.0, 3.0]; // 4 states of 1 feature
-        let mut f = ep(&[0.0], true);
-        f.state = vec![5.0, 5.0];
-        let all = StateNorm::fit(&[e.clone(), f.clone()], 1, 0.0);
-        let mean = 18.0f32 / 6.0;
-        assert!((all.mean[0] - mean).abs() < 1e-6);
-        let var = (4.0 + 0.0 + 4.0 + 0.0 + 4.0 + 4.0) / 6.0; // Σ(v − 3)² / 6
-        assert!((all.scale[0] - 1.0 / (var as f32).sqrt()).abs() < 1e-5);
-        // A std floor above the feature's std caps its scale; below it changes nothing.
-        let floored = StateNorm::fit(&[e.clone(), f.clone()], 1, 4.0);
-        assert_eq!(floored.scale, vec![0.25]);
-        assert_eq!(StateNorm::fit(&[e.clone(), f], 1, 0.1).scale, all.scale);
-        let mut c = ep(&[0.0], true);
-        c.state = vec![7.0, 7.0];
-        let constant = StateNorm::fit(&[c], 1, 0.0);
-        assert_eq!(constant.scale, vec![1.0]);
-        let mut s = [9.0f32];
-        constant.apply(&mut s);
-        assert_eq!(s, [2.0]);
-    }
-
+    use burn::module::{ModuleVisitor, Param};
     /// A 3-episode batch of `steps` steps at the parity shapes whose episode 0 ends after
     /// `ends_after` steps (the rest is padding).
     fn small_batch_with_padding(
         steps: usize,
         ends_after: usize,
         seed: u64,
-    ) -> (crate::bench::BenchConfig, EpisodeBatch) {
-        use crate::bench::{synthetic_batch, BenchConfig, PARITY_SHAPES};
+    ) -> (crate::test_support::BenchConfig, EpisodeBatch) {
+        use crate::test_support::{synthetic_batch, BenchConfig, PARITY_SHAPES};
         let c = BenchConfig {
             batch: 3,
             steps,
@@ -992,8 +548,8 @@ mod tests {
     /// step by step and adding the per-step sums (padding included).
     #[test]
     fn aps_losses_over_all_steps_at_once_equal_the_per_step_sums() {
-        use crate::bench::bench_learner;
         use crate::components::rng_state::rng_for;
+        use crate::test_support::bench_learner;
         let (c, batch) = small_batch_with_padding(5, 3, 3);
         let device = Device::flex();
         let cfg = small_aps_config();
@@ -1059,8 +615,8 @@ mod tests {
     /// padded episode.
     #[test]
     fn bptt_update_equals_the_autodiff_unroll() {
-        use crate::bench::bench_learner;
         use crate::components::rng_state::rng_for;
+        use crate::test_support::bench_learner;
         let (c, batch) = small_batch_with_padding(6, 4, 5);
         let device = Device::flex();
         let aps = small_aps_config();
@@ -1109,41 +665,5 @@ mod tests {
                 .any(|(x, y)| *x != y);
             assert!(moved, "the updates changed nothing");
         }
-    }
-
-    #[test]
-    fn global_clip_scales_all_grads_together() {
-        let device = Device::flex().autodiff();
-        let mut rng = crate::components::rng_state::rng_for(0, 0);
-        let lin = crate::init::linear(3, 2, &mut rng, &device);
-        let x = Tensor::<2>::ones([4, 3], &device) * 100.0;
-        let loss = lin.forward(x).sum();
-        let mut grads = GradientsParams::from_grads(loss.backward(), &lin);
-        let w_before = grads
-            .get::<2>(lin.weight.id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
-        let norm = clip_global_grad_norm(&lin, &mut grads, 1.0);
-        // dL/dW = 400 everywhere (6 entries), dL/db = 4 (2 entries).
-        let expect = (6.0f32 * 400.0 * 400.0 + 2.0 * 16.0).sqrt();
-        assert!((norm - expect).abs() / expect < 1e-4, "{norm} vs {expect}");
-        let w = grads
-            .get::<2>(lin.weight.id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
-        let bias_id = lin.bias.as_ref().unwrap().id;
-        let bg = grads
-            .get::<1>(bias_id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
-        let clipped: f32 = w.iter().chain(&bg).map(|v| v * v).sum::<f32>().sqrt();
-        assert!((clipped - 1.0).abs() < 1e-3, "{clipped}");
-        assert!((w[0] / w_before[0] - 1.0 / expect).abs() < 1e-6);
     }
 }

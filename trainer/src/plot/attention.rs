@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::{draw_err, PlotError};
-use crate::attention::AttentionStep;
+use crate::recording::AttentionStep;
 
 /// Pixel size of one panel.
 const PANEL: (u32, u32) = (420, 380);

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 pub enum PlotError {
     /// Reading the attention recording failed.
     #[error(transparent)]
-    Attention(#[from] crate::attention::AttentionError),
+    Recording(#[from] crate::recording::RecordingError),
     /// A run directory's files could not be read.
     #[error("{path}: {message}")]
     Run {

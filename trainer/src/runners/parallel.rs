@@ -264,7 +264,7 @@ mod tests {
             .collect();
         // The default config's layout: obs + last action + agent id.
         let info = envs[0].info();
-        let spec = crate::training::input_spec(&crate::Config::default(), &info);
+        let spec = crate::setup::input_spec(&crate::Config::default(), &info);
         let device = Device::flex();
         let agent = RnnAgent::new(
             spec.dim(),

@@ -3,22 +3,17 @@
 //! agreement, max/mean |ΔQ| and hidden-state drift.
 //!
 //! ```text
-//! cargo run --release -p aps-runtime --example int8_vs_f32 -- WEIGHTS_F32 RECORDING.jsonl \
+//! cargo run --release -p aps-export --example int8_vs_f32 -- WEIGHTS_F32 RECORDING.jsonl \
 //!     [--int8 WEIGHTS_INT8] [--recurrent-bits 16] [--write-int8 OUT]
-//! cargo run --release -p aps-runtime --example int8_vs_f32 -- --synthesize OUT.jsonl \
+//! cargo run --release -p aps-export --example int8_vs_f32 -- --synthesize OUT.jsonl \
 //!     WEIGHTS_F32 [--episodes 8] [--steps 60] [--seed 1]
 //! ```
 //!
-//! # Recording format (JSON Lines)
-//! One line per step and agent, in time order:
-//! `{"t": 0, "agent": 0, "obs": [..], "avail": [1, 0, ..], "last_action": null, "q": [..],
-//! "action": 3}`. `t`, `agent`, `obs`, `avail` are required; `avail` entries are 0/1 or
-//! booleans; `last_action` is `null`, absent or −1 at the first step; `q` and `action` (what
-//! the trainer's policy computed and did) are optional and only reported on; an optional
-//! `episode` field and any other keys are ignored except that a change of `episode` starts a
-//! new episode. Otherwise a new episode starts when `t` decreases or an agent repeats at the
-//! same `t`. Inputs are replayed as recorded (teacher forcing), so both paths see the same
-//! observations and last actions; hidden states reset at each episode start.
+//! # Recording
+//! A decision recording as `trainer eval --record` writes it (`trainer::recording`, read here
+//! by that module's reader): inputs are replayed as recorded (teacher forcing), so both paths
+//! see the same observations and last actions; hidden states reset at each episode start
+//! (a new `episode`, or `t` going back).
 //!
 //! `--random-model OUT d_o,n_actions,n_agents,d_h,d_e SEED` writes a random f32 model
 //! (`runtime::testing::random_model`, every input feature on) to test with.
@@ -28,40 +23,15 @@
 
 use std::collections::HashSet;
 use std::error::Error;
-use std::io::{BufRead, Write};
 
 use runtime::format::{quantize_int8_file, QuantizeOptions};
 use runtime::testing::SplitMix64;
 use runtime::{AgentState, Policy};
-use serde::Deserialize;
 use serde_json::{json, Value};
+use trainer::recording::{read_decisions, RecordLine};
 
 /// State capacity: covers d_h and d_e up to 256.
 const H: usize = 256;
-
-#[derive(Debug, Deserialize)]
-struct Line {
-    t: u64,
-    agent: usize,
-    obs: Vec<f32>,
-    avail: Vec<Value>,
-    #[serde(default)]
-    last_action: Option<i64>,
-    #[serde(default)]
-    q: Option<Vec<f32>>,
-    #[serde(default)]
-    action: Option<usize>,
-    #[serde(default)]
-    episode: Option<Value>,
-}
-
-fn truthy(v: &Value) -> bool {
-    match v {
-        Value::Bool(b) => *b,
-        Value::Number(n) => n.as_f64().is_some_and(|x| x != 0.0),
-        _ => false,
-    }
-}
 
 fn arg_value(args: &[String], name: &str) -> Option<String> {
     args.iter()
@@ -190,19 +160,15 @@ fn compare(f32_file: &[u8], int_file: &[u8], recording: &str) -> Result<Value, B
     let (mut max_dh, mut rec_q_max, mut rec_action_agree, mut rec_actions) =
         (0f64, 0f64, 0u64, 0u64);
     let mut episodes: Vec<Episode> = Vec::new();
-    let (mut last_t, mut last_episode, mut seen): (Option<u64>, Option<Value>, HashSet<usize>) =
-        (None, None, HashSet::new());
+    let (mut last_t, mut seen): (Option<u64>, HashSet<usize>) = (None, HashSet::new());
 
-    let file = std::io::BufReader::new(std::fs::File::open(recording)?);
-    for (n, line) in file.lines().enumerate() {
-        let line = line?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let rec: Line =
-            serde_json::from_str(&line).map_err(|e| format!("{recording}:{}: {e}", n + 1))?;
+    let mut last_episode: Option<u64> = None;
+    for (n, rec) in read_decisions(std::path::Path::new(recording))?
+        .iter()
+        .enumerate()
+    {
         let new_episode = episodes.is_empty()
-            || (rec.episode.is_some() && rec.episode != last_episode)
+            || last_episode != Some(rec.episode)
             || last_t.is_some_and(|t| rec.t < t)
             || (last_t == Some(rec.t) && seen.contains(&rec.agent));
         if new_episode {
@@ -220,18 +186,15 @@ fn compare(f32_file: &[u8], int_file: &[u8], recording: &str) -> Result<Value, B
         }
         seen.insert(rec.agent);
         last_t = Some(rec.t);
-        last_episode = rec.episode.clone();
+        last_episode = Some(rec.episode);
 
-        let avail: Vec<bool> = rec.avail.iter().map(truthy).collect();
-        let last_action = rec.last_action.and_then(|a| usize::try_from(a).ok());
+        let (avail, last_action) = (&rec.avail, rec.last_action);
         let (mut qf, mut qq) = (vec![0.0f32; n_actions], vec![0.0f32; n_actions]);
         let (Some(f_state), Some(q_state)) = (sf.get_mut(rec.agent), sq.get_mut(rec.agent)) else {
             return Err(format!("{recording}:{}: agent {} out of range", n + 1, rec.agent).into());
         };
-        let df =
-            pf.act_with_q_values(f_state, rec.agent, &rec.obs, &avail, last_action, &mut qf)?;
-        let dq =
-            pq.act_with_q_values(q_state, rec.agent, &rec.obs, &avail, last_action, &mut qq)?;
+        let df = pf.act_with_q_values(f_state, rec.agent, &rec.obs, avail, last_action, &mut qf)?;
+        let dq = pq.act_with_q_values(q_state, rec.agent, &rec.obs, avail, last_action, &mut qq)?;
         decisions += 1;
         agree += u64::from(df.action == dq.action);
         for (a, b) in qf.iter().zip(&qq) {
@@ -251,15 +214,11 @@ fn compare(f32_file: &[u8], int_file: &[u8], recording: &str) -> Result<Value, B
             e.max_dh = e.max_dh.max(dh);
             e.final_dh = dh;
         }
-        if let Some(q) = &rec.q {
-            for (a, b) in qf.iter().zip(q) {
-                rec_q_max = rec_q_max.max(f64::from((a - b).abs()));
-            }
+        for (a, b) in qf.iter().zip(&rec.q) {
+            rec_q_max = rec_q_max.max(f64::from((a - b).abs()));
         }
-        if let Some(a) = rec.action {
-            rec_actions += 1;
-            rec_action_agree += u64::from(a == df.action);
-        }
+        rec_actions += 1;
+        rec_action_agree += u64::from(rec.action == df.action);
     }
     let longest = episodes
         .iter()
@@ -305,12 +264,7 @@ fn time_paths(
     recording: &str,
     repeats: usize,
 ) -> Result<Value, Box<dyn Error>> {
-    let text = std::fs::read_to_string(recording)?;
-    let lines: Vec<Line> = text
-        .lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(serde_json::from_str)
-        .collect::<Result<_, _>>()?;
+    let lines = read_decisions(std::path::Path::new(recording))?;
     let inputs: Vec<Timed> = lines
         .iter()
         .map(|r| {
@@ -319,9 +273,14 @@ fn time_paths(
                 .iter()
                 .map(|&v| runtime::policy::observation_to_q12(v))
                 .collect();
-            let avail = r.avail.iter().map(truthy).collect();
-            let last = r.last_action.and_then(|a| usize::try_from(a).ok());
-            (r.agent, r.t == 0, r.obs.clone(), obs_q, avail, last)
+            (
+                r.agent,
+                r.t == 0,
+                r.obs.clone(),
+                obs_q,
+                r.avail.clone(),
+                r.last_action,
+            )
         })
         .collect();
     let pf = Policy::from_bytes(f32_file)?;
@@ -397,7 +356,7 @@ fn synthesize(
         spec.n_agents as usize,
     );
     let mut rng = SplitMix64::new(seed);
-    let mut w = std::io::BufWriter::new(std::fs::File::create(out)?);
+    let mut lines = Vec::new();
     for episode in 0..episodes {
         let mut states: Vec<AgentState<H>> = (0..n_agents)
             .map(|_| AgentState::new(&policy))
@@ -414,23 +373,28 @@ fn synthesize(
                         0.8 * phase.sin() + 0.2 * rng.next_signed_unit()
                     })
                     .collect();
-                let mut avail: Vec<u8> = (0..n_actions)
-                    .map(|_| u8::from(!rng.next_u64().is_multiple_of(4)))
+                let mut mask: Vec<bool> = (0..n_actions)
+                    .map(|_| !rng.next_u64().is_multiple_of(4))
                     .collect();
-                avail[(rng.next_u64() % n_actions as u64) as usize] = 1;
-                let mask: Vec<bool> = avail.iter().map(|&a| a != 0).collect();
+                mask[(rng.next_u64() % n_actions as u64) as usize] = true;
                 let mut q = vec![0.0f32; n_actions];
                 let d = policy.act_with_q_values(state, agent, &obs, &mask, last[agent], &mut q)?;
-                let line = json!({
-                    "episode": episode, "t": t, "agent": agent, "obs": obs, "avail": avail,
-                    "last_action": last[agent], "q": q, "action": d.action,
+                lines.push(RecordLine {
+                    episode: episode as u64,
+                    t: t as u64,
+                    agent,
+                    obs,
+                    avail: mask,
+                    last_action: last[agent],
+                    q,
+                    action: d.action,
+                    attention: None,
                 });
-                writeln!(w, "{line}")?;
                 last[agent] = Some(d.action);
             }
         }
     }
-    w.flush()?;
+    trainer::recording::write_decisions(&lines, std::path::Path::new(out))?;
     eprintln!("wrote {out}: {episodes} episodes of up to {steps} steps, {n_agents} agents");
     Ok(())
 }

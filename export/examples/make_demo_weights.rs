@@ -3,10 +3,10 @@
 //!
 //! ```text
 //! # a trained policy and the first episode of its recording (what firmware/data holds):
-//! cargo run -p aps-runtime --example make_demo_weights -- firmware/data \
+//! cargo run -p aps-export --example make_demo_weights -- firmware/data \
 //!     --trained firmware/data/trained/weights.bin firmware/data/trained/episode0.jsonl
 //! # a deterministic random-weight model on synthetic observations:
-//! cargo run -p aps-runtime --example make_demo_weights -- OUT_DIR
+//! cargo run -p aps-export --example make_demo_weights -- OUT_DIR
 //! ```
 //!
 //! Inputs of `--trained WEIGHTS RECORDING`: an f32 `weights.bin` (e.g. from `trainer run`) and a
@@ -86,43 +86,26 @@ fn synthetic() -> Result<Source, Box<dyn std::error::Error>> {
     Ok((weights, inputs, None))
 }
 
-/// One recorded decision (the fields of `trainer eval --record` this tool uses).
-#[derive(serde::Deserialize)]
-struct RecordLine {
-    #[serde(default)]
-    episode: u64,
-    t: usize,
-    agent: usize,
-    obs: Vec<f32>,
-    avail: Vec<bool>,
-    action: usize,
-}
-
 /// A trained model and the first episode of its recording, with the recorded actions.
 fn trained(weights: &str, recording: &str) -> Result<Source, Box<dyn std::error::Error>> {
     let weights = std::fs::read(weights).map_err(|e| format!("{weights}: {e}"))?;
-    let text = std::fs::read_to_string(recording).map_err(|e| format!("{recording}: {e}"))?;
+    let lines = trainer::recording::read_decisions(std::path::Path::new(recording))?;
     let mut inputs: Inputs = Vec::new();
     let mut actions: Vec<Vec<usize>> = Vec::new();
-    for (n, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        let rec: RecordLine =
-            serde_json::from_str(line).map_err(|e| format!("{recording}:{}: {e}", n + 1))?;
+    for (n, rec) in lines.into_iter().enumerate() {
+        let t = rec.t as usize;
         if rec.episode != 0 {
             break;
         }
-        if rec.t == inputs.len() {
+        if t == inputs.len() {
             inputs.push(Vec::new());
             actions.push(Vec::new());
         }
-        if rec.t + 1 != inputs.len() || rec.agent != inputs[rec.t].len() {
-            return Err(format!("{recording}:{}: decisions out of order", n + 1).into());
+        if t + 1 != inputs.len() || rec.agent != inputs[t].len() {
+            return Err(format!("{recording}: decision {} out of order", n + 1).into());
         }
-        inputs[rec.t].push((rec.obs, rec.avail));
-        actions[rec.t].push(rec.action);
+        inputs[t].push((rec.obs, rec.avail));
+        actions[t].push(rec.action);
     }
     if inputs.is_empty() {
         return Err(format!("{recording}: no decisions in episode 0").into());

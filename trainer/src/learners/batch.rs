@@ -1,0 +1,167 @@
+//! A sampled [`EpisodeBatch`] (batch-major, plain Rust) as the learner's time-major tensors.
+
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+
+use crate::agents::AgentInputSpec;
+use crate::components::{EpisodeBatch, StateNorm};
+
+/// A sampled batch as time-major tensors.
+pub(crate) struct BatchTensors {
+    /// `[(T+1)·B·n, d_in]` plain.
+    pub(crate) inputs_all: Tensor<2>,
+    /// The same on the autodiff device (a constant).
+    pub(crate) inputs_all_ad: Tensor<2>,
+    /// T + 1.
+    pub(crate) steps: usize,
+    /// `[T, B, n, 1]`
+    pub(crate) actions: Tensor<4, Int>,
+    /// `[T+1, B, n, A]` true where unavailable.
+    pub(crate) unavail: Tensor<4, Bool>,
+    /// `[T+1, B, S]`
+    pub(crate) states: Tensor<3>,
+    /// `[T·B]` time-major filled mask.
+    pub(crate) mask: Tensor<1>,
+    pub(crate) mask_sum: f32,
+}
+
+impl BatchTensors {
+    /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant slice).
+    pub(crate) fn input_step(&self, step: usize) -> Tensor<2> {
+        let rows = self.inputs_all_ad.dims()[0] / self.steps;
+        self.inputs_all_ad.clone().narrow(0, step * rows, rows)
+    }
+
+    pub(crate) fn new(
+        batch: &EpisodeBatch,
+        spec: &AgentInputSpec,
+        norm: Option<&StateNorm>,
+        plain: &Device,
+        ad: &Device,
+    ) -> Self {
+        let (b, t) = (batch.b, batch.t);
+        let s = batch.shape;
+        let (n, o, a, sd) = (s.n_agents, s.obs_dim, s.n_actions, s.state_dim);
+        let d = spec.dim();
+        let rows = b * n;
+        // [T+1, B, n, d_in]
+        let mut inputs = vec![0.0f32; (t + 1) * rows * d];
+        for step in 0..=t {
+            for e in 0..b {
+                for i in 0..n {
+                    let obs_at = ((e * (t + 1) + step) * n + i) * o;
+                    let last =
+                        (step > 0).then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
+                    let out_at = ((step * b + e) * n + i) * d;
+                    spec.write(
+                        &batch.obs[obs_at..obs_at + o],
+                        last,
+                        i,
+                        &mut inputs[out_at..out_at + d],
+                    );
+                }
+            }
+        }
+        let inputs_all_ad =
+            Tensor::from_data(TensorData::new(inputs.clone(), [(t + 1) * rows, d]), ad);
+        let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
+        let mut actions = vec![0i64; t * b * n]; // [T, B, n]
+        let mut mask = vec![0.0f32; t * b]; // [T, B]
+        for step in 0..t {
+            for e in 0..b {
+                mask[step * b + e] = batch.filled[e * t + step] as u8 as f32;
+                for i in 0..n {
+                    actions[(step * b + e) * n + i] = batch.actions[(e * t + step) * n + i] as i64;
+                }
+            }
+        }
+        let mut unavail = vec![false; (t + 1) * b * n * a]; // [T+1, B, n, A]
+        let mut states = vec![0.0f32; (t + 1) * b * sd]; // [T+1, B, S]
+        for step in 0..=t {
+            for e in 0..b {
+                let src = (e * (t + 1) + step) * n * a;
+                let dst = (step * b + e) * n * a;
+                for k in 0..n * a {
+                    unavail[dst + k] = !batch.avail[src + k];
+                }
+                let src = (e * (t + 1) + step) * sd;
+                let dst = (step * b + e) * sd;
+                states[dst..dst + sd].copy_from_slice(&batch.state[src..src + sd]);
+                if let Some(norm) = norm {
+                    norm.apply(&mut states[dst..dst + sd]);
+                }
+            }
+        }
+        let mask_sum = mask.iter().sum::<f32>().max(1.0);
+        Self {
+            inputs_all,
+            inputs_all_ad,
+            steps: t + 1,
+            actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),
+            unavail: Tensor::from_data(TensorData::new(unavail, [t + 1, b, n, a]), plain),
+            states: Tensor::from_data(TensorData::new(states, [t + 1, b, sd]), plain),
+            mask: Tensor::from_data(TensorData::new(mask, [t * b]), plain),
+            mask_sum,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::components::{Episode, EpisodeShape};
+
+    #[test]
+    fn batch_tensors_index_the_right_actions_and_masks() {
+        // i64 action indices must survive the backend's int dtype (i32 on flex).
+        let shape = EpisodeShape {
+            n_agents: 2,
+            n_actions: 3,
+            obs_dim: 1,
+            state_dim: 1,
+        };
+        let mut e = Episode {
+            len: 2,
+            obs: vec![0.0; 6],
+            state: vec![0.0, 1.0, 2.0],
+            avail: vec![true; 18],
+            actions: vec![2, 1, 0, 2],
+            reward: vec![0.0; 2],
+            terminated: vec![false, true],
+            episode_return: 0.0,
+            battle_won: false,
+        };
+        e.avail[6 + 1] = false; // step 1, agent 0, action 1
+        let batch = EpisodeBatch::from_episodes(shape, &[&e]);
+        let spec = AgentInputSpec {
+            obs_dim: 1,
+            n_agents: 2,
+            n_actions: 3,
+            last_action: true,
+            agent_id: true,
+        };
+        let device = Device::flex();
+        let bt = BatchTensors::new(&batch, &spec, None, &device, &device.clone().autodiff());
+        // Q[t, b, i, a] = 10 t + 3 i + a, so the gathered value names its index.
+        let q: Vec<f32> = (0..3 * 2 * 3)
+            .map(|k| (10 * (k / 6) + (k % 6)) as f32)
+            .collect();
+        let q = Tensor::<4>::from_data(TensorData::new(q, [3, 1, 2, 3]), &device);
+        let chosen = q.narrow(0, 0, 2).gather(3, bt.actions.clone());
+        let chosen = chosen.into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(chosen, vec![2.0, 4.0, 10.0, 15.0]);
+        let unavail = bt
+            .unavail
+            .clone()
+            .into_data()
+            .iter::<bool>()
+            .collect::<Vec<_>>();
+        assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
+        // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
+        let x1 = bt.input_step(1).into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(&x1[6..12], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+        assert_eq!(
+            bt.mask.into_data().try_into_vec::<f32>().unwrap(),
+            vec![1.0, 1.0]
+        );
+    }
+}

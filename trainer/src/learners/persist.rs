@@ -1,0 +1,105 @@
+//! A learner's networks and optimizer as burn record files (`*.bpk`) in a checkpoint
+//! directory.
+
+use std::path::Path;
+
+use burn::module::Module;
+
+use super::{QLearner, QNetworks};
+
+/// burn could not save or load a module or optimizer record.
+#[derive(Debug, thiserror::Error)]
+#[error("{what} {path}: {message}")]
+pub struct ModuleFileError {
+    /// `save` or `load`.
+    pub what: &'static str,
+    /// File.
+    pub path: String,
+    /// burn's message.
+    pub message: String,
+}
+
+pub(crate) fn save_module<M: Module>(module: M, path: &Path) -> Result<(), ModuleFileError> {
+    module.save_file(path).map_err(|e| ModuleFileError {
+        what: "save",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+pub(crate) fn load_module<M: Module>(template: M, path: &Path) -> Result<M, ModuleFileError> {
+    template.try_load_file(path).map_err(|e| ModuleFileError {
+        what: "load",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), ModuleFileError> {
+    save_module(nets.agent.clone(), &dir.join(format!("{prefix}agent.bpk")))?;
+    if let Some(mixer) = &nets.mixer {
+        save_module(mixer.clone(), &dir.join(format!("{prefix}mixer.bpk")))?;
+    }
+    if let Some(aps) = &nets.aps {
+        save_module(aps.clone(), &dir.join(format!("{prefix}aps.bpk")))?;
+    }
+    Ok(())
+}
+
+fn load_networks(
+    template: &QNetworks,
+    dir: &Path,
+    prefix: &str,
+) -> Result<QNetworks, ModuleFileError> {
+    let agent = load_module(
+        template.agent.clone(),
+        &dir.join(format!("{prefix}agent.bpk")),
+    )?;
+    let mixer = match &template.mixer {
+        Some(m) => Some(load_module(
+            m.clone(),
+            &dir.join(format!("{prefix}mixer.bpk")),
+        )?),
+        None => None,
+    };
+    let aps = match &template.aps {
+        Some(m) => Some(load_module(
+            m.clone(),
+            &dir.join(format!("{prefix}aps.bpk")),
+        )?),
+        None => None,
+    };
+    Ok(QNetworks { agent, mixer, aps })
+}
+
+/// A Q-learner's part of a checkpoint: online and target networks and Adam's state.
+pub(crate) fn save_q_learner(learner: &QLearner, dir: &Path) -> Result<(), ModuleFileError> {
+    save_networks(learner.online(), dir, "")?;
+    save_networks(learner.target(), dir, "target_")?;
+    let opt_path = dir.join("optimizer.bpk");
+    learner
+        .optimizer()
+        .save(&opt_path)
+        .map_err(|e| ModuleFileError {
+            what: "save",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Loads what [`save_q_learner`] wrote into `learner`.
+pub(crate) fn load_q_learner(dir: &Path, learner: &mut QLearner) -> Result<(), ModuleFileError> {
+    let online = load_networks(learner.online(), dir, "")?;
+    let target = load_networks(learner.target(), dir, "target_")?;
+    let opt_path = dir.join("optimizer.bpk");
+    let optim = learner
+        .fresh_optimizer()
+        .load(&opt_path)
+        .map_err(|e| ModuleFileError {
+            what: "load",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    learner.restore(online, target, optim);
+    Ok(())
+}

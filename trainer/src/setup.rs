@@ -1,0 +1,163 @@
+//! A run's parts built from its config — the environments, the agent input layout, the learner —
+//! and [`load_run`], the one way a saved run (config + networks + checkpoint) comes back for
+//! `eval`, recordings, `weights.bin` and `export`.
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+
+use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::aps::Teacher;
+use crate::checkpoint::{self, CheckpointError, TrainerState};
+use crate::components::rng_state::rng_for;
+use crate::config::{Algo, Config, ConfigError};
+use crate::learners::{LearnerConfig, QLearner};
+use crate::run_dir::{RunDir, RunDirError};
+
+/// RNG stream ids (one per purpose, all derived from the run seed).
+pub(crate) mod stream {
+    pub const INIT: u64 = 0;
+    pub const ACTOR: u64 = 1;
+    pub const TEST: u64 = 2;
+    pub const SAMPLE: u64 = 3;
+    pub const EVAL: u64 = 4;
+}
+
+/// A run's parts could not be built or loaded.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SetupError {
+    /// Bad configuration (also an unusable backend).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Unknown map or env failure at construction.
+    #[error("environment `{map}`: {source}")]
+    Env {
+        /// Map name.
+        map: String,
+        /// Cause.
+        source: envs::EnvError,
+    },
+    /// The run directory or its config is missing or unreadable.
+    #[error(transparent)]
+    RunDir(#[from] RunDirError),
+    /// The checkpoint is unreadable.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+}
+
+/// `n` fresh environments of the configured map, built with the config's `[env_args]`.
+pub fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, SetupError> {
+    (0..n)
+        .map(|_| {
+            envs::make_with(&cfg.map, cfg.env_args).map_err(|source| SetupError::Env {
+                map: cfg.map.clone(),
+                source,
+            })
+        })
+        .collect()
+}
+
+/// The agent-input layout the config asks for.
+pub fn input_spec(cfg: &Config, info: &envs::EnvInfo) -> AgentInputSpec {
+    AgentInputSpec {
+        obs_dim: info.obs_dim,
+        n_agents: info.n_agents,
+        n_actions: info.n_actions,
+        last_action: cfg.obs_last_action,
+        agent_id: cfg.obs_agent_id,
+    }
+}
+
+/// Builds a learner whose networks are initialised from the seed.
+pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLearner {
+    let lcfg = LearnerConfig {
+        gamma: cfg.gamma,
+        td_lambda: cfg.td_lambda,
+        lr: cfg.lr,
+        optim_eps: cfg.optim_eps,
+        grad_norm_clip: cfg.grad_norm_clip,
+        double_q: cfg.double_q,
+        target_update_interval: cfg.target_update_interval,
+    };
+    let mixer = match cfg.algo {
+        Algo::Vdn => None,
+        _ => Some((cfg.mixing_embed_dim, cfg.hypernet_embed)),
+    };
+    let mut rng = rng_for(cfg.seed, stream::INIT);
+    let mut learner = QLearner::new(
+        lcfg,
+        input_spec(cfg, info),
+        info.state_dim,
+        cfg.rnn_hidden_dim,
+        mixer,
+        &mut rng,
+        device,
+    );
+    learner.state_norm_fit = cfg.state_norm.then_some(cfg.state_norm_min_std);
+    match cfg.aps_config() {
+        Some(aps) => learner.with_aps(aps, &mut rng),
+        None => learner,
+    }
+}
+
+/// A saved run, loaded: its config, the environment's dimensions and a learner holding the
+/// checkpoint's networks, target networks and optimizer.
+#[derive(Debug)]
+pub struct LoadedRun {
+    /// The run directory.
+    pub dir: RunDir,
+    /// The run's resolved config.
+    pub config: Config,
+    /// `t_env` of the loaded checkpoint.
+    pub checkpoint_t: u64,
+    /// The checkpoint directory.
+    pub checkpoint: PathBuf,
+    /// The environment's dimensions.
+    pub info: envs::EnvInfo,
+    /// The agent's input layout.
+    pub spec: AgentInputSpec,
+    /// The learner with the checkpoint loaded.
+    pub learner: QLearner,
+    /// The checkpoint's counters and RNG states.
+    pub state: TrainerState,
+    /// The device the networks live on.
+    pub device: Device,
+}
+
+impl LoadedRun {
+    /// A no-grad copy of the online agent (what acts and what is exported).
+    pub fn acting_agent(&self) -> RnnAgent {
+        self.learner.acting_agent()
+    }
+
+    /// APS's teacher without autodiff; `None` for QMIX / VDN.
+    pub fn acting_teacher(&self) -> Option<Teacher> {
+        self.learner.acting_teacher()
+    }
+}
+
+/// Loads checkpoint `checkpoint` (default: the latest) of the run in `run_dir`.
+pub fn load_run(run_dir: &Path, checkpoint: Option<u64>) -> Result<LoadedRun, SetupError> {
+    let dir = RunDir::open(run_dir)?;
+    let config = dir.config()?;
+    let (checkpoint_t, ckpt) = dir.checkpoint(checkpoint)?;
+    let device = config.backend.device()?;
+    let info = make_envs(&config, 1)?[0].info();
+    let spec = input_spec(&config, &info);
+    // The full learner template knows every algorithm's architecture (APS's intention encoder,
+    // teacher and identity encoder included).
+    let mut learner = build_learner(&config, &info, &device);
+    let state = checkpoint::load_into(&ckpt, &mut learner)?;
+    Ok(LoadedRun {
+        dir,
+        config,
+        checkpoint_t,
+        checkpoint: ckpt,
+        info,
+        spec,
+        learner,
+        state,
+        device,
+    })
+}

@@ -1,0 +1,149 @@
+//! Synthetic batches and learners at fixed shapes: the inputs of `trainer bench`, of the
+//! PyTorch update-parity dump and of the learner and checkpoint unit tests. Deterministic
+//! (seeded ChaCha8), no environment needed.
+
+use burn::tensor::Device;
+use rand::Rng;
+use serde::Serialize;
+
+use crate::agents::AgentInputSpec;
+use crate::aps::ApsVariant;
+use crate::components::rng_state::rng_for;
+use crate::components::{Episode, EpisodeBatch, EpisodeShape};
+use crate::learners::{LearnerConfig, QLearner};
+
+/// Bench shapes and repetitions.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct BenchConfig {
+    /// Episodes per batch.
+    pub batch: usize,
+    /// Steps per episode.
+    pub steps: usize,
+    /// Agents.
+    pub n_agents: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Actions.
+    pub n_actions: usize,
+    /// State size.
+    pub state_dim: usize,
+    /// Environments for the acting bench.
+    pub n_envs: usize,
+    /// Timed updates.
+    pub iters: usize,
+    /// Untimed warm-up updates.
+    pub warmup: usize,
+    /// APS variant on top of QMIX (`None`: plain QMIX), to price APS's teacher and losses.
+    pub aps: Option<ApsVariant>,
+    /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (`QLearner::bptt`).
+    pub autodiff_unroll: bool,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        Self {
+            batch: 32,
+            steps: 60,
+            n_agents: 5,
+            obs_dim: 80,
+            n_actions: 12,
+            state_dim: 120,
+            n_envs: 8,
+            iters: 20,
+            warmup: 3,
+            aps: None,
+            autodiff_unroll: false,
+        }
+    }
+}
+
+/// A full-length synthetic batch with a random half of the actions masked out.
+pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
+    let mut rng = rng_for(seed, 77);
+    let shape = EpisodeShape {
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        obs_dim: c.obs_dim,
+        state_dim: c.state_dim,
+    };
+    let (n, a, t) = (c.n_agents, c.n_actions, c.steps);
+    let episodes: Vec<Episode> = (0..c.batch)
+        .map(|e| {
+            let mut avail = vec![true; (t + 1) * n * a];
+            let mut actions = Vec::with_capacity(t * n);
+            for step in 0..=t {
+                for i in 0..n {
+                    let row = &mut avail[(step * n + i) * a..(step * n + i + 1) * a];
+                    for x in row.iter_mut().skip(1) {
+                        *x = rng.random::<bool>();
+                    }
+                    if step < t {
+                        let ok: Vec<usize> = (0..a).filter(|&k| row[k]).collect();
+                        actions.push(ok[rng.random_range(0..ok.len())] as u32);
+                    }
+                }
+            }
+            Episode {
+                len: t,
+                obs: (0..(t + 1) * n * c.obs_dim).map(|_| rng.random()).collect(),
+                state: (0..(t + 1) * c.state_dim).map(|_| rng.random()).collect(),
+                avail,
+                actions,
+                reward: (0..t).map(|_| rng.random()).collect(),
+                terminated: (0..t).map(|s| e % 2 == 0 && s + 1 == t).collect(),
+                episode_return: 0.0,
+                battle_won: false,
+            }
+        })
+        .collect();
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    EpisodeBatch::from_episodes(shape, &refs)
+}
+
+/// A QMIX learner at the bench's shapes with pymarl2's update settings (inputs obs + last
+/// action + agent id; `nets` = GRU size, mixer embed, hypernet size), initialised from seed 0.
+pub fn bench_learner(c: &BenchConfig, nets: (usize, usize, usize), device: &Device) -> QLearner {
+    let spec = AgentInputSpec {
+        obs_dim: c.obs_dim,
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        last_action: true,
+        agent_id: true,
+    };
+    let lcfg = LearnerConfig {
+        gamma: 0.99,
+        td_lambda: 0.6,
+        lr: 1e-3,
+        optim_eps: 1e-8,
+        grad_norm_clip: 10.0,
+        double_q: true,
+        target_update_interval: 200,
+    };
+    let (hidden, embed, hypernet) = nets;
+    QLearner::new(
+        lcfg,
+        spec,
+        c.state_dim,
+        hidden,
+        Some((embed, hypernet)),
+        &mut rng_for(0, 0),
+        device,
+    )
+}
+
+/// Shapes of the update-parity dump (small, so the JSON stays readable).
+pub const PARITY_SHAPES: BenchConfig = BenchConfig {
+    batch: 4,
+    steps: 8,
+    n_agents: 3,
+    obs_dim: 10,
+    n_actions: 5,
+    state_dim: 12,
+    n_envs: 1,
+    iters: 3,
+    warmup: 0,
+    aps: None,
+    autodiff_unroll: false,
+};
+/// GRU size, mixer embed and hypernet size of the parity dump.
+pub const PARITY_NETS: (usize, usize, usize) = (16, 8, 16);
