@@ -47,6 +47,7 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
         learner = learner.with_aps(ApsConfig::for_variant(variant), &mut rng_for(0, 1));
     }
     learner.bptt = !c.autodiff_unroll;
+    learner.threads = c.threads;
     let batch = synthetic_batch(&c, 1);
     let mut times = Vec::with_capacity(c.iters);
     for i in 0..c.warmup + c.iters {

@@ -189,6 +189,9 @@ pub struct Config {
     /// APS, not in the paper: the identity encoder sees only each row's n − 1 partner entries
     /// of e (see `ApsConfig::contra_partners_only`).
     pub contra_partners_only: bool,
+    /// Threads of one learner update (1 = all on one thread; 2 = the target network's unroll
+    /// beside the online pass and the GRU's rows split). Results are identical for any value.
+    pub learner_threads: usize,
     /// How the map is built (`[env_args]` in TOML, `--set env_args.football_reward=...`):
     /// see `envs::EnvOptions`.
     pub env_args: envs::EnvOptions,
@@ -268,6 +271,7 @@ impl Default for Config {
             teacher_detach_hidden: true,
             teacher_mask_dead: false,
             contra_partners_only: false,
+            learner_threads: 2,
             env_args: envs::EnvOptions::default(),
         }
     }
@@ -412,6 +416,13 @@ impl Config {
         };
         if self.n_envs == 0 {
             return bad("n_envs", self.n_envs.to_string(), "must be ≥ 1");
+        }
+        if self.learner_threads == 0 {
+            return bad(
+                "learner_threads",
+                self.learner_threads.to_string(),
+                "must be ≥ 1",
+            );
         }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
             return bad(

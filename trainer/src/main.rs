@@ -51,8 +51,22 @@ enum Command {
     /// Draw figures (SVG).
     #[command(subcommand)]
     Plot(PlotCommand),
-    /// Time one learner update (B=32, T=60, n=5, obs 80, 12 actions) and one acting step; JSON.
+    /// Time one learner update (B=32, T=60, n=5, obs 80, 12 actions) and one acting step; or,
+    /// with --loop, the whole training loop on a map; JSON.
     Bench {
+        /// Time the real training loop (acting, buffer, updates, target sync; tests off) on
+        /// --map with --algo for --seconds after a warm-up that fills the buffer.
+        #[arg(long = "loop")]
+        whole_loop: bool,
+        /// --loop: the map.
+        #[arg(long, default_value = "5m_vs_6m", requires = "whole_loop")]
+        map: String,
+        /// --loop: seconds to time.
+        #[arg(long, default_value_t = 30.0, requires = "whole_loop")]
+        seconds: f64,
+        /// --loop: config overrides on top of `trainer run`'s defaults (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE", requires = "whole_loop")]
+        set: Vec<String>,
         /// Backend: flex or ndarray.
         #[arg(long, default_value = "flex")]
         backend: String,
@@ -65,6 +79,9 @@ enum Command {
         /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (the default).
         #[arg(long)]
         autodiff_unroll: bool,
+        /// Threads of one learner update (the trainer's `learner_threads`).
+        #[arg(long, default_value_t = 2)]
+        learner_threads: usize,
         /// Instead: write three QMIX updates on a small batch, with the networks before and
         /// after, as JSON for `bench/torch_update_parity.py`.
         #[arg(long)]
@@ -340,11 +357,32 @@ fn main() -> anyhow::Result<()> {
         }
         Command::Plot(plot) => run_plot(plot)?,
         Command::Bench {
+            whole_loop: true,
+            map,
+            seconds,
+            set,
+            backend,
+            algo,
+            ..
+        } => {
+            let mut cfg = Config::quickstart();
+            cfg.map = map;
+            cfg.algo = Algo::parse(&algo)?;
+            cfg.set(&format!("backend={backend}"))?;
+            for s in &set {
+                cfg.set(s)?;
+            }
+            let report = training::bench_loop(cfg, seconds)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        Command::Bench {
             backend,
             iters,
             algo,
             autodiff_unroll,
+            learner_threads,
             dump_update,
+            ..
         } => {
             let mut cfg = Config::default();
             cfg.set(&format!("backend={backend}"))?;
@@ -365,6 +403,7 @@ fn main() -> anyhow::Result<()> {
                 iters,
                 aps,
                 autodiff_unroll,
+                threads: learner_threads.max(1),
                 ..Default::default()
             };
             let report = trainer::bench::run(bench, &device, &backend);

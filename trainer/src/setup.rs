@@ -95,6 +95,7 @@ pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLe
         device,
     );
     learner.state_norm_fit = cfg.state_norm.then_some(cfg.state_norm_min_std);
+    learner.threads = cfg.learner_threads;
     match cfg.aps_config() {
         Some(aps) => learner.with_aps(aps, &mut rng),
         None => learner,

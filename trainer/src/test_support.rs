@@ -37,6 +37,8 @@ pub struct BenchConfig {
     pub aps: Option<ApsVariant>,
     /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (`QLearner::bptt`).
     pub autodiff_unroll: bool,
+    /// Threads of one update (`QLearner::threads`, the trainer's `learner_threads`).
+    pub threads: usize,
 }
 
 impl Default for BenchConfig {
@@ -53,6 +55,7 @@ impl Default for BenchConfig {
             warmup: 3,
             aps: None,
             autodiff_unroll: false,
+            threads: 2,
         }
     }
 }
@@ -144,6 +147,7 @@ pub const PARITY_SHAPES: BenchConfig = BenchConfig {
     warmup: 0,
     aps: None,
     autodiff_unroll: false,
+    threads: 1,
 };
 /// GRU size, mixer embed and hypernet size of the parity dump.
 pub const PARITY_NETS: (usize, usize, usize) = (16, 8, 16);

@@ -136,6 +136,19 @@ pub fn resume(
     Trainer::new(dir, cfg, Some(ckpt))?.run(on_progress)
 }
 
+/// One iteration of the loop: the episodes collected, the update's statistics (if one was made)
+/// and where its wall-clock time went (never written to `metrics.jsonl`).
+struct Iteration {
+    episodes: Vec<Episode>,
+    stats: Option<UpdateStats>,
+    /// Seconds the runner spent collecting.
+    act_s: f64,
+    /// Seconds the learner spent on its update (0 without one).
+    learn_s: f64,
+    /// Seconds of the whole iteration.
+    wall_s: f64,
+}
+
 struct Trainer {
     dir: RunDir,
     cfg: Config,
@@ -247,7 +260,8 @@ impl Trainer {
     }
 
     /// Collects one batch of training episodes and makes (at most) one update.
-    fn iterate(&mut self, epsilon: f32) -> Result<(Vec<Episode>, Option<UpdateStats>), TrainError> {
+    fn iterate(&mut self, epsilon: f32) -> Result<Iteration, TrainError> {
+        let started = Instant::now();
         let acting = self.learner.acting_agent();
         let mode = RunMode::Train { epsilon };
         let first = self.state.episode;
@@ -266,25 +280,44 @@ impl Trainer {
             let experience = &mut self.experience;
             let sample_rng = &mut self.sample_rng;
             let episode_num = self.state.episode;
-            let (episodes, stats) = std::thread::scope(|s| {
-                let actor = s.spawn(move || runner.run(&acting, mode, first));
+            let (acted, stats, learn_s) = std::thread::scope(|s| {
+                let actor = s.spawn(move || {
+                    let t = Instant::now();
+                    (runner.run(&acting, mode, first), t.elapsed().as_secs_f64())
+                });
+                let t = Instant::now();
                 let stats = can_train.then(|| {
                     let batch = experience.next_batch(sample_rng);
                     learner.train(&batch, episode_num)
                 });
-                (actor.join(), stats)
+                (actor.join(), stats, t.elapsed().as_secs_f64())
             });
-            let episodes = episodes.map_err(|_| TrainError::ActorPanic)??;
+            let (episodes, act_s) = acted.map_err(|_| TrainError::ActorPanic)?;
+            let episodes = episodes?;
             self.add_episodes(&episodes);
-            Ok((episodes, stats))
+            Ok(Iteration {
+                episodes,
+                stats,
+                act_s,
+                learn_s,
+                wall_s: started.elapsed().as_secs_f64(),
+            })
         } else {
             let episodes = self.runner.run(&acting, mode, first)?;
+            let act_s = started.elapsed().as_secs_f64();
             self.add_episodes(&episodes);
             let stats = self.experience.ready().then(|| {
                 let batch = self.experience.next_batch(&mut self.sample_rng);
                 self.learner.train(&batch, self.state.episode)
             });
-            Ok((episodes, stats))
+            let wall_s = started.elapsed().as_secs_f64();
+            Ok(Iteration {
+                episodes,
+                stats,
+                act_s,
+                learn_s: wall_s - act_s,
+                wall_s,
+            })
         }
     }
 
@@ -338,7 +371,9 @@ impl Trainer {
         let t_start = self.state.t_env;
         while self.state.t_env < self.cfg.t_max {
             let epsilon = self.schedule.value(self.state.t_env);
-            let (episodes, stats) = self.iterate(epsilon)?;
+            let Iteration {
+                episodes, stats, ..
+            } = self.iterate(epsilon)?;
             self.state.accum.add_episodes(&episodes);
             if let Some(s) = &stats {
                 self.state.accum.add_update(s);
@@ -403,6 +438,103 @@ impl Trainer {
             last_test_win: self.state.last_test_win,
         })
     }
+}
+
+/// What `trainer bench --loop` measured: the real training loop (acting, buffer, updates,
+/// target sync; no tests, logs or checkpoints) over a timed window after a warm-up that filled
+/// the buffer and made the first updates.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopReport {
+    /// Map.
+    pub map: String,
+    /// Algorithm.
+    pub algo: String,
+    /// Environments stepped together.
+    pub n_envs: usize,
+    /// Episodes per update.
+    pub batch_size: usize,
+    /// Actor and learner on two threads (`overlap`).
+    pub overlap: bool,
+    /// Env steps of the warm-up (not timed).
+    pub warmup_env_steps: u64,
+    /// Seconds timed.
+    pub timed_s: f64,
+    /// Env steps in the timed window.
+    pub env_steps: u64,
+    /// Updates in the timed window.
+    pub updates: u64,
+    /// Env steps per second.
+    pub env_steps_per_s: f64,
+    /// Updates per second.
+    pub updates_per_s: f64,
+    /// Share of wall time the runner was collecting.
+    pub acting_share: f64,
+    /// Share of wall time the learner was updating.
+    pub learning_share: f64,
+    /// Share of wall time the learner thread waited for the runner (overlap), or 0.
+    pub learner_waiting_share: f64,
+    /// Share of wall time the runner waited for the learner (overlap), or 0.
+    pub actor_waiting_share: f64,
+    /// Mean milliseconds per update.
+    pub learn_ms_per_update: f64,
+    /// Mean milliseconds of collection per iteration (`n_envs` episodes).
+    pub act_ms_per_iteration: f64,
+}
+
+/// Runs the training loop of `cfg` for about `seconds` of wall time after a warm-up (the buffer
+/// filled and three updates made), in a temporary run directory that is removed afterwards.
+pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
+    cfg.validate()?;
+    let root = std::env::temp_dir().join(format!(
+        "aps-bench-loop-{}-{}",
+        std::process::id(),
+        crate::run_dir::timestamp()
+    ));
+    let dir = RunDir::create_at(&root, &cfg)?;
+    let result = (|| {
+        let mut trainer = Trainer::new(dir, cfg.clone(), None)?;
+        let mut warm_updates = 0;
+        while warm_updates < 3 {
+            let epsilon = trainer.schedule.value(trainer.state.t_env);
+            warm_updates += usize::from(trainer.iterate(epsilon)?.stats.is_some());
+        }
+        let (t0, u0) = (trainer.state.t_env, trainer.learner.updates());
+        let (mut act, mut learn, mut wall) = (0.0, 0.0, 0.0);
+        let mut iterations = 0u64;
+        while wall < seconds {
+            let epsilon = trainer.schedule.value(trainer.state.t_env);
+            let it = trainer.iterate(epsilon)?;
+            act += it.act_s;
+            learn += it.learn_s;
+            wall += it.wall_s;
+            iterations += 1;
+        }
+        let env_steps = trainer.state.t_env - t0;
+        let updates = trainer.learner.updates() - u0;
+        let overlap = cfg.overlap && trainer.experience.allows_overlap();
+        let idle = |busy: f64| if overlap { (wall - busy) / wall } else { 0.0 };
+        Ok(LoopReport {
+            map: cfg.map.clone(),
+            algo: cfg.algo.name().into(),
+            n_envs: cfg.n_envs,
+            batch_size: cfg.batch_size,
+            overlap,
+            warmup_env_steps: t0,
+            timed_s: wall,
+            env_steps,
+            updates,
+            env_steps_per_s: env_steps as f64 / wall,
+            updates_per_s: updates as f64 / wall,
+            acting_share: act / wall,
+            learning_share: learn / wall,
+            learner_waiting_share: idle(learn),
+            actor_waiting_share: idle(act),
+            learn_ms_per_update: 1e3 * learn / updates.max(1) as f64,
+            act_ms_per_iteration: 1e3 * act / iterations.max(1) as f64,
+        })
+    })();
+    let _ = std::fs::remove_dir_all(&root);
+    result
 }
 
 /// Plays `episodes` greedy episodes with the agent of a checkpoint.

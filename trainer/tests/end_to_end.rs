@@ -370,3 +370,99 @@ fn aps_with_zero_lambdas_logs_no_aux_loss_and_matches_its_td_loss() {
     );
     assert!(series(&m, "loss_contra").iter().all(|&x| x == 0.0));
 }
+
+/// A short 3m config small enough for a test (several agents, so the GRU has rows to split).
+fn tiny_3m(algo: &str) -> Config {
+    let mut c = Config::default();
+    for s in [
+        "map=3m".to_string(),
+        format!("algo={algo}"),
+        "t_max=1500".into(),
+        "n_envs=2".into(),
+        "batch_size=4".into(),
+        "buffer_size=64".into(),
+        "test_interval=500".into(),
+        "test_nepisode=2".into(),
+        "log_interval=500".into(),
+        "save_model_interval=0".into(),
+        "rnn_hidden_dim=16".into(),
+        "mixing_embed_dim=8".into(),
+        "hypernet_embed=16".into(),
+        "aps_embed_dim=8".into(),
+    ] {
+        c.set(&s).unwrap();
+    }
+    c
+}
+
+/// Every kept parameter value of a run's latest agent (what `export` writes), by tensor.
+fn agent_values(root: &Path) -> Vec<(runtime::format::TensorId, Vec<f32>)> {
+    let run = trainer::load_run(root, None).unwrap();
+    trainer::deploy::DeployModel::from_agent(&run.acting_agent(), &run.spec)
+        .unwrap()
+        .tensors
+}
+
+/// `learner_threads` only changes who computes what: the same run, to the byte, with 1 and 3
+/// threads (QMIX and APS; batch 32 on 3m and the trainer's GRU size 64, so the GRU's 96 rows
+/// split into three parts of two 16-row tiles).
+#[test]
+fn learner_threads_do_not_change_a_run() {
+    for algo in ["qmix", "aps"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut files = vec![];
+        for threads in [1, 3] {
+            let mut cfg = tiny_3m(algo);
+            cfg.batch_size = 32;
+            cfg.rnn_hidden_dim = 64;
+            cfg.learner_threads = threads;
+            let root = tmp.path().join(format!("t{threads}"));
+            training::train_at(cfg, &root, &mut quiet).unwrap();
+            files.push((
+                std::fs::read(root.join("metrics.jsonl")).unwrap(),
+                agent_values(&root),
+            ));
+        }
+        assert!(!files[0].0.is_empty());
+        assert!(
+            files[0].0 == files[1].0,
+            "{algo}: metrics differ with 1 and 3 learner threads"
+        );
+        // (burn's record files carry each parameter's random id, so compare the values.)
+        assert!(files[0].1 == files[1].1, "{algo}: final agents differ");
+    }
+}
+
+/// `trainer bench --loop`: the real loop ran (episodes collected, updates made) and the wall
+/// time shares are fractions.
+#[test]
+fn the_loop_bench_times_real_updates() {
+    let report = training::bench_loop(tiny_3m("qmix"), 0.5).unwrap();
+    assert!(
+        report.warmup_env_steps > 0 && report.env_steps > 0,
+        "{report:?}"
+    );
+    assert!(
+        report.updates > 0 && report.learn_ms_per_update > 0.0,
+        "{report:?}"
+    );
+    assert!(report.timed_s >= 0.5, "{report:?}");
+    for share in [
+        report.acting_share,
+        report.learning_share,
+        report.learner_waiting_share,
+        report.actor_waiting_share,
+    ] {
+        assert!((0.0..=1.0 + 1e-9).contains(&share), "{report:?}");
+    }
+    assert!(report.overlap);
+    let err = training::bench_loop(
+        Config {
+            map: "no_such_map".into(),
+            ..tiny_3m("qmix")
+        },
+        0.1,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("no_such_map"), "{err}");
+}

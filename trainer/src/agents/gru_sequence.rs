@@ -58,7 +58,8 @@ pub struct GruGrads {
     pub b_hh: Tensor<1>,
 }
 
-/// Runs the recurrence from `h_0 = 0`.
+/// Runs the recurrence from `h_0 = 0`, the rows split over `threads` threads (rows are
+/// independent in a GRU, so every split gives bit-identical results; tested).
 ///
 /// `record` keeps the gates for [`backward`]; without it only `h` is filled (target networks).
 ///
@@ -71,56 +72,165 @@ pub fn forward(
     rows: usize,
     steps: usize,
     record: bool,
+    threads: usize,
 ) -> GruTape {
     let [hidden, three_h] = w_hh.dims();
     assert_eq!(three_h, 3 * hidden, "W_hh must be [H, 3H]");
     assert_eq!(gi.len(), steps * rows * three_h, "gi must be [S, R, 3H]");
     assert_eq!(b_hh.len(), three_h, "b_hh must be [3H]");
-    let device = w_hh.device();
     let step_len = rows * hidden;
     let mut h = vec![0.0f32; (steps + 1) * step_len];
     let cap = if record { steps * step_len } else { 0 };
-    let (mut r_all, mut z_all, mut n_all, mut ghn_all) = (
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
-        Vec::with_capacity(cap),
+    let (mut r, mut z, mut n, mut gh_n) = (
+        vec![0.0f32; cap],
+        vec![0.0f32; cap],
+        vec![0.0f32; cap],
+        vec![0.0f32; cap],
     );
-    let (mut r, mut z, mut n, mut ghn) = (
-        vec![0.0f32; hidden],
-        vec![0.0f32; hidden],
-        vec![0.0f32; hidden],
-        vec![0.0f32; hidden],
-    );
-    for s in 0..steps {
-        let (done, rest) = h.split_at_mut((s + 1) * step_len);
-        let h_prev = &done[s * step_len..]; // [R, H]
-        let h_next = &mut rest[..step_len]; // [R, H]
-        let gh = matmul_plain(h_prev, rows, w_hh, &device); // [R, 3H]
-        let gi_s = &gi[s * rows * three_h..(s + 1) * rows * three_h]; // [R, 3H]
-        for k in 0..rows {
-            let gi_k = &gi_s[k * three_h..(k + 1) * three_h];
-            let gh_k = &gh[k * three_h..(k + 1) * three_h];
-            let hp = &h_prev[k * hidden..(k + 1) * hidden];
-            let hn = &mut h_next[k * hidden..(k + 1) * hidden];
-            gru_gates(gi_k, gh_k, b_hh, hp, hn, (&mut r, &mut z, &mut n, &mut ghn));
-            if record {
-                r_all.extend_from_slice(&r);
-                z_all.extend_from_slice(&z);
-                n_all.extend_from_slice(&n);
-                ghn_all.extend_from_slice(&ghn);
-            }
+    let parts = row_parts(rows, threads);
+    let mut jobs: Vec<ForwardRows<'_>> = parts
+        .iter()
+        .map(|range| ForwardRows {
+            range: range.clone(),
+            h: Vec::new(),
+            gates: Vec::new(),
+        })
+        .collect();
+    for (job, slices) in jobs.iter_mut().zip(split_steps(&mut h, &parts, hidden)) {
+        job.h = slices;
+    }
+    if record {
+        let mut gate_parts: Vec<Vec<[&mut [f32]; 4]>> = parts.iter().map(|_| Vec::new()).collect();
+        let split = [&mut r, &mut z, &mut n, &mut gh_n].map(|buf| split_steps(buf, &parts, hidden));
+        let [sr, sz, sn, sg] = split;
+        for (p, (((r, z), n), g)) in sr.into_iter().zip(sz).zip(sn).zip(sg).enumerate() {
+            gate_parts[p] = r
+                .into_iter()
+                .zip(z)
+                .zip(n)
+                .zip(g)
+                .map(|(((r, z), n), g)| [r, z, n, g])
+                .collect();
+        }
+        for (job, gates) in jobs.iter_mut().zip(gate_parts) {
+            job.gates = gates;
         }
     }
+    let run = |job: ForwardRows<'_>| job.run(gi, w_hh, b_hh, rows, steps);
+    std::thread::scope(|scope| {
+        let mut jobs = jobs.into_iter();
+        let first = jobs.next();
+        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
+        if let Some(job) = first {
+            run(job);
+        }
+        for other in others {
+            other.join().expect("a GRU forward thread does not panic");
+        }
+    });
     GruTape {
         rows,
         hidden,
         steps,
         h,
-        r: r_all,
-        z: z_all,
-        n: n_all,
-        gh_n: ghn_all,
+        r,
+        z,
+        n,
+        gh_n,
+    }
+}
+
+/// Rows per block of a split: parts start on multiples of this, so each part's rows meet the
+/// per-step matmul in the same 16-row tiles as in the unsplit matrix (gemm's f32 microkernel
+/// is 16 rows tall on AVX2/AVX-512) and every split gives the same bits.
+const ROW_BLOCK: usize = 16;
+
+/// Contiguous row ranges, at most one per thread, each at least two [`ROW_BLOCK`]s and a whole
+/// number of them except the last (none empty; fewer than `threads` when rows are few). gemm
+/// picks other blockings for a single 16-row tile, so parts never get that small.
+fn row_parts(rows: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
+    let blocks = rows.div_ceil(ROW_BLOCK);
+    let parts = threads.clamp(1, (blocks / 2).max(1));
+    (0..parts)
+        .map(|p| {
+            let start = (blocks * p / parts * ROW_BLOCK).min(rows);
+            let end = (blocks * (p + 1) / parts * ROW_BLOCK).min(rows);
+            start..end
+        })
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// For each row range, the per-step slices of a `[steps, R, width]` buffer that hold its rows
+/// (disjoint, so each range can be written by its own thread).
+fn split_steps<'a>(
+    buf: &'a mut [f32],
+    parts: &[std::ops::Range<usize>],
+    width: usize,
+) -> Vec<Vec<&'a mut [f32]>> {
+    let rows = parts.last().map_or(0, |r| r.end);
+    let mut out: Vec<Vec<&'a mut [f32]>> = parts.iter().map(|_| Vec::new()).collect();
+    if rows == 0 {
+        return out;
+    }
+    for step in buf.chunks_mut(rows * width) {
+        let mut rest = step;
+        for (p, range) in parts.iter().enumerate() {
+            let (mine, tail) = rest.split_at_mut(range.len() * width);
+            out[p].push(mine);
+            rest = tail;
+        }
+    }
+    out
+}
+
+/// One thread's rows of the forward recurrence.
+struct ForwardRows<'a> {
+    range: std::ops::Range<usize>,
+    /// `[S + 1]` slices of `[rows, H]`.
+    h: Vec<&'a mut [f32]>,
+    /// `[S]` × (r, z, n, gh_n) slices of `[rows, H]`; empty without recording.
+    gates: Vec<[&'a mut [f32]; 4]>,
+}
+
+impl ForwardRows<'_> {
+    fn run(mut self, gi: &[f32], w_hh: &Tensor<2>, b_hh: &[f32], rows: usize, steps: usize) {
+        let [hidden, three_h] = w_hh.dims();
+        let device = w_hh.device();
+        let m = self.range.len();
+        let mut scratch = [(); 4].map(|_| vec![0.0f32; hidden]);
+        for s in 0..steps {
+            let (done, rest) = self.h.split_at_mut(s + 1);
+            let h_prev: &[f32] = done[s]; // [m, H]
+            let h_next = &mut rest[0]; // [m, H]
+            let gh = matmul_plain(h_prev, m, w_hh, &device); // [m, 3H]
+            let gi_s =
+                &gi[(s * rows + self.range.start) * three_h..(s * rows + self.range.end) * three_h]; // [m, 3H]
+            for k in 0..m {
+                let (g3, h1) = (k * three_h..(k + 1) * three_h, k * hidden..(k + 1) * hidden);
+                let hp = &h_prev[h1.clone()];
+                let hn = &mut h_next[h1.clone()];
+                match self.gates.get_mut(s) {
+                    Some([r, z, n, ghn]) => gru_gates(
+                        &gi_s[g3.clone()],
+                        &gh[g3],
+                        b_hh,
+                        hp,
+                        hn,
+                        (
+                            &mut r[h1.clone()],
+                            &mut z[h1.clone()],
+                            &mut n[h1.clone()],
+                            &mut ghn[h1],
+                        ),
+                    ),
+                    None => {
+                        let [r, z, n, ghn] = &mut scratch;
+                        gru_gates(&gi_s[g3.clone()], &gh[g3], b_hh, hp, hn, (r, z, n, ghn));
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -153,13 +263,14 @@ fn gru_gates(
     }
 }
 
-/// BPTT through a recorded sequence.
+/// BPTT through a recorded sequence, the rows split over `threads` threads (bit-identical for
+/// every split: the per-row recurrence is independent and `dW_hh` is one matmul at the end).
 ///
 /// # Shapes
 /// - `dh_out`: `[S, R, H]` flattened, `dL/dh_t` for the output of every step (the loss's
 ///   direct dependence; the recurrence's part is added here)
 /// - `w_hh`: `[H, 3H]` (the weights the forward ran with, plain device)
-pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>) -> GruGrads {
+pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize) -> GruGrads {
     let (rows, hd, steps) = (tape.rows, tape.hidden, tape.steps);
     let three_h = 3 * hd;
     let step_len = rows * hd;
@@ -172,50 +283,26 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>) -> GruGrads {
     let w_t = w_hh.clone().transpose(); // [3H, H]
     let mut dgi = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
     let mut dgh = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
-    let mut carry = vec![0.0f32; step_len]; // dL/dh_{s+1} through the recurrence, [R, H]
-    for s in (0..steps).rev() {
-        let at = s * step_len;
-        let h_prev = &tape.h[at..at + step_len]; // [R, H]
-        for k in 0..rows {
-            let o = k * hd;
-            let g = (s * rows + k) * three_h;
-            let (dgi_r, rest) = dgi[g..g + three_h].split_at_mut(hd);
-            let (dgi_z, dgi_n) = rest.split_at_mut(hd);
-            let (dgh_r, rest) = dgh[g..g + three_h].split_at_mut(hd);
-            let (dgh_z, dgh_n) = rest.split_at_mut(hd);
-            let r = &tape.r[at + o..at + o + hd];
-            let z = &tape.z[at + o..at + o + hd];
-            let n = &tape.n[at + o..at + o + hd];
-            let ghn = &tape.gh_n[at + o..at + o + hd];
-            let hp = &h_prev[o..o + hd];
-            let dh_ext = &dh_out[at + o..at + o + hd];
-            let c = &mut carry[o..o + hd];
-            for j in 0..hd {
-                let dh = dh_ext[j] + c[j];
-                // h' = n + z (h − n)
-                let dn = dh * (1.0 - z[j]);
-                let dz = dh * (hp[j] - n[j]);
-                c[j] = dh * z[j]; // direct path to h_prev; the W_hh path is added below
-                                  // n = tanh(a_n), a_n = gi_n + r gh_n
-                let da_n = dn * (1.0 - n[j] * n[j]);
-                let da_r = da_n * ghn[j] * r[j] * (1.0 - r[j]);
-                let da_z = dz * z[j] * (1.0 - z[j]);
-                dgi_r[j] = da_r;
-                dgi_z[j] = da_z;
-                dgi_n[j] = da_n;
-                dgh_r[j] = da_r;
-                dgh_z[j] = da_z;
-                dgh_n[j] = da_n * r[j];
-            }
+    let parts = row_parts(rows, threads);
+    let jobs: Vec<BackwardRows<'_>> = parts
+        .iter()
+        .cloned()
+        .zip(split_steps(&mut dgi, &parts, three_h))
+        .zip(split_steps(&mut dgh, &parts, three_h))
+        .map(|((range, dgi), dgh)| BackwardRows { range, dgi, dgh })
+        .collect();
+    let run = |job: BackwardRows<'_>| job.run(tape, dh_out, &w_t);
+    std::thread::scope(|scope| {
+        let mut jobs = jobs.into_iter();
+        let first = jobs.next();
+        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
+        if let Some(job) = first {
+            run(job);
         }
-        if s > 0 {
-            let g = s * rows * three_h;
-            let via_w = matmul_plain(&dgh[g..g + rows * three_h], rows, &w_t, &device); // [R, H]
-            for (c, v) in carry.iter_mut().zip(&via_w) {
-                *c += v;
-            }
+        for other in others {
+            other.join().expect("a GRU backward thread does not panic");
         }
-    }
+    });
     // dW_hh = Σ_s h_{s}ᵀ dgh_s: one [H, S·R]·[S·R, 3H] matmul; db_hh = Σ rows of dgh.
     let h_prev_all = Tensor::<2>::from_data(
         TensorData::new(tape.h[..steps * step_len].to_vec(), [steps * rows, hd]),
@@ -228,6 +315,69 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>) -> GruGrads {
         gi: dgi,
         w_hh: w_grad,
         b_hh: b_grad,
+    }
+}
+
+/// One thread's rows of the backward recurrence.
+struct BackwardRows<'a> {
+    range: std::ops::Range<usize>,
+    /// `[S]` slices of `[rows, 3H]`.
+    dgi: Vec<&'a mut [f32]>,
+    /// `[S]` slices of `[rows, 3H]`.
+    dgh: Vec<&'a mut [f32]>,
+}
+
+impl BackwardRows<'_> {
+    fn run(mut self, tape: &GruTape, dh_out: &[f32], w_t: &Tensor<2>) {
+        let (rows, hd, steps) = (tape.rows, tape.hidden, tape.steps);
+        let three_h = 3 * hd;
+        let step_len = rows * hd;
+        let device = w_t.device();
+        let m = self.range.len();
+        let mut carry = vec![0.0f32; m * hd]; // dL/dh_{s+1} through the recurrence, [m, H]
+        for s in (0..steps).rev() {
+            let at = s * step_len;
+            let h_prev = &tape.h[at..at + step_len]; // [R, H]
+            for k in 0..m {
+                let row = self.range.start + k;
+                let o = row * hd;
+                let g = k * three_h;
+                let (dgi_r, rest) = self.dgi[s][g..g + three_h].split_at_mut(hd);
+                let (dgi_z, dgi_n) = rest.split_at_mut(hd);
+                let (dgh_r, rest) = self.dgh[s][g..g + three_h].split_at_mut(hd);
+                let (dgh_z, dgh_n) = rest.split_at_mut(hd);
+                let r = &tape.r[at + o..at + o + hd];
+                let z = &tape.z[at + o..at + o + hd];
+                let n = &tape.n[at + o..at + o + hd];
+                let ghn = &tape.gh_n[at + o..at + o + hd];
+                let hp = &h_prev[o..o + hd];
+                let dh_ext = &dh_out[at + o..at + o + hd];
+                let c = &mut carry[k * hd..(k + 1) * hd];
+                for j in 0..hd {
+                    let dh = dh_ext[j] + c[j];
+                    // h' = n + z (h − n)
+                    let dn = dh * (1.0 - z[j]);
+                    let dz = dh * (hp[j] - n[j]);
+                    c[j] = dh * z[j]; // direct path to h_prev; the W_hh path is added below
+                                      // n = tanh(a_n), a_n = gi_n + r gh_n
+                    let da_n = dn * (1.0 - n[j] * n[j]);
+                    let da_r = da_n * ghn[j] * r[j] * (1.0 - r[j]);
+                    let da_z = dz * z[j] * (1.0 - z[j]);
+                    dgi_r[j] = da_r;
+                    dgi_z[j] = da_z;
+                    dgi_n[j] = da_n;
+                    dgh_r[j] = da_r;
+                    dgh_z[j] = da_z;
+                    dgh_n[j] = da_n * r[j];
+                }
+            }
+            if s > 0 {
+                let via_w = matmul_plain(self.dgh[s], m, w_t, &device); // [m, H]
+                for (c, v) in carry.iter_mut().zip(&via_w) {
+                    *c += v;
+                }
+            }
+        }
     }
 }
 
@@ -261,16 +411,23 @@ pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
     (w, b)
 }
 
-/// The hidden states of `agent`'s GRU over `steps` steps of `rows` rows, without gradient:
-/// `gi_all` `[steps·rows, 3H]` (plain device) → `[steps·rows, H]`.
-pub fn hidden_states(agent: &RnnAgent, gi_all: Tensor<2>, rows: usize, steps: usize) -> Tensor<2> {
+/// The hidden states of `agent`'s GRU over `steps` steps of `rows` rows, without gradient,
+/// the rows split over `threads` threads: `gi_all` `[steps·rows, 3H]` (plain device) →
+/// `[steps·rows, H]`.
+pub fn hidden_states(
+    agent: &RnnAgent,
+    gi_all: Tensor<2>,
+    rows: usize,
+    steps: usize,
+    threads: usize,
+) -> Tensor<2> {
     let device = gi_all.device();
     let gi = gi_all
         .into_data()
         .try_into_vec::<f32>()
         .expect("f32 tensor");
     let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh);
-    let tape = forward(&gi, &w_hh, &b_hh, rows, steps, false);
+    let tape = forward(&gi, &w_hh, &b_hh, rows, steps, false, threads);
     Tensor::<2>::from_data(
         TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
         &device,
@@ -288,6 +445,8 @@ pub struct Recurrence {
     tape: GruTape,
     /// `[H, 3H]`, plain.
     w_hh: Tensor<2>,
+    /// Threads of the BPTT.
+    threads: usize,
 }
 
 /// The gradients [`Recurrence::backward`] produces, over one module's parameters.
@@ -300,13 +459,15 @@ pub struct RecurrenceGrads {
 }
 
 impl Recurrence {
-    /// Runs `agent`'s GRU over `gi_all` `[steps·rows, 3H]` (autodiff device) on plain buffers;
-    /// the hidden states become a new leaf on `ad` ([`hidden`](Self::hidden)).
+    /// Runs `agent`'s GRU over `gi_all` `[steps·rows, 3H]` (autodiff device) on plain buffers,
+    /// forward and (later) backward on `threads` threads; the hidden states become a new leaf
+    /// on `ad` ([`hidden`](Self::hidden)).
     pub fn forward(
         agent: &RnnAgent,
         gi_all: Tensor<2>,
         rows: usize,
         steps: usize,
+        threads: usize,
         ad: &Device,
     ) -> Self {
         let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
@@ -317,7 +478,7 @@ impl Recurrence {
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 tensor");
-        let tape = forward(&gi, &w_hh, &b_hh, rows, steps, true);
+        let tape = forward(&gi, &w_hh, &b_hh, rows, steps, true, threads);
         let h_leaf = Tensor::<2>::from_data(
             TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
             ad,
@@ -328,6 +489,7 @@ impl Recurrence {
             h_leaf,
             tape,
             w_hh,
+            threads,
         }
     }
 
@@ -355,7 +517,7 @@ impl Recurrence {
             .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
             .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
         let mut head = GradientsParams::from_grads(head, module);
-        let g = backward(&self.tape, &dh, &self.w_hh);
+        let g = backward(&self.tape, &dh, &self.w_hh, self.threads);
         let [rows, three_h] = self.gi_all.dims();
         let dgi = Tensor::<2>::from_data(TensorData::new(g.gi, [rows, three_h]), plain);
         let surrogate = (self.gi_all * dgi).sum(); // [1]
@@ -402,7 +564,10 @@ mod tests {
     }
 
     fn case(seed: u64) -> Case {
-        let (rows, steps, hidden) = (3, 5, 4);
+        case_sized(seed, 3, 5, 4)
+    }
+
+    fn case_sized(seed: u64, rows: usize, steps: usize, hidden: usize) -> Case {
         let mut rng = rng_for(seed, 0);
         let cell = GruCell::new(2, hidden, &mut rng, &Device::flex().autodiff());
         let gi = (0..steps * rows * 3 * hidden)
@@ -432,7 +597,7 @@ mod tests {
         let c = case(1);
         let device = Device::flex().autodiff();
         let (w, b) = plain_weights(&c.cell);
-        let tape = forward(&c.gi, &w, &b, c.rows, c.steps, false);
+        let tape = forward(&c.gi, &w, &b, c.rows, c.steps, false, 1);
         let three_h = 3 * c.hidden;
         let mut h = Tensor::<2>::zeros([c.rows, c.hidden], &device);
         let mut expected = vec![];
@@ -476,8 +641,8 @@ mod tests {
             let want_b = to_vec(cell.hh.bias.as_ref().unwrap().val().grad(&grads).unwrap());
 
             let (w, b) = plain_weights(&c.cell);
-            let tape = forward(&c.gi, &w, &b, c.rows, c.steps, true);
-            let got = backward(&tape, &c.readout, &w);
+            let tape = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
+            let got = backward(&tape, &c.readout, &w, 1);
             for (name, got, want) in [
                 ("gi", got.gi.clone(), want_gi),
                 ("W_hh", to_vec(got.w_hh.clone()), want_w),
@@ -498,10 +663,63 @@ mod tests {
     fn forward_without_record_keeps_only_h() {
         let c = case(4);
         let (w, b) = plain_weights(&c.cell);
-        let full = forward(&c.gi, &w, &b, c.rows, c.steps, true);
-        let lean = forward(&c.gi, &w, &b, c.rows, c.steps, false);
+        let full = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
+        let lean = forward(&c.gi, &w, &b, c.rows, c.steps, false, 1);
         assert_eq!(full.h, lean.h);
         assert!(lean.r.is_empty() && !full.r.is_empty());
         assert!(full.h[..c.rows * c.hidden].iter().all(|&x| x == 0.0));
+    }
+
+    /// Splitting the rows over threads changes nothing, to the bit: hidden states, gates and
+    /// every gradient, for splits that do and do not divide the rows.
+    #[test]
+    fn every_thread_split_gives_the_same_bits() {
+        let same = |a: &[f32], b: &[f32], what: &str| {
+            let first = a
+                .iter()
+                .zip(b)
+                .position(|(x, y)| x.to_bits() != y.to_bits());
+            assert!(
+                a.len() == b.len() && first.is_none(),
+                "{what}: first difference at {first:?}"
+            );
+        };
+        for (rows, steps, hidden) in [
+            (3, 5, 4),
+            (48, 6, 16),
+            (96, 4, 64),
+            (160, 3, 64),
+            (100, 3, 64),
+        ] {
+            let c = case_sized(5, rows, steps, hidden);
+            let (w, b) = plain_weights(&c.cell);
+            let one = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
+            let g1 = backward(&one, &c.readout, &w, 1);
+            for threads in [2, 3, 5, rows + 4] {
+                let what = |x: &str| format!("{x}, {rows} rows, {threads} threads");
+                let many = forward(&c.gi, &w, &b, c.rows, c.steps, true, threads);
+                same(&many.h, &one.h, &what("h"));
+                for (x, y) in [(&many.r, &one.r), (&many.z, &one.z), (&many.n, &one.n)] {
+                    same(x, y, &what("gates"));
+                }
+                same(&many.gh_n, &one.gh_n, &what("gh_n"));
+                let g = backward(&many, &c.readout, &w, threads);
+                same(&g.gi, &g1.gi, &what("dgi"));
+                same(&to_vec(g.w_hh), &to_vec(g1.w_hh.clone()), &what("dW_hh"));
+                same(&to_vec(g.b_hh), &to_vec(g1.b_hh.clone()), &what("db_hh"));
+            }
+        }
+    }
+
+    #[test]
+    fn row_parts_cover_every_row_once() {
+        assert_eq!(row_parts(160, 2), vec![0..80, 80..160]);
+        assert_eq!(row_parts(96, 3), vec![0..32, 32..64, 64..96]);
+        assert_eq!(row_parts(100, 2), vec![0..48, 48..100]);
+        assert_eq!(row_parts(100, 8), vec![0..32, 32..64, 64..100]);
+        assert_eq!(row_parts(48, 2), vec![0..48]);
+        assert_eq!(row_parts(12, 4), vec![0..12]);
+        assert_eq!(row_parts(7, 0), vec![0..7]);
+        assert!(row_parts(0, 2).is_empty());
     }
 }

@@ -116,6 +116,10 @@ pub struct QLearner {
     /// Unroll the GRU with the hand-written BPTT (the default; see the module doc). `false`
     /// records every step in burn's autodiff graph instead — same update, slower.
     pub bptt: bool,
+    /// Threads of one update (`learner_threads`): with 2 or more, the target network's unroll
+    /// runs beside the online pass and the online GRU's forward and BPTT split their rows.
+    /// Every count gives the same bits (tested).
+    pub threads: usize,
 }
 
 impl std::fmt::Debug for QLearner {
@@ -166,6 +170,7 @@ impl QLearner {
             state_dim,
             aps: None,
             bptt: true,
+            threads: 1,
         }
     }
 
@@ -296,18 +301,20 @@ impl QLearner {
     /// plain buffers ([`gru_sequence::forward`]), Q from the hidden states as a new leaf; with
     /// APS the teacher (on detached h, so no gradient reaches the GRU) and its losses.
     /// [`Recurrence::backward`] finishes the gradient.
+    #[allow(clippy::too_many_arguments)]
     fn unroll_online_bptt(
         agent: &RnnAgent,
         aps: Option<(&ApsModules, &ApsConfig)>,
         bt: &BatchTensors,
         b: usize,
         n: usize,
+        threads: usize,
         ad: &Device,
     ) -> (Tensor<4>, Option<ApsLosses>, Recurrence) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
         let (x_all, intention) = agent.encode_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, d_in (+ d_e)]
         let gi_all = agent.rnn.ih.forward(relu(agent.fc1.forward(x_all))); // [(T+1)·B·n, 3H]
-        let recurrence = Recurrence::forward(agent, gi_all, rows, t1, ad);
+        let recurrence = Recurrence::forward(agent, gi_all, rows, t1, threads, ad);
         let h_leaf = recurrence.hidden(); // [(T+1)·B·n, H]
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
@@ -340,12 +347,18 @@ impl QLearner {
 
     /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
     /// the recurrence on plain buffers.
-    fn unroll_target(agent: &RnnAgent, bt: &BatchTensors, b: usize, n: usize) -> Tensor<4> {
+    fn unroll_target(
+        agent: &RnnAgent,
+        bt: &BatchTensors,
+        b: usize,
+        n: usize,
+        threads: usize,
+    ) -> Tensor<4> {
         let (t1, rows) = (bt.steps, b * n);
         let (x_all, _) = agent.encode_input(bt.inputs_all.clone()); // [(T+1)·B·n, d_in (+ d_e)]
         let y_all = relu(agent.fc1.forward(x_all)); // [(T+1)·B·n, H]
         let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
-        let h_all = gru_sequence::hidden_states(agent, gi_all, rows, t1); // [(T+1)·B·n, H]
+        let h_all = gru_sequence::hidden_states(agent, gi_all, rows, t1, threads); // [(T+1)·B·n, H]
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
@@ -364,16 +377,36 @@ impl QLearner {
         );
         let online = self.online.take().expect("online networks present");
 
-        // Online Qs with gradient, and the chosen action values.
+        // Online Qs with gradient on this thread; with `threads > 1` the target network's unroll
+        // (plain tensors, independent of the online pass) on a second one. Same values either
+        // way.
         let aps = online.aps.as_ref().zip(self.aps.as_ref());
         let bptt = self.bptt && self.aps.as_ref().is_none_or(|c| c.teacher_detach_hidden);
-        let (q_all, aps_losses, recurrence) = if bptt {
-            let (q, l, r) = Self::unroll_online_bptt(&online.agent, aps, &bt, b, n, &self.ad);
-            (q, l, Some(r))
+        let target_agent = &self.target.agent;
+        let threads = self.threads.max(1);
+        let online_pass = || {
+            if bptt {
+                let (q, l, r) =
+                    Self::unroll_online_bptt(&online.agent, aps, &bt, b, n, threads, &self.ad);
+                (q, l, Some(r))
+            } else {
+                let (q, l) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad);
+                (q, l, None)
+            } // [T+1, B, n, A]
+        };
+        let target_pass = || Self::unroll_target(target_agent, &bt, b, n, 1); // [T+1, B, n, A]
+        let ((q_all, aps_losses, recurrence), tq_all) = if threads > 1 {
+            std::thread::scope(|scope| {
+                let target = scope.spawn(target_pass);
+                let online = online_pass();
+                (
+                    online,
+                    target.join().expect("the target unroll does not panic"),
+                )
+            })
         } else {
-            let (q, l) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad);
-            (q, l, None)
-        }; // [T+1, B, n, A]
+            (online_pass(), target_pass())
+        };
         let chosen = q_all
             .clone()
             .narrow(0, 0, t)
@@ -383,7 +416,6 @@ impl QLearner {
         let q_tot = mix(online.mixer.as_ref(), chosen, states_now); // [T·B]
 
         // Targets, without gradient.
-        let tq_all = Self::unroll_target(&self.target.agent, &bt, b, n); // [T+1, B, n, A]
         let unavail_next = bt.unavail.clone().narrow(0, 1, t); // [T, B, n, A]
         let tq_next = tq_all.narrow(0, 1, t); // [T, B, n, A]
         let tq_best = if self.cfg.double_q {
@@ -664,6 +696,37 @@ mod tests {
                 .zip(flat_params(make(true).online()))
                 .any(|(x, y)| *x != y);
             assert!(moved, "the updates changed nothing");
+        }
+    }
+}
+
+#[cfg(test)]
+mod thread_tests {
+    use super::*;
+    use crate::test_support::{bench_learner, synthetic_batch, BenchConfig};
+
+    /// One update's statistics and parameters do not depend on `threads`, at the trainer's
+    /// GRU size (rows split into 16-row tiles).
+    #[test]
+    fn updates_do_not_depend_on_the_thread_count() {
+        let c = BenchConfig {
+            batch: 32,
+            steps: 6,
+            n_agents: 3,
+            obs_dim: 10,
+            n_actions: 5,
+            state_dim: 12,
+            ..BenchConfig::default()
+        };
+        let batch = synthetic_batch(&c, 3);
+        let device = Device::flex();
+        for nets in [(64, 32, 64), (64, 8, 16)] {
+            let run = |threads: usize| {
+                let mut l = bench_learner(&c, nets, &device);
+                l.threads = threads;
+                (0..3).map(|u| l.train(&batch, u)).collect::<Vec<_>>()
+            };
+            assert_eq!(run(1), run(3), "nets {nets:?}");
         }
     }
 }
