@@ -5,8 +5,10 @@
 #
 #   bench/loop_compare.sh OLD_COMMIT [PAIRS] [T_MAX] [MAP:ALGO ...]
 #
-# Builds OLD_COMMIT in a git worktree (target dir shared with this tree, so only the workspace
-# crates are rebuilt) and this tree's trainer, then for each pair and each MAP:ALGO runs
+# Builds OLD_COMMIT in a git worktree with its own target dir (target/loop-compare-old, kept
+# between runs: sharing this tree's would let cargo take one tree's workspace crates for the
+# other's, since their artifacts have the same names) and this tree's trainer, then for each
+# pair and each MAP:ALGO runs
 # `trainer run` with both binaries back to back (old first in odd pairs, new first in even
 # ones): same seed, T_MAX env steps, tests and periodic checkpoints off. Prints one JSON line
 # per run and a summary with the median env steps/s of each binary and their ratio.
@@ -25,8 +27,9 @@ work=$(mktemp -d)
 tree=$work/old-tree
 git worktree add --detach "$tree" "$old" >&2
 trap 'git worktree remove --force "$tree" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
-(cd "$tree" && CARGO_TARGET_DIR="$target" cargo build --release -p aps-trainer --bin trainer >&2)
-cp "$target/release/trainer" "$work/trainer-old"
+old_target=${LOOP_COMPARE_OLD_TARGET:-$target/loop-compare-old}
+(cd "$tree" && CARGO_TARGET_DIR="$old_target" cargo build --release -p aps-trainer --bin trainer >&2)
+cp "$old_target/release/trainer" "$work/trainer-old"
 cargo build --release -p aps-trainer --bin trainer >&2
 cp "$target/release/trainer" "$work/trainer-new"
 echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ //'), $(nproc) cores" >&2
