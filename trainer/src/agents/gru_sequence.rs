@@ -116,18 +116,7 @@ pub fn forward(
             job.gates = gates;
         }
     }
-    let run = |job: ForwardRows<'_>| job.run(gi, w_hh, b_hh, rows, steps);
-    std::thread::scope(|scope| {
-        let mut jobs = jobs.into_iter();
-        let first = jobs.next();
-        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
-        if let Some(job) = first {
-            run(job);
-        }
-        for other in others {
-            other.join().expect("a GRU forward thread does not panic");
-        }
-    });
+    run_parts(jobs, |job| job.run(gi, w_hh, b_hh, rows, steps));
     GruTape {
         rows,
         hidden,
@@ -144,6 +133,23 @@ pub fn forward(
 /// per-step matmul in the same 16-row tiles as in the unsplit matrix (gemm's f32 microkernel
 /// is 16 rows tall on AVX2/AVX-512) and every split gives the same bits.
 const ROW_BLOCK: usize = 16;
+
+/// Runs `run` on every job: the first on this thread, the others on scoped threads, all joined
+/// before returning.
+fn run_parts<J: Send>(jobs: Vec<J>, run: impl Fn(J) + Sync) {
+    std::thread::scope(|scope| {
+        let run = &run;
+        let mut jobs = jobs.into_iter();
+        let first = jobs.next();
+        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
+        if let Some(job) = first {
+            run(job);
+        }
+        for other in others {
+            other.join().expect("a GRU thread does not panic");
+        }
+    });
+}
 
 /// Contiguous row ranges, at most one per thread, each at least two [`ROW_BLOCK`]s and a whole
 /// number of them except the last (none empty; fewer than `threads` when rows are few). gemm
@@ -291,18 +297,7 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
         .zip(split_steps(&mut dgh, &parts, three_h))
         .map(|((range, dgi), dgh)| BackwardRows { range, dgi, dgh })
         .collect();
-    let run = |job: BackwardRows<'_>| job.run(tape, dh_out, &w_t);
-    std::thread::scope(|scope| {
-        let mut jobs = jobs.into_iter();
-        let first = jobs.next();
-        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
-        if let Some(job) = first {
-            run(job);
-        }
-        for other in others {
-            other.join().expect("a GRU backward thread does not panic");
-        }
-    });
+    run_parts(jobs, |job| job.run(tape, dh_out, &w_t));
     // dW_hh = Σ_s h_{s}ᵀ dgh_s: one [H, S·R]·[S·R, 3H] matmul; db_hh = Σ rows of dgh.
     let h_prev_all = Tensor::<2>::from_data(
         TensorData::new(tape.h[..steps * step_len].to_vec(), [steps * rows, hd]),
