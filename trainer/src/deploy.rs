@@ -244,6 +244,34 @@ pub struct Recording {
     pub steps: Vec<AttentionStep>,
 }
 
+impl Recording {
+    /// The teacher's mean normalised row entropy over partners: for every live agent's row of
+    /// `e` (its observation not all zero) with `k ≥ 2` partners it can attend to (`e_ij > 0`,
+    /// `j ≠ i`; masked dead partners are exactly 0), `H(e_i) / ln k`, averaged. 1 is uniform
+    /// attention (a collapsed teacher that selects nobody); it tends to 0 as a row puts all its
+    /// weight on one partner. `None` without such rows.
+    pub fn attention_entropy(&self) -> Option<f64> {
+        let (mut sum, mut rows) = (0.0, 0usize);
+        for line in &self.decisions {
+            let Some(row) = &line.attention else { continue };
+            if line.obs.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let partners = row
+                .iter()
+                .enumerate()
+                .filter(|&(j, &p)| j != line.agent && p > 0.0)
+                .map(|(_, &p)| f64::from(p));
+            let (k, h) = partners.fold((0usize, 0.0), |(k, h), p| (k + 1, h - p * p.ln()));
+            if k >= 2 {
+                sum += h / (k as f64).ln();
+                rows += 1;
+            }
+        }
+        (rows > 0).then(|| sum / rows as f64)
+    }
+}
+
 /// [`record_episodes`], optionally also running APS's teacher on the agents' hidden states:
 /// then each decision carries its row of `e` and [`Recording::steps`] has the whole matrix.
 pub fn record(
@@ -432,6 +460,45 @@ mod tests {
 
     /// The runtime running the exported file gives the trainer's own Q-values, with and
     /// without APS's intention encoder.
+    fn attention_line(agent: usize, obs: Vec<f32>, row: Vec<f32>) -> RecordLine {
+        RecordLine {
+            episode: 0,
+            t: 0,
+            agent,
+            obs,
+            avail: vec![true],
+            last_action: None,
+            q: vec![0.0],
+            action: 0,
+            attention: Some(row),
+        }
+    }
+
+    #[test]
+    fn attention_entropy_is_one_for_uniform_rows_and_skips_dead_and_single_partner_rows() {
+        let rec = |lines| Recording {
+            decisions: lines,
+            steps: Vec::new(),
+        };
+        let uniform = rec(vec![
+            attention_line(0, vec![1.0], vec![0.0, 0.5, 0.5]),
+            attention_line(1, vec![1.0], vec![0.5, 0.0, 0.5]),
+        ]);
+        assert!((uniform.attention_entropy().unwrap() - 1.0).abs() < 1e-6);
+        // A peaked row counts by its entropy; a dead agent's row and a row with one partner
+        // it can attend to (the others masked to exactly 0) are skipped.
+        let mixed = rec(vec![
+            attention_line(0, vec![1.0], vec![0.0, 0.9, 0.1, 0.0]),
+            attention_line(1, vec![0.0], vec![0.3, 0.0, 0.3, 0.4]),
+            attention_line(2, vec![1.0], vec![0.0, 1.0, 0.0, 0.0]),
+            attention_line(3, vec![1.0], vec![1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0]),
+        ]);
+        let peaked = -(0.9f64 * 0.9f64.ln() + 0.1f64 * 0.1f64.ln()) / 2f64.ln();
+        let want = (peaked + 1.0) / 2.0;
+        assert!((mixed.attention_entropy().unwrap() - want).abs() < 1e-6);
+        assert_eq!(rec(Vec::new()).attention_entropy(), None);
+    }
+
     #[test]
     fn the_runtime_reproduces_the_trainer_forward() {
         let device = Device::flex();

@@ -57,12 +57,16 @@ enum Command {
         action: Option<SweepAction>,
         /// The sweep spec.
         spec: Option<PathBuf>,
-        /// Where the runs execute: `local` (this machine).
+        /// Where the runs execute: `local` (this machine, --jobs at a time) or `slurm` (writes a
+        /// job array script to <out>/slurm/sweep.sbatch; --submit hands it to sbatch).
         #[arg(long, default_value = "local")]
         executor: String,
         /// Runs at a time (each uses two threads: size it to half the cores).
         #[arg(long, default_value_t = 1)]
         jobs: usize,
+        /// `--executor slurm`: submit the job array with sbatch.
+        #[arg(long)]
+        submit: bool,
     },
     /// Per (map, algorithm): median, IQM with a 95 % stratified-bootstrap CI, P(> QMIX) of the
     /// final evaluations (or of the test win at --at), as Markdown.
@@ -73,7 +77,7 @@ enum Command {
         /// Score each run by its last test win at or before this t_env instead.
         #[arg(long)]
         at: Option<u64>,
-        /// Also write report.md (and report.json) into this directory.
+        /// Also write report.md, report.json and the figures (curves_/bars_/sensitivity_<map>.svg).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -159,6 +163,15 @@ enum SweepAction {
     Status {
         /// The sweep spec.
         spec: PathBuf,
+    },
+    /// Train one run of the grid (what each SLURM array task runs): skip it when done, resume
+    /// it from its latest checkpoint when started.
+    Task {
+        /// The sweep spec.
+        spec: PathBuf,
+        /// Index of the run in the grid (`$SLURM_ARRAY_TASK_ID`).
+        #[arg(long)]
+        index: usize,
     },
 }
 
@@ -424,6 +437,9 @@ fn main() -> anyhow::Result<()> {
                     dir.join("report.json"),
                     serde_json::to_string_pretty(&rows)?,
                 )?;
+                for path in trainer::report::figures(&scores, &rows, &dir, 10_000)? {
+                    eprintln!("wrote {}", path.display());
+                }
             }
         }
         Command::Sweep {
@@ -432,31 +448,89 @@ fn main() -> anyhow::Result<()> {
         } => {
             let spec = trainer::sweep::SweepSpec::from_file(&spec)?;
             let all = trainer::sweep::status(&spec)?;
-            for s in &all {
-                println!("{}", serde_json::to_string(s)?);
-            }
+            print_lines(
+                all.iter()
+                    .map(|s| serde_json::to_string(s).expect("a status serialises")),
+            )?;
             let count = |state: &str| all.iter().filter(|s| s.state == state).count();
             eprintln!(
-                "{} runs: {} done, {} started, {} pending, {} failed",
+                "{} runs: {} done, {} running, {} started, {} pending, {} failed",
                 all.len(),
                 count("done"),
+                count("running"),
                 count("started"),
                 count("pending"),
                 count("failed")
             );
         }
         Command::Sweep {
+            action: Some(SweepAction::Task { spec, index }),
+            ..
+        } => {
+            let spec = trainer::sweep::SweepSpec::from_file(&spec)?;
+            match trainer::sweep::run_task(&spec, index)? {
+                Some(s) => eprintln!(
+                    "done task {index}: t_env {}, final test win {}",
+                    s.t_env,
+                    s.final_test_win.map_or("-".into(), |w| format!("{w:.3}"))
+                ),
+                None => eprintln!("skip task {index}: already done"),
+            }
+        }
+        Command::Sweep {
+            action: None,
+            spec,
+            executor,
+            submit,
+            ..
+        } if executor == "slurm" => {
+            let spec_path =
+                spec.context("trainer sweep needs a SPEC.toml (or `sweep status SPEC.toml`)")?;
+            let spec = trainer::sweep::SweepSpec::from_file(&spec_path)?;
+            let cwd = std::env::current_dir()?;
+            let exe = std::env::current_exe()?;
+            let job = trainer::sweep::slurm_job(&spec, &spec_path, &cwd, &exe)?;
+            if job.indices.is_empty() {
+                eprintln!(
+                    "sweep {}: every run is done; nothing to submit",
+                    spec_path.display()
+                );
+                return Ok(());
+            }
+            trainer::sweep::write_slurm_job(&job)?;
+            eprintln!(
+                "sweep {}: {} array tasks in {}",
+                spec_path.display(),
+                job.indices.len(),
+                job.path.display()
+            );
+            if submit {
+                let id = trainer::sweep::submit_slurm_job(&job)?;
+                println!("{id}");
+                eprintln!(
+                    "submitted job array {id}; watch it with `trainer sweep status {}`",
+                    spec_path.display()
+                );
+            } else {
+                eprintln!(
+                    "submit it with `sbatch {}` (or rerun with --submit)",
+                    job.path.display()
+                );
+            }
+        }
+        Command::Sweep {
             action: None,
             spec,
             executor,
             jobs,
+            ..
         } => {
             let spec_path =
                 spec.context("trainer sweep needs a SPEC.toml (or `sweep status SPEC.toml`)")?;
             let spec = trainer::sweep::SweepSpec::from_file(&spec_path)?;
             anyhow::ensure!(
                 executor == "local",
-                "unknown executor `{executor}` (known: local)"
+                "unknown executor `{executor}` (known: local, slurm)"
             );
             let total = spec.runs()?.len();
             eprintln!(
@@ -528,6 +602,20 @@ fn main() -> anyhow::Result<()> {
             };
             let report = trainer::bench::run(bench, &device, &backend);
             println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+    }
+    Ok(())
+}
+
+/// Prints lines to stdout; a reader that closes the pipe early (`| head -1`) ends the output
+/// quietly instead of panicking.
+fn print_lines(lines: impl IntoIterator<Item = String>) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    for line in lines {
+        match writeln!(out, "{line}") {
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+            other => other?,
         }
     }
     Ok(())

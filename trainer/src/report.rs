@@ -5,12 +5,15 @@
 //! when the run directory is a sweep's `<map>__<algo>__<set>__seed<S>` with a set other than
 //! `base` (so `3m__qmix__rs10__seed0` is `qmix/rs10`).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::plot::curves;
+use crate::plot::scores::{self, ScorePoint};
+use crate::plot::PlotError;
 use crate::stats::{iqm, median, probability_of_improvement, stratified_bootstrap_ci};
 
 /// One run's scores.
@@ -25,6 +28,10 @@ pub struct RunScore {
     /// The score: the final evaluation's win rate, or with `--at` the last test win at or
     /// before that step.
     pub score: f64,
+    /// APS: the teacher's attention entropy at the last checkpoint (`final_attention_entropy`).
+    pub attention_entropy: Option<f64>,
+    /// The run's λ_i and λ_c (config values; what the variant zeroes is not applied here).
+    pub lambdas: (f64, f64),
 }
 
 /// The scored runs, and the run directories without a score yet with the reason.
@@ -53,6 +60,8 @@ pub struct ReportRow {
     pub iqm_ci: (f64, f64),
     /// `P(this > QMIX)` on the same map, when QMIX runs exist and this is not QMIX.
     pub p_improve_over_qmix: Option<f64>,
+    /// Median of the runs' attention entropies (APS runs that logged one).
+    pub attention_entropy: Option<f64>,
 }
 
 /// What can go wrong reading runs.
@@ -81,15 +90,18 @@ fn label_of(dir: &Path, cfg: &Config) -> String {
     }
 }
 
-fn score_of(dir: &Path, at: Option<u64>) -> Result<f64, String> {
+/// The run's score, and its final attention entropy when it logged one.
+fn score_of(dir: &Path, at: Option<u64>) -> Result<(f64, Option<f64>), String> {
     let text = std::fs::read_to_string(dir.join("metrics.jsonl")).map_err(|e| e.to_string())?;
     let mut final_win = None;
+    let mut entropy = None;
     let mut test_at = None;
     for (k, line) in text.lines().enumerate() {
         let v: serde_json::Value =
             serde_json::from_str(line).map_err(|e| format!("metrics.jsonl line {}: {e}", k + 1))?;
         if let Some(w) = v["final_test_battle_won_mean"].as_f64() {
             final_win = Some(w);
+            entropy = v["final_attention_entropy"].as_f64();
         }
         if let (Some(at), Some(t), Some(w)) =
             (at, v["t_env"].as_u64(), v["test_battle_won_mean"].as_f64())
@@ -99,10 +111,11 @@ fn score_of(dir: &Path, at: Option<u64>) -> Result<f64, String> {
             }
         }
     }
-    match at {
+    let score = match at {
         Some(t) => test_at.ok_or_else(|| format!("no test at or before t_env {t}")),
         None => final_win.ok_or_else(|| "no final evaluation (final_test_battle_won_mean)".into()),
-    }
+    }?;
+    Ok((score, entropy))
 }
 
 /// Every run directory at or directly under `paths`, scored; runs without a score yet (no
@@ -128,11 +141,13 @@ pub fn collect(paths: &[PathBuf], at: Option<u64>) -> Result<Collected, ReportEr
             reason: e.to_string(),
         })?;
         match score_of(&dir, at) {
-            Ok(score) => scores.push(RunScore {
+            Ok((score, attention_entropy)) => scores.push(RunScore {
                 map: cfg.map.clone(),
                 label: label_of(&dir, &cfg),
                 dir,
                 score,
+                attention_entropy,
+                lambdas: (f64::from(cfg.lambda_info), f64::from(cfg.lambda_contra)),
             }),
             Err(reason) => skipped.push((dir, reason)),
         }
@@ -146,11 +161,13 @@ pub fn collect(paths: &[PathBuf], at: Option<u64>) -> Result<Collected, ReportEr
 /// The rows, sorted by map and label (bootstrap: `reps` resamples, seeded).
 pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
     let mut groups: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+    let mut entropies: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
     for s in scores {
-        groups
-            .entry((s.map.clone(), s.label.clone()))
-            .or_default()
-            .push(s.score);
+        let key = (s.map.clone(), s.label.clone());
+        if let Some(h) = s.attention_entropy {
+            entropies.entry(key.clone()).or_default().push(h);
+        }
+        groups.entry(key).or_default().push(s.score);
     }
     groups
         .iter()
@@ -167,6 +184,9 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
                 p_improve_over_qmix: qmix
                     .filter(|_| label != "qmix")
                     .map(|q| probability_of_improvement(&tasks, std::slice::from_ref(q))),
+                attention_entropy: entropies
+                    .get(&(map.clone(), label.clone()))
+                    .map(|h| median(h)),
             }
         })
         .collect()
@@ -175,11 +195,11 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[ReportRow], what: &str) -> String {
     let mut out = format!(
-        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> QMIX) |\n|---|---|---|---|---|---|---|\n"
+        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> QMIX) | attention entropy |\n|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         out += &format!(
-            "| {} | {} | {} | {:.3} | {:.3} | [{:.3}, {:.3}] | {} |\n",
+            "| {} | {} | {} | {:.3} | {:.3} | [{:.3}, {:.3}] | {} | {} |\n",
             r.map,
             r.label,
             r.n,
@@ -188,10 +208,111 @@ pub fn markdown(rows: &[ReportRow], what: &str) -> String {
             r.iqm_ci.0,
             r.iqm_ci.1,
             r.p_improve_over_qmix
-                .map_or("-".into(), |p| format!("{p:.2}"))
+                .map_or("-".into(), |p| format!("{p:.2}")),
+            r.attention_entropy
+                .map_or("-".into(), |h| format!("{h:.3}"))
         );
     }
     out
+}
+
+/// The figures of `--out DIR`, per map: `curves_<map>.svg` (test win, median and 25–75 %
+/// band per algorithm: Fig. 2), `bars_<map>.svg` (IQM with 95 % CI per algorithm: Fig. 4) and,
+/// when APS ran with several λ_i or λ_c, `sensitivity_<map>.svg` (Fig. 5: λ_i varied at the
+/// default λ_c, λ_c varied at the default λ_i). Returns the files written.
+pub fn figures(
+    scores: &[RunScore],
+    rows: &[ReportRow],
+    out: &Path,
+    reps: usize,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let maps: BTreeSet<&str> = scores.iter().map(|s| s.map.as_str()).collect();
+    let mut written = Vec::new();
+    for map in maps {
+        let on_map: Vec<&RunScore> = scores.iter().filter(|s| s.map == map).collect();
+        let mut runs = Vec::new();
+        for s in &on_map {
+            let mut curve = curves::read_run(&s.dir, "test_battle_won_mean")?;
+            curve.algo = s.label.clone();
+            runs.push(curve);
+        }
+        let t_end = runs
+            .iter()
+            .filter_map(|r| r.points.last().map(|p| p.0))
+            .fold(0.0, f64::max);
+        let step = ((t_end / 50.0 / 10_000.0).round() * 10_000.0).max(1.0);
+        let path = out.join(format!("curves_{map}.svg"));
+        let title = format!("{map}: test win rate, median and 25-75 % of runs");
+        curves::draw(&curves::bands(&runs, step), "test win rate", &title, &path)?;
+        written.push(path);
+
+        let bars: Vec<ScorePoint> = rows
+            .iter()
+            .filter(|r| r.map == map)
+            .map(|r| ScorePoint {
+                label: r.label.clone(),
+                x: 0.0,
+                n: r.n,
+                iqm: r.iqm,
+                ci: r.iqm_ci,
+            })
+            .collect();
+        let path = out.join(format!("bars_{map}.svg"));
+        scores::draw_bars(&bars, &format!("{map}: final win rate"), &path)?;
+        written.push(path);
+
+        let (info, contra) = sensitivity(&on_map, reps);
+        if info.len() >= 2 || contra.len() >= 2 {
+            let path = out.join(format!("sensitivity_{map}.svg"));
+            let title = format!("{map}: APS final win rate against λ_i and λ_c");
+            scores::draw_sensitivity(&info, &contra, &title, &path)?;
+            written.push(path);
+        }
+    }
+    Ok(written)
+}
+
+/// APS (not its ablations) grouped by (λ_i, λ_c): the λ_i series at the default λ_c and the
+/// λ_c series at the default λ_i, each point the group's IQM with its interval.
+fn sensitivity(scores: &[&RunScore], reps: usize) -> (Vec<ScorePoint>, Vec<ScorePoint>) {
+    let defaults = Config::default();
+    let (li0, lc0) = (
+        f64::from(defaults.lambda_info),
+        f64::from(defaults.lambda_contra),
+    );
+    let mut groups: BTreeMap<(u64, u64), Vec<f64>> = BTreeMap::new();
+    for s in scores
+        .iter()
+        .filter(|s| s.label == "aps" || s.label.starts_with("aps/"))
+    {
+        groups
+            .entry((s.lambdas.0.to_bits(), s.lambdas.1.to_bits()))
+            .or_default()
+            .push(s.score);
+    }
+    let point = |x: f64, v: &Vec<f64>| {
+        let tasks = vec![v.clone()];
+        ScorePoint {
+            label: format!("{x}"),
+            x,
+            n: v.len(),
+            iqm: iqm(&tasks),
+            ci: stratified_bootstrap_ci(&tasks, iqm, reps, 0.95, 0),
+        }
+    };
+    let near = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1e-12);
+    let mut info = Vec::new();
+    let mut contra = Vec::new();
+    for ((li, lc), v) in &groups {
+        let (li, lc) = (f64::from_bits(*li), f64::from_bits(*lc));
+        if near(lc, lc0) {
+            info.push(point(li, v));
+        }
+        if near(li, li0) {
+            contra.push(point(lc, v));
+        }
+    }
+    (info, contra)
 }
 
 #[cfg(test)]
@@ -220,6 +341,8 @@ mod tests {
             map: map.into(),
             label: label.into(),
             score,
+            attention_entropy: (label == "aps").then_some(0.9),
+            lambdas: (0.1, 0.01),
         };
         let scores = [
             run("3m", "qmix", 0.5),
@@ -245,6 +368,8 @@ mod tests {
             .unwrap()
             .p_improve_over_qmix
             .is_none());
+        assert_eq!(aps3m.attention_entropy, Some(0.9));
         assert!(markdown(&r, "final win").contains("| 3m | aps | 2 | 0.750 |"));
+        assert!(markdown(&r, "final win").contains("| 0.900 |"));
     }
 }

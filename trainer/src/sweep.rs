@@ -50,6 +50,109 @@ pub struct SweepSpec {
     /// Named override sets, applied after `base`; empty means one set called `base`.
     #[serde(default)]
     pub sets: toml::Table,
+    /// Resources and options of `--executor slurm`'s job array.
+    #[serde(default)]
+    pub slurm: SlurmSpec,
+}
+
+/// `[slurm]`: what each array task of `--executor slurm` asks for. One task trains one run with
+/// the trainer's two threads (`learner_threads`), so two CPUs per task is the natural size.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlurmSpec {
+    /// `--job-name`.
+    pub job_name: String,
+    /// `--partition` (none: the cluster's default).
+    pub partition: Option<String>,
+    /// `--cpus-per-task`.
+    pub cpus_per_task: u32,
+    /// `--mem` (SLURM's syntax: `4G`, `4000M`, …).
+    pub mem: String,
+    /// `--time` (SLURM's syntax: `MM`, `HH:MM:SS`, `D-HH:MM:SS`, …).
+    pub time: String,
+    /// At most this many tasks at once (the array's `%N` throttle).
+    pub max_parallel: Option<u32>,
+    /// Further `#SBATCH` options, verbatim (e.g. `"--account=myproject"`, `"--qos=low"`).
+    pub extra: Vec<String>,
+    /// Shell lines run before the trainer in each task (e.g. `"module load gcc"`).
+    pub setup: Vec<String>,
+    /// The trainer binary the tasks run (none: the one writing the script). It must be
+    /// reachable from the compute nodes.
+    pub trainer: Option<PathBuf>,
+}
+
+impl Default for SlurmSpec {
+    fn default() -> Self {
+        Self {
+            job_name: "aps-sweep".into(),
+            partition: None,
+            cpus_per_task: 2,
+            mem: "4G".into(),
+            time: "24:00:00".into(),
+            max_parallel: None,
+            extra: Vec::new(),
+            setup: Vec::new(),
+            trainer: None,
+        }
+    }
+}
+
+impl SlurmSpec {
+    /// The first field that SLURM would reject, with the reason.
+    fn check(&self) -> Result<(), (&'static str, String)> {
+        let plain = |v: &str| {
+            !v.is_empty()
+                && v.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        };
+        if !plain(&self.job_name) {
+            return Err((
+                "slurm.job_name",
+                "letters, digits, `-`, `_`, `.` only".into(),
+            ));
+        }
+        if let Some(p) = self.partition.as_deref().filter(|p| !plain(p)) {
+            return Err(("slurm.partition", format!("`{p}` is not a partition name")));
+        }
+        if self.cpus_per_task == 0 {
+            return Err(("slurm.cpus_per_task", "must be positive".into()));
+        }
+        let digits = self.mem.trim_end_matches(['K', 'M', 'G', 'T']);
+        if digits.is_empty() || !digits.chars().all(|c| c.is_ascii_digit()) {
+            return Err((
+                "slurm.mem",
+                format!("`{}` is not a size like 4G or 4000M", self.mem),
+            ));
+        }
+        if self.time.is_empty()
+            || !self
+                .time
+                .chars()
+                .all(|c| c.is_ascii_digit() || c == ':' || c == '-')
+        {
+            return Err((
+                "slurm.time",
+                format!("`{}` is not a time like 24:00:00 or 2-00:00:00", self.time),
+            ));
+        }
+        if self.max_parallel == Some(0) {
+            return Err(("slurm.max_parallel", "must be positive".into()));
+        }
+        if let Some(e) = self
+            .extra
+            .iter()
+            .find(|e| !e.starts_with('-') || e.contains('\n'))
+        {
+            return Err((
+                "slurm.extra",
+                format!("`{e}` is not one sbatch option (like --account=x)"),
+            ));
+        }
+        if let Some(l) = self.setup.iter().find(|l| l.contains('\n')) {
+            return Err(("slurm.setup", format!("one line per entry: `{l}`")));
+        }
+        Ok(())
+    }
 }
 
 /// What can go wrong with a sweep.
@@ -89,6 +192,38 @@ pub enum SweepError {
         /// The config error.
         source: ConfigError,
     },
+    /// Another live process is training this run.
+    #[error("sweep run {run} is already being trained by {holder}")]
+    Busy {
+        /// Run name.
+        run: String,
+        /// Its `running.json`.
+        holder: String,
+    },
+    /// Training the run failed.
+    #[error("sweep run {run}: {source}")]
+    Train {
+        /// Run name.
+        run: String,
+        /// The training error.
+        source: TrainError,
+    },
+    /// `--executor slurm`: `sbatch` could not be run or refused the script.
+    #[error("sbatch {script}: {message}")]
+    Submit {
+        /// The job script.
+        script: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// `sweep task --index I` names no run of the grid.
+    #[error("sweep task index {index} is out of range: the grid has {runs} runs")]
+    Index {
+        /// The index.
+        index: usize,
+        /// Runs in the grid.
+        runs: usize,
+    },
     /// Filesystem trouble in the sweep directory.
     #[error("sweep: {op} {path}: {source}")]
     Io {
@@ -117,7 +252,8 @@ pub struct SweepRun {
 pub struct RunStatus {
     /// Run name.
     pub name: String,
-    /// `done`, `started` (unfinished, resumable), `pending` or `failed`.
+    /// `done`, `running` (a live process holds it), `started` (unfinished, resumable),
+    /// `pending` or `failed`.
     pub state: &'static str,
     /// Env steps of its latest checkpoint (done: of the run).
     pub t_env: u64,
@@ -131,6 +267,8 @@ pub struct RunStatus {
 
 const DONE: &str = "done.json";
 const FAILED: &str = "failed.txt";
+/// Held while a process trains the run: `{"host", "pid", "slurm_job"}`.
+const RUNNING: &str = "running.json";
 
 fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> SweepError + 'a {
     move |source| SweepError::Io {
@@ -189,6 +327,9 @@ impl SweepSpec {
                 "must be a table of config keys".into(),
             ));
         }
+        spec.slurm
+            .check()
+            .map_err(|(name, reason)| field(name, reason))?;
         // Every run's config must resolve (unknown keys, bad values) before anything starts.
         spec.runs().map_err(|e| match e {
             SweepError::Config { run, source } => {
@@ -292,6 +433,8 @@ pub fn status(spec: &SweepSpec) -> Result<Vec<RunStatus>, SweepError> {
             };
             let state = if run.dir.join(DONE).is_file() {
                 "done"
+            } else if holder(&run.dir).is_some() {
+                "running"
             } else if run.dir.join(FAILED).is_file() {
                 "failed"
             } else if run.dir.join("config.toml").is_file() {
@@ -312,29 +455,99 @@ pub fn status(spec: &SweepSpec) -> Result<Vec<RunStatus>, SweepError> {
         .collect())
 }
 
-/// Runs one grid cell to its end: fresh, resumed from its latest checkpoint, or skipped when done.
-fn run_one(run: &SweepRun) -> Result<Option<RunSummary>, TrainError> {
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .or_else(|_| std::env::var("HOSTNAME"))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// The live holder of a run (`running.json`), if any: a marker of this host counts only while
+/// its process exists (a killed run leaves a stale one); another host's marker is trusted.
+fn holder(dir: &Path) -> Option<serde_json::Value> {
+    let marker = read_json(&dir.join(RUNNING))?;
+    if marker["host"].as_str() == Some(host_name().as_str()) {
+        let pid = marker["pid"].as_u64()?;
+        process_alive(pid).then_some(marker)
+    } else {
+        Some(marker)
+    }
+}
+
+/// Whether process `pid` of this host is alive: it exists and is not a zombie (a killed run
+/// whose parent has not reaped it yet).
+fn process_alive(pid: u64) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // `pid (comm) S ...`: the state follows the last `)`, since comm may contain one.
+    let state = stat
+        .rfind(')')
+        .and_then(|k| stat[k + 1..].trim_start().chars().next());
+    !matches!(state, Some('Z' | 'X') | None)
+}
+
+/// Marks a run as held by this process for as long as the guard lives.
+struct RunningGuard(PathBuf);
+
+impl RunningGuard {
+    fn take(dir: &Path) -> Result<Self, SweepError> {
+        std::fs::create_dir_all(dir).map_err(io("create", dir))?;
+        let marker = serde_json::json!({
+            "host": host_name(),
+            "pid": std::process::id(),
+            "slurm_job": std::env::var("SLURM_JOB_ID").ok(),
+        });
+        let path = dir.join(RUNNING);
+        std::fs::write(&path, marker.to_string()).map_err(io("write", &path))?;
+        Ok(Self(path))
+    }
+}
+
+impl Drop for RunningGuard {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Runs one grid cell to its end: fresh, resumed from its latest checkpoint, or skipped when
+/// done; refused while another live process holds it.
+fn run_one(run: &SweepRun) -> Result<Option<RunSummary>, SweepError> {
     if run.dir.join(DONE).is_file() {
         return Ok(None);
+    }
+    if let Some(other) = holder(&run.dir) {
+        let me = other["pid"].as_u64() == Some(u64::from(std::process::id()))
+            && other["host"].as_str() == Some(host_name().as_str());
+        if !me {
+            return Err(SweepError::Busy {
+                run: run.name.clone(),
+                holder: other.to_string(),
+            });
+        }
     }
     let _ = std::fs::remove_file(run.dir.join(FAILED));
     let mut quiet = |_: &Progress| {};
     let resumable = RunDir::open(&run.dir)
         .ok()
         .is_some_and(|d| d.checkpoint(None).is_ok());
-    let summary = if resumable {
-        training::resume(&run.dir, Some(run.config.t_max), &mut quiet)?
+    if !resumable && run.dir.exists() {
+        std::fs::remove_dir_all(&run.dir).map_err(io("remove", &run.dir))?;
+    }
+    let _guard = RunningGuard::take(&run.dir)?;
+    let trained = if resumable {
+        training::resume(&run.dir, Some(run.config.t_max), &mut quiet)
     } else {
-        if run.dir.exists() {
-            std::fs::remove_dir_all(&run.dir)
-                .map_err(crate::run_dir::io_err("remove", &run.dir))?;
-        }
-        training::train_at(run.config.clone(), &run.dir, &mut quiet)?
+        training::train_at(run.config.clone(), &run.dir, &mut quiet)
     };
+    let summary = trained.map_err(|source| SweepError::Train {
+        run: run.name.clone(),
+        source,
+    })?;
     let text = serde_json::to_string_pretty(&summary).expect("a summary serialises");
     let tmp = run.dir.join("done.json.tmp");
-    std::fs::write(&tmp, text).map_err(crate::run_dir::io_err("write", &tmp))?;
-    std::fs::rename(&tmp, run.dir.join(DONE)).map_err(crate::run_dir::io_err("rename", &tmp))?;
+    std::fs::write(&tmp, text).map_err(io("write", &tmp))?;
+    std::fs::rename(&tmp, run.dir.join(DONE)).map_err(io("rename", &tmp))?;
     Ok(Some(summary))
 }
 
@@ -357,10 +570,8 @@ pub fn run_local(
                 let Some(run) = queue.lock().expect("queue lock").next() else {
                     break;
                 };
-                let result = run_one(&run).map_err(|e| e.to_string());
+                let result = run_recording_failure(&run).map_err(|e| e.to_string());
                 if let Err(message) = &result {
-                    let _ = std::fs::create_dir_all(&run.dir);
-                    let _ = std::fs::write(run.dir.join(FAILED), message);
                     failures
                         .lock()
                         .expect("failures lock")
@@ -371,6 +582,152 @@ pub fn run_local(
         }
     });
     Ok(failures.into_inner().expect("failures lock"))
+}
+
+/// Trains run `index` of the grid (one SLURM array task): skips it when done, resumes it from
+/// its checkpoint when started (a requeued task continues where it was killed), and writes
+/// `failed.txt` when it fails.
+pub fn run_task(spec: &SweepSpec, index: usize) -> Result<Option<RunSummary>, SweepError> {
+    let runs = spec.runs()?;
+    let total = runs.len();
+    let run = runs
+        .into_iter()
+        .nth(index)
+        .ok_or(SweepError::Index { index, runs: total })?;
+    std::fs::create_dir_all(&spec.out).map_err(io("create", &spec.out))?;
+    run_recording_failure(&run)
+}
+
+/// `run_one`, writing a failure's error to the run's `failed.txt` (not when another process
+/// holds the run: that run has not failed).
+fn run_recording_failure(run: &SweepRun) -> Result<Option<RunSummary>, SweepError> {
+    let result = run_one(run);
+    if let Err(e) = &result {
+        if !matches!(e, SweepError::Busy { .. }) {
+            let _ = std::fs::create_dir_all(&run.dir);
+            let _ = std::fs::write(run.dir.join(FAILED), e.to_string());
+        }
+    }
+    result
+}
+
+/// A SLURM job array for the unfinished runs of a sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlurmJob {
+    /// The `sbatch` script.
+    pub script: String,
+    /// Grid indices of its array tasks (the runs not yet done).
+    pub indices: Vec<usize>,
+    /// Where it is written: `<out>/slurm/sweep.sbatch`.
+    pub path: PathBuf,
+}
+
+fn absolute(path: &Path, cwd: &Path) -> PathBuf {
+    if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        cwd.join(path)
+    }
+}
+
+/// Single-quotes a word for the shell.
+fn sh_quote(word: &str) -> String {
+    format!("'{}'", word.replace('\'', r"'\''"))
+}
+
+/// The job array of `spec`'s unfinished runs: one task per run (`--array` lists their grid
+/// indices), `--requeue` so a preempted or failed node puts the task back in the queue, and
+/// each task runs `trainer sweep task SPEC --index $SLURM_ARRAY_TASK_ID`, which resumes its run
+/// from the latest checkpoint. Relative paths resolve from `cwd` (the task `cd`s there).
+pub fn slurm_job(
+    spec: &SweepSpec,
+    spec_path: &Path,
+    cwd: &Path,
+    trainer: &Path,
+) -> Result<SlurmJob, SweepError> {
+    let runs = spec.runs()?;
+    let indices: Vec<usize> = runs
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| !absolute(&r.dir, cwd).join(DONE).is_file())
+        .map(|(i, _)| i)
+        .collect();
+    let out = absolute(&spec.out, cwd);
+    let logs = out.join("slurm");
+    let s = &spec.slurm;
+    let trainer = absolute(s.trainer.as_deref().unwrap_or(trainer), cwd);
+    let mut array = indices
+        .iter()
+        .map(usize::to_string)
+        .collect::<Vec<_>>()
+        .join(",");
+    if let Some(n) = s.max_parallel {
+        array.push_str(&format!("%{n}"));
+    }
+    let mut lines = vec![
+        "#!/bin/bash".to_string(),
+        format!(
+            "# Written by `trainer sweep {} --executor slurm`: one array task per unfinished run.",
+            spec_path.display()
+        ),
+        format!("#SBATCH --job-name={}", s.job_name),
+        format!("#SBATCH --array={array}"),
+        "#SBATCH --requeue".into(),
+        "#SBATCH --open-mode=append".into(),
+        "#SBATCH --nodes=1".into(),
+        "#SBATCH --ntasks=1".into(),
+        format!("#SBATCH --cpus-per-task={}", s.cpus_per_task),
+        format!("#SBATCH --mem={}", s.mem),
+        format!("#SBATCH --time={}", s.time),
+        format!("#SBATCH --chdir={}", cwd.display()),
+        format!("#SBATCH --output={}/%A_%a.out", logs.display()),
+    ];
+    if let Some(p) = &s.partition {
+        lines.push(format!("#SBATCH --partition={p}"));
+    }
+    lines.extend(s.extra.iter().map(|e| format!("#SBATCH {e}")));
+    lines.push("set -euo pipefail".into());
+    lines.extend(s.setup.iter().cloned());
+    lines.push(format!(
+        "exec {} sweep task {} --index \"$SLURM_ARRAY_TASK_ID\"",
+        sh_quote(&trainer.display().to_string()),
+        sh_quote(&absolute(spec_path, cwd).display().to_string())
+    ));
+    Ok(SlurmJob {
+        script: lines.join("\n") + "\n",
+        indices,
+        path: logs.join("sweep.sbatch"),
+    })
+}
+
+/// Writes the job's script (creating `<out>/slurm/`).
+pub fn write_slurm_job(job: &SlurmJob) -> Result<(), SweepError> {
+    let dir = job.path.parent().expect("the script lives in <out>/slurm");
+    std::fs::create_dir_all(dir).map_err(io("create", dir))?;
+    std::fs::write(&job.path, &job.script).map_err(io("write", &job.path))
+}
+
+/// Submits a written job with `sbatch --parsable`; returns the job id.
+pub fn submit_slurm_job(job: &SlurmJob) -> Result<String, SweepError> {
+    let submit_err = |message: String| SweepError::Submit {
+        script: job.path.display().to_string(),
+        message,
+    };
+    let out = std::process::Command::new("sbatch")
+        .arg("--parsable")
+        .arg(&job.path)
+        .output()
+        .map_err(|e| submit_err(format!("cannot run sbatch (is SLURM installed?): {e}")))?;
+    if !out.status.success() {
+        return Err(submit_err(format!(
+            "{}: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    let id = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    // `--parsable` prints `id` or `id;cluster`.
+    Ok(id.split(';').next().unwrap_or_default().to_string())
 }
 
 #[cfg(test)]
@@ -444,5 +801,115 @@ contra_partners_only = true
                 .to_string();
             assert!(err.contains(needle) && err.contains("spec.toml"), "{err}");
         }
+    }
+
+    #[test]
+    fn slurm_fields_are_checked_by_name() {
+        let cases = [
+            ("[slurm]\nmem = \"lots\"", "slurm.mem"),
+            ("[slurm]\ncpus = 2", "cpus"),
+            ("[slurm]\ncpus_per_task = 0", "slurm.cpus_per_task"),
+            ("[slurm]\ntime = \"forever\"", "slurm.time"),
+            ("[slurm]\nextra = [\"account=x\"]", "slurm.extra"),
+            ("[slurm]\npartition = \"a b\"", "slurm.partition"),
+            ("[slurm]\nmax_parallel = 0", "slurm.max_parallel"),
+        ];
+        for (table, needle) in cases {
+            let err = SweepSpec::from_toml_str(&format!("{SPEC}{table}\n"), "spec.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(needle), "{table}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_slurm_job_arrays_the_unfinished_runs_with_the_specs_resources() {
+        let tmp = tempfile::tempdir().unwrap();
+        let text = format!(
+            "{SPEC}[slurm]\npartition = \"cpu\"\ncpus_per_task = 4\nmem = \"8G\"\n\
+             time = \"2-00:00:00\"\nmax_parallel = 3\nextra = [\"--account=marl\"]\n\
+             setup = [\"module load rust\"]\n"
+        );
+        let spec = SweepSpec::from_toml_str(&text, "spec.toml").unwrap();
+        let runs = spec.runs().unwrap();
+        // Run 1 is done: no array task for it.
+        let done = tmp.path().join(&runs[1].dir);
+        std::fs::create_dir_all(&done).unwrap();
+        std::fs::write(done.join(DONE), "{}").unwrap();
+        let job = slurm_job(
+            &spec,
+            Path::new("sweeps/x.toml"),
+            tmp.path(),
+            Path::new("/opt/aps/trainer"),
+        )
+        .unwrap();
+        let expected: Vec<usize> = (0..runs.len()).filter(|&i| i != 1).collect();
+        assert_eq!(job.indices, expected);
+        let array = expected.iter().map(|i| i.to_string()).collect::<Vec<_>>();
+        let lines: Vec<&str> = job.script.lines().collect();
+        for want in [
+            format!("#SBATCH --array={}%3", array.join(",")),
+            "#SBATCH --requeue".into(),
+            "#SBATCH --cpus-per-task=4".into(),
+            "#SBATCH --mem=8G".into(),
+            "#SBATCH --time=2-00:00:00".into(),
+            "#SBATCH --partition=cpu".into(),
+            "#SBATCH --account=marl".into(),
+            format!("#SBATCH --chdir={}", tmp.path().display()),
+            format!(
+                "#SBATCH --output={}/runs/x/slurm/%A_%a.out",
+                tmp.path().display()
+            ),
+            "module load rust".into(),
+            format!(
+                "exec '/opt/aps/trainer' sweep task '{}/sweeps/x.toml' --index \"$SLURM_ARRAY_TASK_ID\"",
+                tmp.path().display()
+            ),
+        ] {
+            assert!(lines.contains(&want.as_str()), "missing {want}:\n{}", job.script);
+        }
+        assert_eq!(lines[0], "#!/bin/bash");
+        // #SBATCH lines must all come before the first command, or sbatch ignores them.
+        let first_command = lines.iter().position(|l| !l.starts_with('#')).unwrap();
+        assert!(lines[first_command..]
+            .iter()
+            .all(|l| !l.starts_with("#SBATCH")));
+        assert_eq!(job.path, tmp.path().join("runs/x/slurm/sweep.sbatch"));
+    }
+
+    #[test]
+    fn a_run_held_by_a_live_process_is_running_and_refused_and_a_stale_marker_is_not() {
+        let tmp = tempfile::tempdir().unwrap();
+        let text = SPEC.replace("runs/x", &tmp.path().join("x").display().to_string());
+        let spec = SweepSpec::from_toml_str(&text, "spec.toml").unwrap();
+        let run = &spec.runs().unwrap()[0];
+        std::fs::create_dir_all(&run.dir).unwrap();
+        let mark = |pid: u64| {
+            let m = serde_json::json!({"host": host_name(), "pid": pid, "slurm_job": null});
+            std::fs::write(run.dir.join(RUNNING), m.to_string()).unwrap();
+        };
+        // pid 1 always exists: another live process holds the run.
+        mark(1);
+        assert_eq!(status(&spec).unwrap()[0].state, "running");
+        let err = run_one(run).unwrap_err();
+        assert!(matches!(err, SweepError::Busy { .. }), "{err}");
+        assert!(!run.dir.join(FAILED).exists());
+        // A pid that cannot exist: a killed run's stale marker.
+        mark(u64::from(u32::MAX));
+        assert_eq!(status(&spec).unwrap()[0].state, "pending");
+        assert!(holder(&run.dir).is_none());
+        // A killed process nobody has reaped yet (a zombie) is dead too.
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = u64::from(child.id());
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while process_alive(pid) && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert!(
+            !process_alive(pid),
+            "an exited, unreaped child counts as alive"
+        );
+        child.wait().unwrap();
+        assert!(process_alive(u64::from(std::process::id())));
     }
 }

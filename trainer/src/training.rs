@@ -45,10 +45,17 @@ pub enum TrainError {
     /// Checkpoint I/O.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// Recording the final agent's attention failed.
+    #[error(transparent)]
+    Deploy(#[from] Box<crate::deploy::DeployError>),
     /// The actor thread panicked.
     #[error("actor thread panicked")]
     ActorPanic,
 }
+
+/// Episodes the final evaluation of an APS run records to measure its teacher's attention
+/// entropy (`final_attention_entropy`).
+pub const ATTENTION_ENTROPY_EPISODES: usize = 32;
 
 /// Progress report for the caller's progress bar (wall-clock figures are never written to
 /// `metrics.jsonl`, which must be deterministic).
@@ -374,6 +381,21 @@ impl Trainer {
             json!(stats.ep_length_mean),
         );
         line.insert("final_test_nepisode".into(), json!(played.len()));
+        // APS: how selective the teacher's attention ended up (1 = uniform, i.e. collapsed),
+        // from greedy episodes of the last checkpoint, which holds this agent.
+        if self.cfg.aps_config().is_some() {
+            let recorded =
+                crate::deploy::record_run(self.dir.root(), None, ATTENTION_ENTROPY_EPISODES, true);
+            match recorded {
+                Ok(recording) => {
+                    if let Some(h) = recording.attention_entropy() {
+                        line.insert("final_attention_entropy".into(), json!(h));
+                    }
+                }
+                Err(crate::deploy::DeployError::NoTeacher(_)) => {}
+                Err(e) => return Err(Box::new(e).into()),
+            }
+        }
         self.metrics.write(&Value::Object(line))?;
         self.dir.log(&format!(
             "final evaluation: {} episodes, won {:.3}, return {:.3}",

@@ -177,9 +177,11 @@ pub fn bands(runs: &[RunCurve], step: f64) -> Vec<Band> {
         .collect()
 }
 
-/// A fixed colour per algorithm so figures compare at a glance.
-fn colour(label: &str, k: usize) -> RGBColor {
+/// A fixed colour per algorithm so figures compare at a glance (the algorithm is the label's
+/// last word, before any `/set`).
+pub(crate) fn colour_of(label: &str, k: usize) -> RGBColor {
     let algo = label.rsplit(' ').next().unwrap_or(label);
+    let algo = if algo.contains('/') { "" } else { algo };
     match algo {
         "aps" => RGBColor(202, 0, 32),
         "qmix" => RGBColor(33, 102, 172),
@@ -223,7 +225,7 @@ pub fn draw(bands: &[Band], metric: &str, title: &str, path: &Path) -> Result<()
         .draw()
         .map_err(&err)?;
     for (k, band) in bands.iter().enumerate() {
-        let c = colour(&band.label, k);
+        let c = colour_of(&band.label, k);
         let upper = band.grid.iter().map(|g| (g.0, g.3));
         let lower = band.grid.iter().rev().map(|g| (g.0, g.1));
         chart

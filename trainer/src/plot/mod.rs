@@ -1,10 +1,12 @@
 //! Figures as SVG (text is left to the viewer's fonts, so nothing needs system fonts here).
 //!
 //! - [`attention`]: APS's partner-selection heat maps beside the unit positions (paper Fig. 6).
-//! - [`curves`]: learning curves, median across seeds with a 25–75% band (paper Fig. 2–5).
+//! - [`curves`]: learning curves, median across seeds with a 25–75% band (paper Fig. 2).
+//! - [`scores`]: IQM bars with bootstrap intervals (Fig. 4) and λ sensitivity (Fig. 5).
 
 pub mod attention;
 pub mod curves;
+pub mod scores;
 
 use std::path::PathBuf;
 
