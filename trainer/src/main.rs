@@ -425,7 +425,7 @@ fn main() -> anyhow::Result<()> {
             for (dir, reason) in &skipped {
                 eprintln!("skipped {}: {reason}", dir.display());
             }
-            let rows = trainer::report::rows(&scores, 10_000);
+            let rows = trainer::report::rows(&scores, trainer::report::BOOTSTRAP_REPS);
             let what = at.map_or("final win".to_string(), |t| format!("test win at {t}"));
             let table = trainer::report::markdown(&rows, &what);
             print!("{table}");
@@ -437,7 +437,9 @@ fn main() -> anyhow::Result<()> {
                     dir.join("report.json"),
                     serde_json::to_string_pretty(&rows)?,
                 )?;
-                for path in trainer::report::figures(&scores, &rows, &dir, 10_000)? {
+                for path in
+                    trainer::report::figures(&scores, &rows, &dir, trainer::report::BOOTSTRAP_REPS)?
+                {
                     eprintln!("wrote {}", path.display());
                 }
             }

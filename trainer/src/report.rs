@@ -158,6 +158,9 @@ pub fn collect(paths: &[PathBuf], at: Option<u64>) -> Result<Collected, ReportEr
     Ok(Collected { scores, skipped })
 }
 
+/// Bootstrap resamples `trainer report` draws for its intervals.
+pub const BOOTSTRAP_REPS: usize = 10_000;
+
 /// The rows, sorted by map and label (bootstrap: `reps` resamples, seeded).
 pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
     let mut groups: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
