@@ -351,13 +351,14 @@ impl SweepSpec {
             .collect()
     }
 
-    /// Every run of the grid, in a fixed order (maps, sets, algorithms, seeds).
+    /// Every run of the grid, in a fixed order: maps, sets, seeds, algorithms — so a sweep
+    /// stopped part-way has the same seeds of every algorithm, the comparison it is for.
     pub fn runs(&self) -> Result<Vec<SweepRun>, SweepError> {
         let mut runs = Vec::new();
         for map in &self.maps {
             for (set, overrides) in self.set_list() {
-                for algo in &self.algos {
-                    for &seed in &self.seeds {
+                for &seed in &self.seeds {
+                    for algo in &self.algos {
                         let name = format!("{map}__{algo}__{set}__seed{seed}");
                         let config =
                             self.resolve(map, algo, seed, &overrides)
@@ -753,6 +754,9 @@ contra_partners_only = true
         let runs = spec.runs().unwrap();
         assert_eq!(runs.len(), 2 * 2 * 2 * 2);
         assert_eq!(runs[0].name, "3m__qmix__partners__seed0");
+        // Seeds before algorithms: a partial sweep compares the same seeds.
+        assert_eq!(runs[1].name, "3m__aps__partners__seed0");
+        assert_eq!(runs[2].name, "3m__qmix__partners__seed1");
         assert_eq!(runs[0].dir, Path::new("runs/x/3m__qmix__partners__seed0"));
         let c = &runs[0].config;
         assert_eq!((c.batch_size, c.t_max, c.seed), (8, 1000, 0));
