@@ -283,8 +283,20 @@ impl crate::replay::Render for FootballEnv {
             )
         };
         let mut sprites = Vec::new();
-        for (team, players) in [(0u8, &g.left), (1u8, &g.right)] {
-            for (i, p) in players.iter().enumerate() {
+        // The controlled players first, in agent order (as the skirmish maps list their
+        // allies), then the left team's other players, then the right team.
+        let left_order = g
+            .agents
+            .iter()
+            .copied()
+            .chain((0..g.left.len()).filter(|i| !g.agents.contains(i)));
+        let right_order = 0..g.right.len();
+        for (team, players, order) in [
+            (0u8, &g.left, left_order.collect::<Vec<_>>()),
+            (1u8, &g.right, right_order.collect::<Vec<_>>()),
+        ] {
+            for i in order {
+                let p = &players[i];
                 let (x, y) = shift(p.pos);
                 let controlled = team == 0 && g.agents.contains(&i);
                 let keeper = p.role == super::scenario::Role::Goalkeeper;

@@ -198,3 +198,31 @@ fn scoring_checkpoints_pay_seven_on_the_first_possessed_step() {
     assert!((r - 0.7).abs() < 1e-5, "{r}");
     assert_eq!(e.step(&[0, 0, 0]).unwrap().reward, 0.0);
 }
+
+#[test]
+fn replay_frames_list_the_controlled_players_first_in_agent_order() {
+    use crate::replay::Render;
+    for name in super::scenario::FOOTBALL_MAPS {
+        let e = env(name);
+        let frame = e.frame();
+        let agents = e.game().agents.clone();
+        let allies: Vec<_> = frame.sprites.iter().filter(|s| s.team == 0).collect();
+        for (k, &player) in agents.iter().enumerate() {
+            let p = e.game().left[player].pos;
+            let s = allies[k];
+            assert_eq!(
+                s.label, 'a',
+                "{name}: sprite {k} is not a controlled player"
+            );
+            assert_eq!(
+                (s.x, s.y),
+                (p[0] + HALF_LENGTH, p[1] + super::pitch::HALF_WIDTH),
+                "{name}: sprite {k} is not agent {k}"
+            );
+        }
+        assert_eq!(
+            frame.sprites.len(),
+            e.game().left.len() + e.game().right.len() + 1
+        );
+    }
+}
