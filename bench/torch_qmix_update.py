@@ -53,6 +53,32 @@ class QMixer(nn.Module):
         return (torch.bmm(hidden, wf).view(r, 1) + self.v(states)).view(r)
 
 
+class QplexMixer(nn.Module):
+    """QPLEX's duplex dueling mixer as pymarl2's qplex.yaml configures the authors' DMAQer
+    (weighted_head, is_minus_one, stop-gradient advantage, 2-layer extractors)."""
+
+    dueling = True
+
+    def __init__(self, heads=4, adv=64):
+        super().__init__()
+        mlp = lambda d_in, d_out, width: nn.Sequential(nn.Linear(d_in, width), nn.ReLU(), nn.Linear(width, d_out))
+        self.hyper_w = mlp(S, N, HYP)
+        self.v = mlp(S, N, HYP)
+        self.key = nn.ModuleList([mlp(S, 1, adv) for _ in range(heads)])
+        self.agents = nn.ModuleList([mlp(S, N, adv) for _ in range(heads)])
+        self.action = nn.ModuleList([mlp(S + N * A, N, adv) for _ in range(heads)])
+
+    def forward(self, qs, states, max_q, onehot):  # [R, n], [R, S], [R, n], [R, n*A] -> [R]
+        w = self.hyper_w(states).abs() + 1e-10
+        v = self.v(states)
+        q = w * qs + v
+        adv = (q - (w * max_q + v)).detach()
+        data = torch.cat([states, onehot], dim=1)
+        lam = torch.stack([(k(states).abs() + 1e-10) * torch.sigmoid(g(states)) * torch.sigmoid(c(data))
+                           for k, g, c in zip(self.key, self.agents, self.action)], dim=1).sum(1)
+        return q.sum(1) + (adv * (lam - 1.0)).sum(1)
+
+
 def synthetic_batch(rng):
     avail = rng.random((B, T + 1, N, A)) < 0.5
     avail[..., 0] = True
@@ -108,7 +134,15 @@ def update(agent, mixer, t_agent, t_mixer, optim, params, batch):
         hs.append(h)
     q_all = agent.fc2(torch.stack(hs)).view(T + 1, B, N, A)
     chosen = q_all[:T].gather(3, acts).view(T * B, N)
-    q_tot = mixer(chosen, states[:T].reshape(T * B, S))  # [T*B]
+    dueling = getattr(mixer, "dueling", False)
+    if dueling:  # QPLEX: max over the available actions (no grad) and the taken joint action
+        q_now = q_all.detach()[:T]
+        greedy = q_now.masked_fill(~avail[:T], -1e7).argmax(3, keepdim=True)
+        max_now = q_now.gather(3, greedy).view(T * B, N)
+        onehot_now = F.one_hot(acts.squeeze(-1), A).float().view(T * B, N * A)
+        q_tot = mixer(chosen, states[:T].reshape(T * B, S), max_now, onehot_now)
+    else:
+        q_tot = mixer(chosen, states[:T].reshape(T * B, S))  # [T*B]
 
     with torch.no_grad():
         y_all = F.relu(t_agent.fc1(inputs.reshape((T + 1) * B * N, D_IN)))
@@ -121,7 +155,14 @@ def update(agent, mixer, t_agent, t_mixer, optim, params, batch):
         q_det = q_all.detach()[1:].masked_fill(~avail[1:], -1e7)
         best = q_det.argmax(3, keepdim=True)
         tq_best = tq_all[1:].gather(3, best).view(T * B, N)
-        next_tot = t_mixer(tq_best, states[1:].reshape(T * B, S)).view(T, B).t()  # [B, T]
+        if dueling:  # the target's own max, at the online greedy joint action
+            tgreedy = tq_all[1:].masked_fill(~avail[1:], -1e7).argmax(3, keepdim=True)
+            tmax = tq_all[1:].gather(3, tgreedy).view(T * B, N)
+            onehot_next = F.one_hot(best.squeeze(-1), A).float().view(T * B, N * A)
+            next_tot = t_mixer(tq_best, states[1:].reshape(T * B, S), tmax, onehot_next)
+        else:
+            next_tot = t_mixer(tq_best, states[1:].reshape(T * B, S))
+        next_tot = next_tot.view(T, B).t()  # [B, T]
         targets = td_lambda_targets(reward, term, mask_bt, next_tot, 0.99, 0.6).t().reshape(T * B)
     mask = mask_bt.t().reshape(T * B)
     td = (q_tot - targets) * mask

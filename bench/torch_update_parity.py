@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Redoes the trainer's QMIX updates in PyTorch on identical inputs and compares.
+"""Redoes the trainer's QMIX (or QPLEX) updates in PyTorch on identical inputs and compares.
 
-    trainer bench --dump-update dump.json
+    trainer bench --dump-update dump.json [--algo qplex]
     python3 bench/torch_update_parity.py dump.json [--tol 1e-4]
 
 The dump holds the initial networks (online = target), a synthetic batch and, after each of
@@ -27,6 +27,20 @@ def load_linear(linear, p):
     linear.bias.data = torch.tensor(p["bias"], dtype=torch.float32).view_as(linear.bias)
 
 
+def load_mlp(seq, p):
+    load_linear(seq[0], p["l0"])
+    load_linear(seq[2], p["l1"])
+
+
+def load_qplex(mixer, p):
+    load_mlp(mixer.hyper_w, p["hyper_w"])
+    load_mlp(mixer.v, p["v"])
+    for k, head in enumerate(p["heads"]):
+        load_mlp(mixer.key[k], head["key"])
+        load_mlp(mixer.agents[k], head["agents"])
+        load_mlp(mixer.action[k], head["action"])
+
+
 def load_networks(agent, mixer, nets):
     load_linear(agent.fc1, nets["fc1"])
     load_linear(agent.fc2, nets["fc2"])
@@ -34,6 +48,9 @@ def load_networks(agent, mixer, nets):
     agent.rnn.bias_ih.data = torch.tensor(nets["rnn_ih"]["bias"]).view_as(agent.rnn.bias_ih)
     agent.rnn.weight_hh.data = torch.tensor(nets["rnn_hh"]["weight"]).view_as(agent.rnn.weight_hh)
     agent.rnn.bias_hh.data = torch.tensor(nets["rnn_hh"]["bias"]).view_as(agent.rnn.bias_hh)
+    if "qplex" in nets:
+        load_qplex(mixer, nets["qplex"])
+        return
     for name, layer in [("hyper_w1_0", mixer.hyper_w1[0]), ("hyper_w1_1", mixer.hyper_w1[2]),
                         ("hyper_b1", mixer.hyper_b1), ("hyper_wf_0", mixer.hyper_wf[0]),
                         ("hyper_wf_1", mixer.hyper_wf[2]), ("v_0", mixer.v[0]), ("v_1", mixer.v[2])]:
@@ -66,7 +83,11 @@ def main():
         terminated=np.asarray(b["terminated"], dtype=np.float32).reshape(B, q.T),
         filled=np.asarray(b["filled"], dtype=np.float32).reshape(B, q.T),
     )
-    agent, mixer, t_agent, t_mixer = q.RNNAgent(), q.QMixer(), q.RNNAgent(), q.QMixer()
+    if d.get("mixer", "qmix") == "qplex":
+        make_mixer = lambda: q.QplexMixer(d["qplex"]["heads"], d["qplex"]["adv_hypernet_embed"])
+    else:
+        make_mixer = q.QMixer
+    agent, mixer, t_agent, t_mixer = q.RNNAgent(), make_mixer(), q.RNNAgent(), make_mixer()
     load_networks(agent, mixer, d["initial"])
     load_networks(t_agent, t_mixer, d["initial"])
     params = list(agent.parameters()) + list(mixer.parameters())
@@ -76,7 +97,7 @@ def main():
     worst = 0.0
     for k, u in enumerate(d["updates"]):
         loss, grad_norm = q.update(agent, mixer, t_agent, t_mixer, optim, params, batch)
-        ref_a, ref_m = q.RNNAgent(), q.QMixer()
+        ref_a, ref_m = q.RNNAgent(), make_mixer()
         load_networks(ref_a, ref_m, u["networks"])
         mine, theirs = flat(agent, mixer), flat(ref_a, ref_m)
         dp = float((mine - theirs).abs().max())
@@ -86,7 +107,7 @@ def main():
                "max_abs_param_diff": dp, "max_abs_param": float(theirs.abs().max())}
         worst = max(worst, row["rel_loss"], row["rel_grad_norm"], dp / lr)
         rows.append(row)
-    report = {"torch": torch.__version__, "updates": rows,
+    report = {"torch": torch.__version__, "mixer": d.get("mixer", "qmix"), "updates": rows,
               "worst (relative loss / grad norm, param diff in units of lr)": worst, "tol": a.tol}
     print(json.dumps(report, indent=1))
     sys.exit(0 if worst <= a.tol else 1)

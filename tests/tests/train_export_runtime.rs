@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+use burn::module::Module;
+
 use export::record::verify;
 use runtime::Policy;
 use trainer::config::Config;
@@ -46,12 +48,26 @@ fn an_exported_aps_policy_acts_like_the_trainer() {
     check_parity("aps");
 }
 
+#[test]
+fn an_exported_qplex_policy_acts_like_the_trainer() {
+    check_parity("qplex");
+}
+
 fn check_parity(algo: &str) {
     let mut cfg = tiny_config("3m", algo);
     cfg.set("aps_embed_dim=8").unwrap();
     let run = train(cfg);
     let (model, summary) = export::checkpoint::from_run(&run, None).unwrap();
     assert!(summary.dropped_parameters > 0, "the mixer must be dropped");
+    if algo == "qplex" {
+        let nets = trainer::load_run(&run, None).unwrap();
+        let qplex = nets.learner.online().qplex.as_ref().map(|m| m.num_params());
+        assert_eq!(
+            Some(summary.dropped_parameters),
+            qplex,
+            "QPLEX's mixer is what is dropped"
+        );
+    }
     let bytes = model.to_weights_bin().unwrap();
     let policy = Policy::from_bytes(&bytes).unwrap();
     // APS keeps its intention encoder and drops the teacher; QMIX has no encoder.

@@ -16,7 +16,8 @@ use crate::aps::ApsConfig;
 use crate::components::rng_state::rng_for;
 use crate::components::select_actions;
 pub use crate::test_support::{
-    bench_learner, synthetic_batch, BenchConfig, PARITY_NETS, PARITY_SHAPES,
+    bench_learner, qplex_shape, synthetic_batch, BenchConfig, PARITY_NETS, PARITY_QPLEX,
+    PARITY_SHAPES,
 };
 
 /// Bench results.
@@ -42,6 +43,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Runs the bench on `device`.
 pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
     let mut learner = bench_learner(&c, (64, 32, 64), device);
+    if c.qplex {
+        learner = learner.with_qplex(&qplex_shape(&c, 64, 4, 64), &mut rng_for(0, 2));
+    }
     let spec = learner.spec;
     if let Some(variant) = c.aps {
         learner = learner.with_aps(ApsConfig::for_variant(variant), &mut rng_for(0, 1));
@@ -115,6 +119,21 @@ fn networks_json(nets: &crate::learners::QNetworks) -> serde_json::Value {
         "rnn_hh": linear_json(&a.rnn.hh),
         "fc2": linear_json(&a.fc2),
     });
+    if let Some(m) = &nets.qplex {
+        let mlp = |m: &crate::mixers::qplex::Mlp2| serde_json::json!({"l0": linear_json(&m.l0), "l1": linear_json(&m.l1)});
+        let heads: Vec<_> = m
+            .heads
+            .iter()
+            .map(|h| {
+                serde_json::json!({
+                    "key": mlp(&h.key), "agents": mlp(&h.agents), "action": mlp(&h.action),
+                })
+            })
+            .collect();
+        out["qplex"] = serde_json::json!({
+            "hyper_w": mlp(&m.hyper_w), "v": mlp(&m.v), "heads": heads,
+        });
+    }
     if let Some(m) = &nets.mixer {
         for (name, l) in [
             ("hyper_w1_0", &m.hyper_w1_0),
@@ -131,13 +150,18 @@ fn networks_json(nets: &crate::learners::QNetworks) -> serde_json::Value {
     out
 }
 
-/// `trainer bench --dump-update`: the initial QMIX networks, a synthetic batch and the
-/// statistics and networks after each of [`PARITY_SHAPES`]`.iters` updates, as JSON, so that
-/// `bench/torch_update_parity.py` can redo the same updates in PyTorch on identical inputs.
-pub fn update_parity_dump(device: &Device) -> serde_json::Value {
+/// `trainer bench --dump-update`: the initial QMIX (or, with `qplex`, QPLEX) networks, a
+/// synthetic batch and the statistics and networks after each of [`PARITY_SHAPES`]`.iters`
+/// updates, as JSON, so that `bench/torch_update_parity.py` can redo the same updates in
+/// PyTorch on identical inputs.
+pub fn update_parity_dump(device: &Device, qplex: bool) -> serde_json::Value {
     let c = PARITY_SHAPES;
     let (hidden, embed, hypernet) = PARITY_NETS;
     let mut learner = bench_learner(&c, (hidden, embed, hypernet), device);
+    let (heads, adv) = PARITY_QPLEX;
+    if qplex {
+        learner = learner.with_qplex(&qplex_shape(&c, hypernet, heads, adv), &mut rng_for(0, 2));
+    }
     let batch = synthetic_batch(&c, 1);
     let initial = networks_json(learner.online());
     let updates: Vec<serde_json::Value> = (0..c.iters)
@@ -155,6 +179,8 @@ pub fn update_parity_dump(device: &Device) -> serde_json::Value {
     serde_json::json!({
         "shapes": c,
         "hidden": hidden, "embed": embed, "hypernet": hypernet,
+        "mixer": if qplex { "qplex" } else { "qmix" },
+        "qplex": {"heads": heads, "adv_hypernet_embed": adv},
         "learner": {"gamma": 0.99, "td_lambda": 0.6, "lr": 1e-3, "eps": 1e-8, "grad_norm_clip": 10.0},
         "batch": {
             "b": batch.b, "t": batch.t,

@@ -15,6 +15,8 @@ pub enum Algo {
     Qmix,
     /// VDN: Q_tot = Σ Q_i.
     Vdn,
+    /// QPLEX: duplex dueling mixer with multi-head attention λ weights (Wang et al. 2021).
+    Qplex,
     /// APS: QMIX + intention encoder + teacher, with L_info and L_contra.
     Aps,
     /// APS-w/o-infor: λ_i = 0 (the intention encoder is trained by TD only).
@@ -29,6 +31,7 @@ impl Algo {
         match self {
             Algo::Qmix => "qmix",
             Algo::Vdn => "vdn",
+            Algo::Qplex => "qplex",
             Algo::Aps => "aps",
             Algo::ApsNoInfo => "aps-no-info",
             Algo::ApsNoContra => "aps-no-contra",
@@ -47,7 +50,7 @@ impl Algo {
             Algo::Aps => Some(ApsVariant::Aps),
             Algo::ApsNoInfo => Some(ApsVariant::NoInfo),
             Algo::ApsNoContra => Some(ApsVariant::NoContra),
-            Algo::Qmix | Algo::Vdn => None,
+            Algo::Qmix | Algo::Vdn | Algo::Qplex => None,
         }
     }
 
@@ -56,13 +59,14 @@ impl Algo {
         match name {
             "qmix" => Ok(Algo::Qmix),
             "vdn" => Ok(Algo::Vdn),
+            "qplex" => Ok(Algo::Qplex),
             "aps" => Ok(Algo::Aps),
             "aps-no-info" => Ok(Algo::ApsNoInfo),
             "aps-no-contra" => Ok(Algo::ApsNoContra),
             _ => Err(ConfigError::BadValue {
                 key: "algo".into(),
                 value: name.into(),
-                reason: "expected one of: qmix, vdn, aps, aps-no-info, aps-no-contra".into(),
+                reason: "expected one of: qmix, vdn, qplex, aps, aps-no-info, aps-no-contra".into(),
             }),
         }
     }
@@ -157,6 +161,10 @@ pub struct Config {
     pub mixing_embed_dim: usize,
     /// Hidden size of the mixer's hypernetworks.
     pub hypernet_embed: usize,
+    /// QPLEX: attention heads of the λ weights (pymarl2 `qplex.yaml`: 4).
+    pub num_kernel: usize,
+    /// QPLEX: hidden width of the attention extractors (pymarl2 `qplex.yaml`: 64).
+    pub adv_hypernet_embed: usize,
     /// Append the one-hot previous action to the agent input.
     pub obs_last_action: bool,
     /// Append the one-hot agent id to the agent input.
@@ -266,6 +274,8 @@ impl Default for Config {
             rnn_hidden_dim: 64,
             mixing_embed_dim: 32,
             hypernet_embed: 64,
+            num_kernel: 4,
+            adv_hypernet_embed: 64,
             obs_last_action: true,
             obs_agent_id: true,
             overlap: true,
@@ -456,6 +466,16 @@ impl Config {
         if self.lr.is_nan() || self.lr <= 0.0 {
             return bad("lr", self.lr.to_string(), "must be > 0");
         }
+        if self.num_kernel == 0 || self.adv_hypernet_embed == 0 {
+            return bad(
+                "num_kernel",
+                format!(
+                    "{} (adv_hypernet_embed {})",
+                    self.num_kernel, self.adv_hypernet_embed
+                ),
+                "QPLEX's heads and extractor width must be ≥ 1",
+            );
+        }
         if self.rnn_hidden_dim == 0 || self.mixing_embed_dim == 0 || self.hypernet_embed == 0 {
             return bad(
                 "rnn_hidden_dim",
@@ -487,6 +507,31 @@ mod tests {
             (200, 0.6, 0.99)
         );
         assert_eq!((c.test_nepisode, c.test_interval), (32, 10_000));
+    }
+
+    #[test]
+    fn the_algorithm_presets_load_and_validate() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("presets");
+        for (file, algo) in [
+            ("qmix.toml", Algo::Qmix),
+            ("vdn.toml", Algo::Vdn),
+            ("qplex.toml", Algo::Qplex),
+        ] {
+            let c = Config::from_file(&dir.join(file)).unwrap();
+            c.validate().unwrap();
+            assert_eq!(c.algo, algo, "{file}");
+        }
+        let q = Config::from_file(&dir.join("qplex.toml")).unwrap();
+        assert_eq!(
+            (q.num_kernel, q.adv_hypernet_embed, q.hypernet_embed),
+            (4, 64, 64)
+        );
+        let mut bad = q;
+        bad.num_kernel = 0;
+        assert!(matches!(
+            bad.validate(),
+            Err(ConfigError::BadValue { key, .. }) if key == "num_kernel"
+        ));
     }
 
     #[test]

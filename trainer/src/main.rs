@@ -106,7 +106,7 @@ enum Command {
         /// Timed updates.
         #[arg(long, default_value_t = 20)]
         iters: usize,
-        /// Learner: qmix, or an APS variant (aps, aps-no-info, aps-no-contra).
+        /// Learner: qmix, qplex, or an APS variant (aps, aps-no-info, aps-no-contra).
         #[arg(long, default_value = "qmix")]
         algo: String,
         /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (the default).
@@ -115,8 +115,8 @@ enum Command {
         /// Threads of one learner update (the trainer's `learner_threads`).
         #[arg(long, default_value_t = 2)]
         learner_threads: usize,
-        /// Instead: write three QMIX updates on a small batch, with the networks before and
-        /// after, as JSON for `bench/torch_update_parity.py`.
+        /// Instead: write three QMIX (`--algo qplex`: QPLEX) updates on a small batch, with the
+        /// networks before and after, as JSON for `bench/torch_update_parity.py`.
         #[arg(long)]
         dump_update: Option<PathBuf>,
     },
@@ -185,7 +185,7 @@ struct RunArgs {
     /// Override a config key, e.g. --set lr=0.0005 (repeatable; applied after the preset).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Algorithm: aps (default), aps-no-info, aps-no-contra, qmix or vdn.
+    /// Algorithm: aps (default), aps-no-info, aps-no-contra, qmix, vdn or qplex.
     #[arg(long)]
     algo: Option<String>,
     /// Map name (see envs::map_names).
@@ -583,21 +583,31 @@ fn main() -> anyhow::Result<()> {
             let mut cfg = Config::default();
             cfg.set(&format!("backend={backend}"))?;
             let device = cfg.backend.device()?;
+            let algo = Algo::parse(&algo)?;
             if let Some(path) = dump_update {
-                let dump = trainer::bench::update_parity_dump(&device);
+                let qplex = match algo {
+                    Algo::Qmix => false,
+                    Algo::Qplex => true,
+                    other => anyhow::bail!(
+                        "--dump-update writes qmix or qplex updates, not {}",
+                        other.name()
+                    ),
+                };
+                let dump = trainer::bench::update_parity_dump(&device, qplex);
                 std::fs::write(&path, serde_json::to_string(&dump)?)
                     .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("wrote {}", path.display());
                 return Ok(());
             }
-            let aps = match Algo::parse(&algo)? {
-                Algo::Qmix => None,
-                Algo::Vdn => anyhow::bail!("bench times qmix or an APS variant, not vdn"),
+            let aps = match algo {
+                Algo::Qmix | Algo::Qplex => None,
+                Algo::Vdn => anyhow::bail!("bench times qmix, qplex or an APS variant, not vdn"),
                 aps => aps.aps_variant(),
             };
             let bench = trainer::bench::BenchConfig {
                 iters,
                 aps,
+                qplex: algo == Algo::Qplex,
                 autodiff_unroll,
                 threads: learner_threads.max(1),
                 ..Default::default()

@@ -12,6 +12,7 @@ use crate::checkpoint::{self, CheckpointError, TrainerState};
 use crate::components::rng_state::rng_for;
 use crate::config::{Algo, Config, ConfigError};
 use crate::learners::{LearnerConfig, QLearner};
+use crate::mixers::QplexShape;
 use crate::run_dir::{RunDir, RunDirError};
 
 /// RNG stream ids (one per purpose, all derived from the run seed).
@@ -81,7 +82,7 @@ pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLe
         target_update_interval: cfg.target_update_interval,
     };
     let mixer = match cfg.algo {
-        Algo::Vdn => None,
+        Algo::Vdn | Algo::Qplex => None,
         _ => Some((cfg.mixing_embed_dim, cfg.hypernet_embed)),
     };
     let mut rng = rng_for(cfg.seed, stream::INIT);
@@ -96,6 +97,17 @@ pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLe
     );
     learner.state_norm_fit = cfg.state_norm.then_some(cfg.state_norm_min_std);
     learner.threads = cfg.learner_threads;
+    if cfg.algo == Algo::Qplex {
+        let shape = QplexShape {
+            n_agents: info.n_agents,
+            n_actions: info.n_actions,
+            state_dim: info.state_dim,
+            hypernet_embed: cfg.hypernet_embed,
+            adv_hypernet_embed: cfg.adv_hypernet_embed,
+            heads: cfg.num_kernel,
+        };
+        learner = learner.with_qplex(&shape, &mut rng);
+    }
     match cfg.aps_config() {
         Some(aps) => learner.with_aps(aps, &mut rng),
         None => learner,

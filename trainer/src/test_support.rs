@@ -11,6 +11,7 @@ use crate::aps::ApsVariant;
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeBatch, EpisodeShape};
 use crate::learners::{LearnerConfig, QLearner};
+use crate::mixers::QplexShape;
 
 /// Bench shapes and repetitions.
 #[derive(Debug, Clone, Copy, Serialize)]
@@ -35,6 +36,9 @@ pub struct BenchConfig {
     pub warmup: usize,
     /// APS variant on top of QMIX (`None`: plain QMIX), to price APS's teacher and losses.
     pub aps: Option<ApsVariant>,
+    /// QPLEX's mixer instead of QMIX's ([`PARITY_QPLEX`]'s sizes in the parity dump,
+    /// pymarl2's `qplex.yaml` in the bench).
+    pub qplex: bool,
     /// Time the per-op autodiff GRU unroll instead of the hand-written BPTT (`QLearner::bptt`).
     pub autodiff_unroll: bool,
     /// Threads of one update (`QLearner::threads`, the trainer's `learner_threads`).
@@ -54,6 +58,7 @@ impl Default for BenchConfig {
             iters: 20,
             warmup: 3,
             aps: None,
+            qplex: false,
             autodiff_unroll: false,
             threads: 2,
         }
@@ -146,8 +151,25 @@ pub const PARITY_SHAPES: BenchConfig = BenchConfig {
     iters: 3,
     warmup: 0,
     aps: None,
+    qplex: false,
     autodiff_unroll: false,
     threads: 1,
 };
 /// GRU size, mixer embed and hypernet size of the parity dump.
 pub const PARITY_NETS: (usize, usize, usize) = (16, 8, 16);
+/// QPLEX's attention heads and extractor width in the parity dump (W and V use the
+/// hypernet size of [`PARITY_NETS`]).
+pub const PARITY_QPLEX: (usize, usize) = (4, 16);
+
+/// The QPLEX mixer's sizes for a bench config (`heads`, `adv_hypernet_embed`; W and V
+/// `hypernet` wide).
+pub fn qplex_shape(c: &BenchConfig, hypernet: usize, heads: usize, adv: usize) -> QplexShape {
+    QplexShape {
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        state_dim: c.state_dim,
+        hypernet_embed: hypernet,
+        adv_hypernet_embed: adv,
+        heads,
+    }
+}

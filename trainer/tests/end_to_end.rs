@@ -75,6 +75,34 @@ fn qmix_solves_the_two_step_game() {
 }
 
 #[test]
+fn qplex_solves_the_two_step_game_and_reloads_from_its_checkpoint() {
+    for seed in [0, 1] {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("run");
+        let mut cfg = two_step_config(seed);
+        cfg.algo = Algo::Qplex;
+        training::train_at(cfg, &root, &mut quiet).unwrap();
+        let last = *checkpoints(&root).last().unwrap();
+        let ckpt = root.join(format!("checkpoints/{last}"));
+        assert!(ckpt.join("qplex.bpk").is_file() && ckpt.join("target_qplex.bpk").is_file());
+        assert!(
+            !ckpt.join("mixer.bpk").exists(),
+            "QPLEX replaces QMIX's mixer"
+        );
+        let test_returns = series(&metrics(&root), "test_return_mean");
+        assert_eq!(
+            test_returns.last().copied(),
+            Some(8.0),
+            "seed {seed}: {test_returns:?}"
+        );
+        // The checkpoint (QPLEX mixer included) loads and plays the optimum.
+        let report = training::evaluate(&root, None, 16).unwrap();
+        assert_eq!(report.win_rate, 1.0, "seed {seed}: {report:?}");
+        assert_eq!(report.return_mean, 8.0);
+    }
+}
+
+#[test]
 fn vdn_trains_and_writes_its_run_dir() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("run");

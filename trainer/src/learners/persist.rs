@@ -40,6 +40,9 @@ fn save_networks(nets: &QNetworks, dir: &Path, prefix: &str) -> Result<(), Modul
     if let Some(mixer) = &nets.mixer {
         save_module(mixer.clone(), &dir.join(format!("{prefix}mixer.bpk")))?;
     }
+    if let Some(qplex) = &nets.qplex {
+        save_module(qplex.clone(), &dir.join(format!("{prefix}qplex.bpk")))?;
+    }
     if let Some(aps) = &nets.aps {
         save_module(aps.clone(), &dir.join(format!("{prefix}aps.bpk")))?;
     }
@@ -62,6 +65,13 @@ fn load_networks(
         )?),
         None => None,
     };
+    let qplex = match &template.qplex {
+        Some(m) => Some(load_module(
+            m.clone(),
+            &dir.join(format!("{prefix}qplex.bpk")),
+        )?),
+        None => None,
+    };
     let aps = match &template.aps {
         Some(m) => Some(load_module(
             m.clone(),
@@ -69,7 +79,12 @@ fn load_networks(
         )?),
         None => None,
     };
-    Ok(QNetworks { agent, mixer, aps })
+    Ok(QNetworks {
+        agent,
+        mixer,
+        qplex,
+        aps,
+    })
 }
 
 /// A Q-learner's part of a checkpoint: online and target networks and Adam's state.

@@ -35,7 +35,7 @@ use crate::components::{Episode, EpisodeBatch, StateNorm};
 
 use super::batch::BatchTensors;
 use super::td_lambda::td_lambda_targets_time_major;
-use crate::mixers::{mix, QMixer};
+use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
 
 use super::grad::{clip_global_grad_norm, merge_grads};
 use super::learner::{Learner, LearnerCounters};
@@ -44,6 +44,30 @@ use super::persist::{self, ModuleFileError};
 /// The values of a plain tensor.
 fn plain_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
     x.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}
+
+/// A plain tensor copied onto `device` (e.g. into the autodiff graph as a constant).
+fn to_device(x: Tensor<2>, device: &Device) -> Tensor<2> {
+    Tensor::from_data(x.into_data(), device)
+}
+
+/// One-hot rows of per-agent action indices.
+///
+/// # Shapes
+/// - `actions`: `[R, n]` (Int) → `[R, n·A]`
+fn one_hot(actions: Tensor<2, burn::tensor::Int>, n_actions: usize, device: &Device) -> Tensor<2> {
+    let [rows, n] = actions.dims();
+    let idx = actions
+        .into_data()
+        .try_into_vec_as::<i64>()
+        .expect("int tensor");
+    let mut out = vec![0.0f32; rows * n * n_actions];
+    for (k, &u) in idx.iter().enumerate() {
+        if let Some(slot) = usize::try_from(u).ok().filter(|&u| u < n_actions) {
+            out[k * n_actions + slot] = 1.0;
+        }
+    }
+    Tensor::from_data(TensorData::new(out, [rows, n * n_actions]), device)
 }
 
 /// APS's teacher and aux losses of one update, ready for [`fused::run`] (on a helper thread
@@ -102,10 +126,23 @@ impl PendingAux {
 pub struct QNetworks {
     /// Shared agent network (with APS's intention encoder for the APS algorithms).
     pub agent: RnnAgent,
-    /// QMIX mixer; `None` means VDN.
+    /// QMIX mixer; `None` (and no `qplex`) means VDN.
     pub mixer: Option<QMixer>,
+    /// QPLEX's mixer (instead of `mixer`).
+    pub qplex: Option<QplexMixer>,
     /// APS's teacher and identity encoder; `None` for QMIX / VDN.
     pub aps: Option<ApsModules>,
+}
+
+impl QNetworks {
+    /// The mixer these networks hold.
+    pub fn mixing(&self) -> Mixing<'_> {
+        match (&self.qplex, &self.mixer) {
+            (Some(m), _) => Mixing::Qplex(m),
+            (None, Some(m)) => Mixing::Qmix(m),
+            (None, None) => Mixing::Vdn,
+        }
+    }
 }
 
 /// Hyper-parameters of the update.
@@ -211,6 +248,7 @@ impl QLearner {
         let online = QNetworks {
             agent,
             mixer,
+            qplex: None,
             aps: None,
         };
         let target = online.valid();
@@ -254,6 +292,18 @@ impl QLearner {
         self.online = Some(online);
         self.optim = Self::adam(&self.cfg);
         self.aps = Some(aps);
+        self
+    }
+
+    /// Turns the learner into QPLEX: the mixer becomes QPLEX's duplex dueling mixer, freshly
+    /// initialised from `rng`, with a new optimizer over all parameters.
+    pub fn with_qplex<R: Rng>(mut self, shape: &QplexShape, rng: &mut R) -> Self {
+        let mut online = self.online.take().expect("online networks present");
+        online.mixer = None;
+        online.qplex = Some(QplexMixer::new(shape, rng, &self.ad));
+        self.target = online.valid();
+        self.online = Some(online);
+        self.optim = Self::adam(&self.cfg);
         self
     }
 
@@ -512,23 +562,50 @@ impl QLearner {
             .gather(3, bt.actions.clone())
             .reshape([t * b, n]); // [T·B, n]
         let states_now = bt.states.clone().narrow(0, 0, t).reshape([t * b, sd]); // [T·B, S]
-        let q_tot = mix(online.mixer.as_ref(), chosen, states_now); // [T·B]
+        let a = q_all.dims()[3];
+        let dueling_now = || {
+            // QPLEX: max_a Q_i over the available actions (no gradient) and the taken actions.
+            let q_det = q_all.clone().detach().without_autodiff().narrow(0, 0, t); // [T, B, n, A]
+            let unavail_now = bt.unavail.clone().narrow(0, 0, t); // [T, B, n, A]
+            let greedy = q_det.clone().mask_fill(unavail_now, -1e7).argmax(3); // [T, B, n, 1]
+            let max_q = q_det.gather(3, greedy); // [T, B, n, 1]
+            Dueling {
+                max_q: to_device(max_q.reshape([t * b, n]), &self.ad), // [T·B, n]
+                actions_onehot: to_device(
+                    one_hot(bt.actions.clone().reshape([t * b, n]), a, &self.plain),
+                    &self.ad,
+                ), // [T·B, n·A]
+            }
+        };
+        let q_tot = mix(online.mixing(), chosen, states_now, dueling_now); // [T·B]
 
         // Targets, without gradient.
         let unavail_next = bt.unavail.clone().narrow(0, 1, t); // [T, B, n, A]
         let tq_next = tq_all.narrow(0, 1, t); // [T, B, n, A]
-        let tq_best = if self.cfg.double_q {
+        let tq_masked = tq_next.clone().mask_fill(unavail_next.clone(), -1e7); // [T, B, n, A]
+        let target_greedy = || tq_masked.clone().argmax(3); // [T, B, n, 1]
+        let online_greedy = self.cfg.double_q.then(|| {
             let q_det = q_all.detach().without_autodiff().narrow(0, 1, t); // [T, B, n, A]
-            let best = q_det.mask_fill(unavail_next, -1e7).argmax(3); // [T, B, n, 1]
-            tq_next.gather(3, best) // [T, B, n, 1]
-        } else {
-            tq_next.mask_fill(unavail_next, -1e7).max_dim(3) // [T, B, n, 1]
+            q_det.mask_fill(unavail_next, -1e7).argmax(3) // [T, B, n, 1]
+        });
+        let tq_best = match &online_greedy {
+            Some(best) => tq_next.clone().gather(3, best.clone()), // [T, B, n, 1]
+            None => tq_masked.clone().max_dim(3),                  // [T, B, n, 1]
         };
         let states_next = bt.states.clone().narrow(0, 1, t).reshape([t * b, sd]); // [T·B, S]
+        let dueling_next = || {
+            // QPLEX: the target's max over the available actions, at the action taken in s'.
+            let taken = online_greedy.unwrap_or_else(target_greedy); // [T, B, n, 1]
+            Dueling {
+                max_q: tq_next.gather(3, target_greedy()).reshape([t * b, n]), // [T·B, n]
+                actions_onehot: one_hot(taken.reshape([t * b, n]), a, &self.plain), // [T·B, n·A]
+            }
+        };
         let next_tot = mix(
-            self.target.mixer.as_ref(),
+            self.target.mixing(),
             tq_best.reshape([t * b, n]),
             states_next,
+            dueling_next,
         ); // [T·B]
         let next_tot = next_tot
             .into_data()
@@ -677,6 +754,35 @@ mod tests {
             batch.filled[t] = false;
         }
         (c, batch)
+    }
+
+    /// QPLEX on a batch with a padded episode: finite TD losses that fall on a fixed target,
+    /// the mixer's parameters move (QMIX's mixer is gone), and 1 and 3 threads give the same bits.
+    #[test]
+    fn qplex_updates_train_its_mixer_whatever_the_thread_count() {
+        use crate::components::rng_state::rng_for;
+        use crate::test_support::{bench_learner, qplex_shape};
+        let (c, batch) = small_batch_with_padding(6, 4, 5);
+        let device = Device::flex();
+        let make = |threads| {
+            let mut l = bench_learner(&c, (16, 8, 16), &device)
+                .with_qplex(&qplex_shape(&c, 16, 2, 8), &mut rng_for(4, 2));
+            l.threads = threads;
+            l
+        };
+        let (mut one, mut three) = (make(1), make(3));
+        assert!(one.online().mixer.is_none() && one.target().qplex.is_some());
+        let before = flat_params(one.online().qplex.as_ref().unwrap());
+        let mut losses = vec![];
+        for update in 0..5 {
+            let a = one.train(&batch, update);
+            assert_eq!(a, three.train(&batch, update), "update {update}");
+            assert!(a.loss_td.is_finite() && a.grad_norm > 0.0, "{a:?}");
+            losses.push(a.loss_td);
+        }
+        assert!(losses[4] < losses[0], "{losses:?}");
+        let after = flat_params(one.online().qplex.as_ref().unwrap());
+        assert!(before.iter().zip(&after).any(|(x, y)| x != y));
     }
 
     /// APS with a small embedding and dead-agent masking (every code path of the teacher).
