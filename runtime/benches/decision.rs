@@ -2,16 +2,26 @@
 //! which checksums and validates the whole file), for the f32 file and its int8 quantisation
 //! (`decision_int8/…`: `Policy::act_fixed` on a Q3.12 observation, no floating point).
 //!
+//! The f32 decision runs twice in the same process, interleaved per model: `decision/…` with
+//! the default kernels (lane-parallel on hosts) and `decision_reference/…` with the scalar
+//! reference (the old sequential order), so the ratio is measured under the same load.
+//! `decision_batch64/…` (and `decision_batch64_reference/…`) time one
+//! `Policy::act_batch` over 64 agents; criterion reports its throughput in decisions/s.
+//!
 //! `cargo bench -p aps-runtime --bench decision`
 
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use runtime::float::F32Kernels;
 use runtime::format::{quantize_int8_file, InputFeatures, ModelSpec, NumericKind};
 use runtime::policy::observation_to_q12;
 use runtime::testing::random_model;
-use runtime::{AgentState, Policy};
+use runtime::{AgentState, Batch, Policy};
+
+/// Agents per batched call.
+const BATCH: usize = 64;
 
 fn spec(obs: u32, actions: u32, agents: u32) -> ModelSpec {
     ModelSpec {
@@ -46,27 +56,70 @@ fn bench(c: &mut Criterion) {
         let obs: Vec<f32> = (0..spec.obs_dim).map(|k| (k as f32 * 0.37).sin()).collect();
         let avail = vec![true; spec.n_actions as usize];
         let n_agents = spec.n_agents as usize;
-        let mut states: Vec<AgentState<64>> = (0..n_agents)
-            .map(|_| AgentState::new(&policy).expect("capacity"))
-            .collect();
+        for (label, kernels) in [
+            ("", F32Kernels::DEFAULT),
+            ("_reference", F32Kernels::Reference),
+        ] {
+            let policy = policy.with_f32_kernels(kernels);
+            let mut states: Vec<AgentState<64>> = (0..n_agents)
+                .map(|_| AgentState::new(&policy).expect("capacity"))
+                .collect();
+            let mut agent = 0;
+            let mut last = None;
+            c.bench_function(&format!("decision{label}/{name}"), |b| {
+                b.iter(|| {
+                    agent = (agent + 1) % n_agents;
+                    let d = policy
+                        .act(
+                            &mut states[agent],
+                            black_box(agent),
+                            black_box(&obs),
+                            black_box(&avail),
+                            last,
+                        )
+                        .expect("valid input");
+                    last = Some(d.action);
+                    d
+                })
+            });
+        }
+        for (label, kernels) in [
+            ("", F32Kernels::DEFAULT),
+            ("_reference", F32Kernels::Reference),
+        ] {
+            let policy = policy.with_f32_kernels(kernels);
+            let mut states: Vec<AgentState<64>> = (0..BATCH)
+                .map(|_| AgentState::new(&policy).expect("capacity"))
+                .collect();
+            let agent_ids: Vec<usize> = (0..BATCH).map(|i| i % n_agents).collect();
+            let batch_obs: Vec<f32> = (0..BATCH * spec.obs_dim as usize)
+                .map(|k| (k as f32 * 0.37).sin())
+                .collect();
+            let batch_avail = vec![true; BATCH * spec.n_actions as usize];
+            let mut last_actions = vec![None; BATCH];
+            let mut actions = vec![0usize; BATCH];
+            let mut group = c.benchmark_group(format!("decision_batch{BATCH}{label}"));
+            group.throughput(Throughput::Elements(BATCH as u64));
+            group.bench_function(name, |b| {
+                b.iter(|| {
+                    let batch = Batch {
+                        agent_ids: &agent_ids,
+                        obs: black_box(&batch_obs),
+                        avail: black_box(&batch_avail),
+                        last_actions: &last_actions,
+                    };
+                    policy
+                        .act_batch(&mut states, &batch, &mut actions, None)
+                        .expect("valid batch");
+                    for (l, &a) in last_actions.iter_mut().zip(&actions) {
+                        *l = Some(a);
+                    }
+                })
+            });
+            group.finish();
+        }
         let mut agent = 0;
         let mut last = None;
-        c.bench_function(&format!("decision/{name}"), |b| {
-            b.iter(|| {
-                agent = (agent + 1) % n_agents;
-                let d = policy
-                    .act(
-                        &mut states[agent],
-                        black_box(agent),
-                        black_box(&obs),
-                        black_box(&avail),
-                        last,
-                    )
-                    .expect("valid input");
-                last = Some(d.action);
-                d
-            })
-        });
         c.bench_function(&format!("load/{name}"), |b| {
             b.iter(|| Policy::from_bytes(black_box(&bytes)).expect("valid file"))
         });

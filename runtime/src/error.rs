@@ -205,6 +205,67 @@ pub enum ActError {
         /// The kind of the call or state.
         requested: NumericKind,
     },
+    /// A batch array of [`Policy::act_batch`](crate::Policy::act_batch) has the wrong length
+    /// for the batch size `N = states.len()`.
+    BatchLength {
+        /// Which array.
+        part: BatchPart,
+        /// Its required length (`N`, or `N` × the row width).
+        expected: usize,
+        /// Its length.
+        actual: usize,
+    },
+}
+
+/// An array of a batched call ([`Policy::act_batch`](crate::Policy::act_batch)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum BatchPart {
+    /// `agent_ids`, `N` entries.
+    AgentIds,
+    /// `obs`, `N × d_o` entries.
+    Observations,
+    /// `avail`, `N × n_actions` entries.
+    Masks,
+    /// `last_actions`, `N` entries.
+    LastActions,
+    /// `actions` (output), `N` entries.
+    Actions,
+    /// `q_values` (output), `N × n_actions` entries.
+    QValues,
+}
+
+/// A refused batched call ([`Policy::act_batch`](crate::Policy::act_batch)): which agent (batch
+/// index) and why. `agent` is `None` for an array of the wrong length
+/// ([`ActError::BatchLength`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchError {
+    /// The batch index of the refused agent (`None`: the whole batch's shape).
+    pub agent: Option<usize>,
+    /// The reason, as a single [`Policy::act`](crate::Policy::act) would give it.
+    pub error: ActError,
+}
+
+impl fmt::Display for BatchPart {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BatchPart::AgentIds => "agent_ids",
+            BatchPart::Observations => "obs",
+            BatchPart::Masks => "avail",
+            BatchPart::LastActions => "last_actions",
+            BatchPart::Actions => "actions",
+            BatchPart::QValues => "q_values",
+        })
+    }
+}
+
+impl fmt::Display for BatchError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.agent {
+            Some(agent) => write!(f, "batch agent {agent}: {}", self.error),
+            None => write!(f, "batch: {}", self.error),
+        }
+    }
 }
 
 impl fmt::Display for Dim {
@@ -328,6 +389,11 @@ impl fmt::Display for ActError {
                 write!(f, "Q buffer has {actual} entries, need {needed}")
             }
             ActError::NonFiniteQ => f.write_str("all available Q-values are NaN"),
+            ActError::BatchLength {
+                part,
+                expected,
+                actual,
+            } => write!(f, "{part} has {actual} entries, the batch needs {expected}"),
             ActError::NumericKindMismatch { policy, requested } => write!(
                 f,
                 "numeric kind mismatch: policy is {policy:?}, call or state is {requested:?}"
@@ -338,6 +404,7 @@ impl fmt::Display for ActError {
 
 impl core::error::Error for LoadError {}
 impl core::error::Error for ActError {}
+impl core::error::Error for BatchError {}
 
 /// A model that [`format::write_f32`](crate::format) refused to write (the writer exists with
 /// the `std` feature).

@@ -2,9 +2,99 @@
 //! built from the reference kernels of [`crate::kernels`] (whose accuracy contract it inherits).
 //! The counterpart of [`crate::fixed::QNet`]: [`F32Net::step`] advances the hidden state and
 //! [`F32Net::q_value`] reads one action's Q-value from it.
+//!
+//! Two summation orders ([`F32Kernels`]): the sequential reference of [`crate::kernels`] and
+//! the lane-parallel one of [`crate::lanes`] (SIMD on hosts). Both are deterministic functions
+//! of the input bits on every target; they differ from each other by reordered f32 sums.
 
 use crate::format::Fc1Layout;
 use crate::kernels::{self, F32Le, GruParams, MatrixLe};
+use crate::lanes;
+
+/// Which f32 kernels (summation order) a policy runs; see [`crate::Policy::with_f32_kernels`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum F32Kernels {
+    /// The scalar reference kernels ([`crate::kernels`]): every sum sequential in index order.
+    /// The firmware's recorded Q-value bits are of this order.
+    Reference,
+    /// The lane-parallel kernels ([`crate::lanes`]): 8 accumulators per row, vectorised by the
+    /// compiler; Q-values within 1e-5 of the reference and identical greedy actions on the
+    /// tested models.
+    Lanes,
+}
+
+impl F32Kernels {
+    /// The default of [`crate::Policy::from_bytes`]: [`Lanes`](Self::Lanes) on targets with
+    /// SIMD units the compiler vectorises for (x86, x86_64, aarch64, Arm with NEON, wasm with
+    /// simd128), [`Reference`](Self::Reference) elsewhere (Cortex-M: no f32 SIMD, and the
+    /// firmware's recorded bits stay valid).
+    pub const DEFAULT: F32Kernels = if cfg!(any(
+        target_arch = "x86_64",
+        target_arch = "x86",
+        target_arch = "aarch64",
+        target_feature = "neon",
+        target_feature = "simd128"
+    )) {
+        F32Kernels::Lanes
+    } else {
+        F32Kernels::Reference
+    };
+}
+
+impl Default for F32Kernels {
+    fn default() -> Self {
+        F32Kernels::DEFAULT
+    }
+}
+
+/// One summation order's kernels, so that a step is monomorphised per order.
+trait Sums {
+    fn dot(w: F32Le<'_>, x: &[f32]) -> f32;
+    fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4];
+    fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]);
+    fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]);
+}
+
+struct ReferenceSums;
+struct LaneSums;
+
+impl Sums for ReferenceSums {
+    #[inline(always)]
+    fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
+        kernels::dot(w, x)
+    }
+    #[inline(always)]
+    fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
+        kernels::dot4(w, x)
+    }
+    #[inline(always)]
+    fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
+        kernels::linear(w, b, x, out)
+    }
+    #[inline(always)]
+    fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]) {
+        kernels::gru_cell(p, x, h, h_new)
+    }
+}
+
+impl Sums for LaneSums {
+    #[inline(always)]
+    fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
+        lanes::dot(w, x)
+    }
+    #[inline(always)]
+    fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
+        lanes::dot4(w, x)
+    }
+    #[inline(always)]
+    fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
+        lanes::linear(w, b, x, out)
+    }
+    #[inline(always)]
+    fn gru_cell(p: &GruParams<'_>, x: &[f32], h: &[f32], h_new: &mut [f32]) {
+        lanes::gru_cell(p, x, h, h_new)
+    }
+}
 
 /// A linear layer `out = W x + b` read in place: `W` row-major `[rows][cols]`, `b` `[rows]`.
 #[derive(Debug, Clone, Copy)]
@@ -49,6 +139,8 @@ pub struct F32Net<'a> {
     pub gru: GruParams<'a>,
     /// `fc2`, `[n_actions][d_h]`.
     pub fc2: LinearLe<'a>,
+    /// The summation order of every layer.
+    pub kernels: F32Kernels,
 }
 
 impl F32Net<'_> {
@@ -63,6 +155,42 @@ impl F32Net<'_> {
         last_action: Option<usize>,
         h: &mut [f32],
     ) {
+        match self.kernels {
+            F32Kernels::Reference => {
+                self.step_with::<ReferenceSums, H>(obs, agent_id, last_action, h)
+            }
+            F32Kernels::Lanes => self.step_with::<LaneSums, H>(obs, agent_id, last_action, h),
+        }
+    }
+
+    /// `Q[a] = fc2(h)[a]` (0 for an action out of range).
+    pub fn q_value(&self, a: usize, h: &[f32]) -> f32 {
+        match self.fc2.b.get(a) {
+            Some(b) if a < self.fc2.rows() => match self.kernels {
+                F32Kernels::Reference => kernels::dot(self.fc2.w.row(a), h) + b,
+                F32Kernels::Lanes => lanes::dot(self.fc2.w.row(a), h) + b,
+            },
+            _ => 0.0,
+        }
+    }
+
+    /// All Q-values `fc2(h)` into `q[..n_actions]` (fewer when `q` is shorter), four rows per
+    /// pass; each equal in bits to [`q_value`](Self::q_value).
+    pub fn q_values(&self, h: &[f32], q: &mut [f32]) {
+        match self.kernels {
+            F32Kernels::Reference => kernels::linear(self.fc2.w, self.fc2.b, h, q),
+            F32Kernels::Lanes => lanes::linear(self.fc2.w, self.fc2.b, h, q),
+        }
+    }
+
+    #[inline(always)]
+    fn step_with<K: Sums, const H: usize>(
+        &self,
+        obs: &[f32],
+        agent_id: usize,
+        last_action: Option<usize>,
+        h: &mut [f32],
+    ) {
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
         let mut embed = [0.0f32; H]; // [d_e]
         let mut intention = [0.0f32; H]; // [d_e]
@@ -70,10 +198,10 @@ impl F32Net<'_> {
             Some((f_xi, f_phi)) => {
                 let d_e = f_xi.rows();
                 let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
-                kernels::linear(f_xi.w, f_xi.b, obs, embed);
+                K::linear(f_xi.w, f_xi.b, obs, embed);
                 kernels::relu_in_place(embed);
                 let l = intention.get_mut(..d_e).unwrap_or(&mut []);
-                kernels::linear(f_phi.w, f_phi.b, embed, l);
+                K::linear(f_phi.w, f_phi.b, embed, l);
                 &*l
             }
             None => &[][..],
@@ -110,9 +238,9 @@ impl F32Net<'_> {
         let mut r = 0;
         for block in &mut blocks {
             let rows = [r, r + 1, r + 2, r + 3];
-            let obs_sums = kernels::dot4(rows.map(|r| segment(r, 0, obs_dim)), obs);
+            let obs_sums = K::dot4(rows.map(|r| segment(r, 0, obs_dim)), obs);
             let intention_sums = if has_intention {
-                kernels::dot4(rows.map(|r| segment(r, intention_col, d_x)), intention).map(Some)
+                K::dot4(rows.map(|r| segment(r, intention_col, d_x)), intention).map(Some)
             } else {
                 [None; 4]
             };
@@ -124,25 +252,16 @@ impl F32Net<'_> {
         }
         for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
             let row = r + k;
-            let l =
-                has_intention.then(|| kernels::dot(segment(row, intention_col, d_x), intention));
-            *y_k = finish(row, kernels::dot(segment(row, 0, obs_dim), obs), l);
+            let l = has_intention.then(|| K::dot(segment(row, intention_col, d_x), intention));
+            *y_k = finish(row, K::dot(segment(row, 0, obs_dim), obs), l);
         }
 
         // h' = GRUCell(y, h).
         let mut h_new = [0.0f32; H]; // [d_h]
         let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
-        kernels::gru_cell(&self.gru, y, h, h_new);
+        K::gru_cell(&self.gru, y, h, h_new);
         for (v, &n) in h.iter_mut().zip(h_new.iter()) {
             *v = n;
-        }
-    }
-
-    /// `Q[a] = fc2(h)[a]` (0 for an action out of range).
-    pub fn q_value(&self, a: usize, h: &[f32]) -> f32 {
-        match self.fc2.b.get(a) {
-            Some(b) if a < self.fc2.rows() => kernels::dot(self.fc2.w.row(a), h) + b,
-            _ => 0.0,
         }
     }
 }

@@ -66,6 +66,11 @@ impl<'a> F32Le<'a> {
         F32Le { bytes }
     }
 
+    /// The little-endian bytes of the vector.
+    pub fn as_bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+
     /// All elements in order.
     pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
         self.bytes
@@ -108,7 +113,7 @@ impl<'a> MatrixLe<'a> {
 
 /// Decodes one 4-byte chunk (always from `chunks_exact(4)`).
 #[inline(always)]
-fn f32_le(c: &[u8]) -> f32 {
+pub(crate) fn f32_le(c: &[u8]) -> f32 {
     f32::from_le_bytes([c[0], c[1], c[2], c[3]])
 }
 
@@ -116,7 +121,7 @@ fn f32_le(c: &[u8]) -> f32 {
 /// kernels use plain FPU loads (ARMv7-M's `vldr` needs alignment; a byte slice otherwise costs
 /// an integer load and a move per weight). Same values, so bit-identical results.
 #[inline(always)]
-fn aligned_f32(bytes: &[u8]) -> Option<&[f32]> {
+pub(crate) fn aligned_f32(bytes: &[u8]) -> Option<&[f32]> {
     #[cfg(target_endian = "little")]
     {
         bytemuck::try_cast_slice(bytes).ok()

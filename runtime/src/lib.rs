@@ -6,13 +6,17 @@
 //!
 //! - [`format`]: the versioned weights format (preamble, postcard header, tensor table,
 //!   16-byte-aligned little-endian tensors, CRC-32), its parser and (with `std`) its writer.
-//! - [`policy`]: [`Policy::from_bytes`] validates a file; [`Policy::act`] takes a decision.
+//! - [`policy`]: [`Policy::from_bytes`] validates a file; [`Policy::act`] takes a decision,
+//!   [`Policy::act_batch`] those of `N` agents in one call (for simulators).
 //! - [`state`]: [`AgentState`], the caller-owned per-agent GRU state of compile-time size.
 //! - [`kernels`]: scalar reference kernels (dot, linear, ReLU, sigmoid/tanh via `libm`, the
 //!   PyTorch GRU cell) and their accuracy contract, and the one masked-argmax rule of both
 //!   paths ([`kernels::argmax_masked_generic`]; ties to the lowest index, NaN never chosen).
+//! - [`lanes`]: the same f32 layers with 8 accumulators per row (SIMD from portable code);
+//!   another fixed summation order, within 1e-5 of the reference.
 //! - [`float`]: the f32 path (numeric kind 0): [`float::F32Net`], the agent network on the
-//!   kernels, reading little-endian f32 weights in place.
+//!   kernels, reading little-endian f32 weights in place, in either summation order
+//!   ([`float::F32Kernels`]: lanes on hosts by default, the reference on Cortex-M).
 //! - [`fixed`]: the integer path (numeric kind 1): [`fixed::QNet`], `i8`/`i16` weights with
 //!   per-row requantisation, Q3.12 activations, Q0.15 state, table sigmoid/tanh; no floating
 //!   point. The quantiser is [`format::quantize_int8`] (with `std`).
@@ -61,6 +65,7 @@ mod fixed_table;
 pub mod float;
 pub mod format;
 pub mod kernels;
+pub mod lanes;
 pub mod policy;
 #[cfg(feature = "std")]
 mod quantize;
@@ -68,6 +73,6 @@ pub mod state;
 #[cfg(feature = "std")]
 pub mod testing;
 
-pub use error::{ActError, Dim, LoadError, WriteError};
-pub use policy::{Decision, DecisionFixed, Policy};
+pub use error::{ActError, BatchError, BatchPart, Dim, LoadError, WriteError};
+pub use policy::{Batch, Decision, DecisionFixed, Policy};
 pub use state::AgentState;

@@ -18,9 +18,9 @@
 //! dispatches to the network of its kind and takes the masked argmax
 //! ([`kernels::argmax_masked_generic`], one rule for both).
 
-use crate::error::{ActError, LoadError};
+use crate::error::{ActError, BatchError, BatchPart, LoadError};
 use crate::fixed::{self, QLinear, QNet};
-use crate::float::{F32Net, LinearLe};
+use crate::float::{F32Kernels, F32Net, LinearLe};
 use crate::format::{self, Fc1Layout, ModelSpec, NumericKind, TensorId};
 use crate::kernels::{self, GruParams};
 use crate::state::AgentState;
@@ -41,6 +41,20 @@ pub struct DecisionFixed {
     pub action: usize,
     /// Its Q-value in Q.12 (`4096` = 1.0).
     pub q_value: i32,
+}
+
+/// The inputs of `N` agents' decisions ([`Policy::act_batch`]), in caller-owned row-major
+/// arrays; row `i` belongs to agent slot `i` (`states[i]`).
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<'b> {
+    /// Each slot's agent id, `[N]`.
+    pub agent_ids: &'b [usize],
+    /// Observations, `[N][d_o]` row-major.
+    pub obs: &'b [f32],
+    /// Action masks, `[N][n_actions]` row-major.
+    pub avail: &'b [bool],
+    /// Each slot's previous action (`None` at the first step), `[N]`.
+    pub last_actions: &'b [Option<usize>],
 }
 
 /// Largest observation length of an int8 policy (its `fc1` has at most
@@ -170,6 +184,7 @@ impl<'a> Policy<'a> {
                         b_hh: hh.b,
                     },
                     fc2: linear(fc2)?,
+                    kernels: F32Kernels::DEFAULT,
                 })
             }
         };
@@ -194,6 +209,26 @@ impl<'a> Policy<'a> {
     /// [`NumericKind::tensor_bytes`] for int8).
     pub fn weight_bytes(&self) -> u64 {
         self.weight_bytes
+    }
+
+    /// This policy running the f32 kernels `kernels` (a no-op for an int8 policy).
+    /// [`Policy::from_bytes`] picks [`F32Kernels::DEFAULT`]: the lane-parallel (SIMD) order on
+    /// hosts, the sequential reference on Cortex-M. Use [`F32Kernels::Reference`] on a host to
+    /// reproduce a microcontroller's Q-value bits exactly.
+    #[must_use]
+    pub fn with_f32_kernels(mut self, kernels: F32Kernels) -> Self {
+        if let Net::F32(net) = &mut self.net {
+            net.kernels = kernels;
+        }
+        self
+    }
+
+    /// The f32 kernels this policy runs (`None` for an int8 policy).
+    pub fn f32_kernels(&self) -> Option<F32Kernels> {
+        match &self.net {
+            Net::F32(net) => Some(net.kernels),
+            Net::Int8(_) => None,
+        }
     }
 
     /// The numeric kind of the weights (which path `act` runs).
@@ -247,6 +282,138 @@ impl<'a> Policy<'a> {
             last_action,
             QOut::F32(q_values),
         )
+    }
+
+    /// The decisions of `N = states.len()` agents in one call, each equal (action, Q-values and
+    /// new state, bit for bit) to [`act`](Self::act) /
+    /// [`act_with_q_values`](Self::act_with_q_values) on slot `i`'s row: `states[i]`,
+    /// `batch.agent_ids[i]`, `batch.obs[i·d_o..][..d_o]`, `batch.avail[i·n_actions..][..n_actions]`,
+    /// `batch.last_actions[i]`. Writes `actions[i]` and, when given, `q_values[i·n_actions..]`
+    /// (`[N][n_actions]`). No allocation; the storage is the caller's (a simulator keeps the
+    /// arrays across steps). Works for both numeric kinds (an int8 policy converts each
+    /// observation at the boundary, as `act` does).
+    ///
+    /// # Errors
+    /// As [`check_batch`](Self::check_batch), which runs first: on an argument error **no**
+    /// state has changed and no output is written. Only [`ActError::NonFiniteQ`], found after
+    /// slot `i`'s step, leaves slots `..=i` advanced (and their outputs written) and the rest
+    /// untouched.
+    pub fn act_batch<S, const H: usize>(
+        &self,
+        states: &mut [S],
+        batch: &Batch<'_>,
+        actions: &mut [usize],
+        mut q_values: Option<&mut [f32]>,
+    ) -> Result<(), BatchError>
+    where
+        S: AsMut<AgentState<H>>,
+    {
+        self.check_batch(
+            states,
+            batch,
+            actions.len(),
+            q_values.as_deref().map(<[f32]>::len),
+        )?;
+        let n_actions = self.n_actions();
+        for (i, (state, ((obs, avail), (&id, &last)))) in
+            states.iter_mut().zip(self.batch_rows(batch)).enumerate()
+        {
+            let q = match q_values.as_deref_mut() {
+                Some(q) => QOut::F32(
+                    q.get_mut(i * n_actions..(i + 1) * n_actions)
+                        .unwrap_or(&mut []),
+                ),
+                None => QOut::None,
+            };
+            let d = self
+                .decide(state.as_mut(), id, obs, avail, last, q)
+                .map_err(|error| BatchError {
+                    agent: Some(i),
+                    error,
+                })?;
+            if let Some(slot) = actions.get_mut(i) {
+                *slot = d.action;
+            }
+        }
+        Ok(())
+    }
+
+    /// The checks of [`act_batch`](Self::act_batch) without deciding: nothing changes (the
+    /// states are borrowed mutably only for `AsMut`). `actions_len` and `q_values_len` are the
+    /// lengths of the output arrays (`None`: no Q-values). A caller that splits one batch into
+    /// several `act_batch` calls (the C interface converting its arrays in chunks) checks every
+    /// part first, so that a bad slot anywhere changes no state.
+    ///
+    /// # Errors
+    /// [`ActError::BatchLength`] (with `agent: None`) when an array's length does not match
+    /// `N = states.len()`; otherwise the first bad slot's index and its [`ActError`], as
+    /// [`act`](Self::act) would give it.
+    pub fn check_batch<S, const H: usize>(
+        &self,
+        states: &mut [S],
+        batch: &Batch<'_>,
+        actions_len: usize,
+        q_values_len: Option<usize>,
+    ) -> Result<(), BatchError>
+    where
+        S: AsMut<AgentState<H>>,
+    {
+        let n = states.len();
+        let (obs_dim, n_actions) = (self.obs_dim(), self.n_actions());
+        let shape = |part, expected: Option<usize>, actual: usize| match expected {
+            Some(e) if e == actual => Ok(()),
+            _ => Err(BatchError {
+                agent: None,
+                error: ActError::BatchLength {
+                    part,
+                    expected: expected.unwrap_or(usize::MAX),
+                    actual,
+                },
+            }),
+        };
+        shape(BatchPart::AgentIds, Some(n), batch.agent_ids.len())?;
+        shape(
+            BatchPart::Observations,
+            n.checked_mul(obs_dim),
+            batch.obs.len(),
+        )?;
+        shape(
+            BatchPart::Masks,
+            n.checked_mul(n_actions),
+            batch.avail.len(),
+        )?;
+        shape(BatchPart::LastActions, Some(n), batch.last_actions.len())?;
+        shape(BatchPart::Actions, Some(n), actions_len)?;
+        if let Some(q_len) = q_values_len {
+            shape(BatchPart::QValues, n.checked_mul(n_actions), q_len)?;
+        }
+        for (i, (state, ((obs, avail), (&id, &last)))) in
+            states.iter_mut().zip(self.batch_rows(batch)).enumerate()
+        {
+            let refused = |error| BatchError {
+                agent: Some(i),
+                error,
+            };
+            if let Some(index) = obs.iter().position(|v| !v.is_finite()) {
+                return Err(refused(ActError::NonFiniteObservation { index }));
+            }
+            self.check(state.as_mut(), id, obs.len(), avail, last, None)
+                .map_err(refused)?;
+        }
+        Ok(())
+    }
+
+    /// Slot `i`'s `((obs, avail), (agent_id, last_action))`, one chunk per slot (`obs_dim` and
+    /// `n_actions` are ≥ 1, checked on load; `max(1)` only keeps `chunks_exact` panic-free).
+    fn batch_rows<'b>(
+        &self,
+        batch: &Batch<'b>,
+    ) -> impl Iterator<Item = ((&'b [f32], &'b [bool]), (&'b usize, &'b Option<usize>))> {
+        batch
+            .obs
+            .chunks_exact(self.obs_dim().max(1))
+            .zip(batch.avail.chunks_exact(self.n_actions().max(1)))
+            .zip(batch.agent_ids.iter().zip(batch.last_actions))
     }
 
     /// The integer path's decision on an already-quantised Q3.12 observation (`4096` = 1.0);
@@ -491,15 +658,16 @@ impl<'a> Policy<'a> {
 
         // Q = fc2(h'), greedy over the available actions.
         let h = state.hidden();
-        let q = (0..self.n_actions()).map(|a| net.q_value(a, h));
         let best = match q_values {
             QOut::F32(out) => {
-                for (slot, v) in out.iter_mut().zip(q) {
-                    *slot = v;
-                }
+                let out = out.get_mut(..self.n_actions()).unwrap_or(&mut []);
+                net.q_values(h, out);
                 kernels::argmax_masked(out.iter().copied(), avail)
             }
-            QOut::None => kernels::argmax_masked(q, avail),
+            QOut::None => {
+                let q = (0..self.n_actions()).map(|a| net.q_value(a, h));
+                kernels::argmax_masked(q, avail)
+            }
         };
         best.map(|(action, q_value)| Decision { action, q_value })
             .ok_or(ActError::NonFiniteQ)

@@ -105,3 +105,11 @@ impl<const H: usize> AgentState<H> {
         all.get_mut(..self.width).unwrap_or(&mut [])
     }
 }
+
+/// Lets [`Policy::act_batch`](crate::Policy::act_batch) take a plain slice of states (and
+/// wrappers that hold one, such as the C interface's storage cells).
+impl<const H: usize> AsMut<AgentState<H>> for AgentState<H> {
+    fn as_mut(&mut self) -> &mut AgentState<H> {
+        self
+    }
+}

@@ -4,6 +4,7 @@
 //! emulated Cortex-M4F. Regenerate the data with
 //! `cargo run -p aps-export --example make_demo_weights -- firmware/data`.
 
+use runtime::float::F32Kernels;
 use runtime::format::Crc32;
 use runtime::{AgentState, Policy};
 
@@ -70,10 +71,15 @@ fn replay<O: Copy + Default, Q: Copy + Default>(
     assert_eq!(at + 4, episode.len());
 }
 
+/// The recorded Q bits are of the reference summation order (the firmware's default on
+/// Cortex-M), so the host replays with the reference kernels; `tests/lanes.rs` replays the same
+/// episode with the lane kernels (same actions, Q within 1e-5).
 #[test]
 fn host_replay_of_the_firmware_episode_matches_the_recording() {
     let weights = data("weights.bin");
-    let policy = Policy::from_bytes(&weights).unwrap();
+    let policy = Policy::from_bytes(&weights)
+        .unwrap()
+        .with_f32_kernels(F32Kernels::Reference);
     replay(
         &policy,
         &data("episode.bin"),

@@ -6,6 +6,7 @@
 mod common;
 
 use common::{bless, golden_path, spec, tiny_bytes};
+use runtime::float::F32Kernels;
 use runtime::format::{InputFeatures, ModelSpec, TensorId};
 use runtime::testing::{random_model, random_tensors};
 use runtime::{ActError, AgentState, Dim, Policy};
@@ -249,6 +250,7 @@ fn textbook_q(
     lin(&get(TensorId::Fc2Weight), &get(TensorId::Fc2Bias), h)
 }
 
+/// Both f32 summation orders.
 #[test]
 fn forward_matches_a_textbook_f64_implementation_for_every_feature_combination() {
     for bits in 0..8u32 {
@@ -260,8 +262,11 @@ fn forward_matches_a_textbook_f64_implementation_for_every_feature_combination()
         };
         let tensors = random_tensors(&s, 100 + u64::from(bits));
         let bytes = runtime::testing::write_tensors(&s, &tensors).unwrap();
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        for agent in 0..3 {
+        let loaded = Policy::from_bytes(&bytes).unwrap();
+        for (agent, kernels) in
+            (0..3).flat_map(|a| [(a, F32Kernels::Reference), (a, F32Kernels::Lanes)])
+        {
+            let policy = loaded.with_f32_kernels(kernels);
             let mut state = AgentState::<16>::new(&policy).unwrap();
             let mut h = vec![0.0f64; 12];
             let mut last = None;
@@ -277,7 +282,7 @@ fn forward_matches_a_textbook_f64_implementation_for_every_feature_combination()
                 for (a, (&got, &want)) in q.iter().zip(&want).enumerate() {
                     assert!(
                         (got as f64 - want).abs() < 1e-5,
-                        "features {bits:03b} agent {agent} step {step} action {a}: {got} vs {want}"
+                        "features {bits:03b} {kernels:?} agent {agent} step {step} action {a}: {got} vs {want}"
                     );
                 }
                 for (&got, &want) in state.hidden().iter().zip(&h) {
@@ -290,11 +295,20 @@ fn forward_matches_a_textbook_f64_implementation_for_every_feature_combination()
 }
 
 /// Bit-exact decisions of the golden model over a fixed sequence (a change in any kernel's
-/// arithmetic shows up here).
+/// arithmetic shows up here), in each f32 summation order. Both give the same bits on this
+/// model: its weights are multiples of 1/16, and its only row longer than a lane chunk (`fc1`,
+/// 9 columns: 8 lanes and a tail) sums to the same value in either order.
 #[test]
 fn golden_decisions_of_the_tiny_model() {
+    golden_tiny_decisions(F32Kernels::Reference);
+    golden_tiny_decisions(F32Kernels::Lanes);
+}
+
+fn golden_tiny_decisions(kernels: F32Kernels) {
     let bytes = tiny_bytes();
-    let policy = Policy::from_bytes(&bytes).unwrap();
+    let policy = Policy::from_bytes(&bytes)
+        .unwrap()
+        .with_f32_kernels(kernels);
     let mut out = String::new();
     let mut states = [
         AgentState::<2>::new(&policy).unwrap(),

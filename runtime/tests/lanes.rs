@@ -1,0 +1,373 @@
+//! The lane-parallel f32 kernels (`runtime::lanes`, `F32Kernels::Lanes`) against the scalar
+//! reference (`runtime::kernels`): layers within 1e-5 on random shapes, each multi-row kernel
+//! bit-identical to one `dot` per row, the byte-decoding path bit-identical to the native one,
+//! and whole policies: the same greedy actions as the reference, Q within 1e-5, on the
+//! firmware's recorded episode of the trained 3m agent and on random models.
+
+use proptest::prelude::*;
+use runtime::float::F32Kernels;
+use runtime::format::{InputFeatures, ModelSpec, NumericKind};
+use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
+use runtime::lanes;
+use runtime::testing::random_model;
+use runtime::{AgentState, Policy};
+
+const TOLERANCE: f32 = 1e-5;
+
+fn le(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|f| f.to_bits()).collect()
+}
+
+/// A `rows × cols` layer and an input, weights in `±1/√cols` (the trained range) and inputs in
+/// ±4 (activations after ReLU and observations stay well inside).
+fn layer(seed: u64, rows: usize, cols: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = runtime::testing::SplitMix64::new(seed);
+    let bound = 1.0 / (cols.max(1) as f32).sqrt();
+    let w = (0..rows * cols)
+        .map(|_| rng.next_signed_unit() * bound)
+        .collect();
+    let b = (0..rows).map(|_| rng.next_signed_unit() * bound).collect();
+    let x = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
+    (w, b, x)
+}
+
+#[test]
+fn hosts_default_to_the_lane_kernels() {
+    let expected = if cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) {
+        F32Kernels::Lanes
+    } else {
+        F32Kernels::DEFAULT
+    };
+    assert_eq!(F32Kernels::DEFAULT, expected);
+    assert_eq!(F32Kernels::default(), F32Kernels::DEFAULT);
+    let bytes = random_model(&spec(5, 4, 2, 8, 6), 1).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.f32_kernels(), Some(F32Kernels::DEFAULT));
+    let reference = policy.with_f32_kernels(F32Kernels::Reference);
+    assert_eq!(reference.f32_kernels(), Some(F32Kernels::Reference));
+    // An int8 policy has no f32 kernels and ignores the setting.
+    let q = runtime::format::quantize_int8_file(&bytes, &Default::default()).unwrap();
+    let int8 = Policy::from_bytes(&q).unwrap();
+    assert_eq!(
+        int8.with_f32_kernels(F32Kernels::Reference).f32_kernels(),
+        None
+    );
+}
+
+/// Short rows (fewer than 8 columns) have no full lane chunk: the tail alone runs, in index
+/// order, so they give exactly the reference's bits.
+#[test]
+fn rows_shorter_than_a_lane_chunk_equal_the_reference_bits() {
+    for cols in 1..8 {
+        let (w, _, x) = layer(cols as u64, 1, cols);
+        let wb = le(&w);
+        let row = F32Le::new(&wb).unwrap();
+        assert_eq!(
+            lanes::dot(row, &x).to_bits(),
+            kernels::dot(row, &x).to_bits()
+        );
+    }
+}
+
+/// The lane order is the documented one (module doc of `runtime::lanes`): eight accumulators,
+/// the fixed reduction tree, then the tail in order.
+#[test]
+fn dot_follows_the_documented_order() {
+    let (w, _, x) = layer(3, 1, 21);
+    let mut acc = [0.0f32; 8];
+    for i in 0..2 {
+        for k in 0..8 {
+            acc[k] += w[8 * i + k] * x[8 * i + k];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    for j in 16..21 {
+        s += w[j] * x[j];
+    }
+    let wb = le(&w);
+    assert_eq!(
+        lanes::dot(F32Le::new(&wb).unwrap(), &x).to_bits(),
+        s.to_bits()
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// `linear` and `dot` within 1e-5 of the reference, and every multi-row result
+    /// bit-identical to one lane `dot` per row (remainder rows of `linear` included).
+    #[test]
+    fn linear_is_close_to_the_reference_and_rows_are_consistent(
+        seed in any::<u64>(),
+        rows in 1usize..13,
+        cols in 1usize..200,
+    ) {
+        let (w, b, x) = layer(seed, rows, cols);
+        let (wb, bb) = (le(&w), le(&b));
+        let m = MatrixLe::new(&wb, rows, cols).unwrap();
+        let bias = F32Le::new(&bb).unwrap();
+        let (mut fast, mut slow) = (vec![0.0; rows], vec![0.0; rows]);
+        lanes::linear(m, bias, &x, &mut fast);
+        kernels::linear(m, bias, &x, &mut slow);
+        for r in 0..rows {
+            prop_assert!((fast[r] - slow[r]).abs() <= TOLERANCE, "row {}: {} vs {}", r, fast[r], slow[r]);
+            let one = lanes::dot(m.row(r), &x) + b[r];
+            prop_assert_eq!(fast[r].to_bits(), one.to_bits());
+        }
+        if rows >= 4 {
+            let four = lanes::dot4([m.row(0), m.row(1), m.row(2), m.row(3)], &x);
+            for (k, v) in four.iter().enumerate() {
+                prop_assert_eq!(v.to_bits(), lanes::dot(m.row(k), &x).to_bits());
+            }
+        }
+    }
+
+    /// The GRU cell within 1e-5 of the reference cell (the new state is in (−1, 1)).
+    #[test]
+    fn gru_cell_is_close_to_the_reference(
+        seed in any::<u64>(),
+        units in 1usize..70,
+        input in 1usize..90,
+    ) {
+        let (w_ih, b_ih, x) = layer(seed, 3 * units, input);
+        let (w_hh, b_hh, h4) = layer(seed ^ 0x5555, 3 * units, units);
+        let h: Vec<f32> = h4.iter().map(|v| v / 4.0).collect();
+        let bytes = [le(&w_ih), le(&b_ih), le(&w_hh), le(&b_hh)];
+        let p = GruParams {
+            w_ih: MatrixLe::new(&bytes[0], 3 * units, input).unwrap(),
+            b_ih: F32Le::new(&bytes[1]).unwrap(),
+            w_hh: MatrixLe::new(&bytes[2], 3 * units, units).unwrap(),
+            b_hh: F32Le::new(&bytes[3]).unwrap(),
+        };
+        let (mut fast, mut slow) = (vec![0.0; units], vec![0.0; units]);
+        lanes::gru_cell(&p, &x, &h, &mut fast);
+        kernels::gru_cell(&p, &x, &h, &mut slow);
+        for u in 0..units {
+            prop_assert!((fast[u] - slow[u]).abs() <= TOLERANCE, "unit {}: {} vs {}", u, fast[u], slow[u]);
+        }
+    }
+
+    /// Weights at a misaligned address take the byte-decoding path: the same bits as the
+    /// native path on the same values.
+    #[test]
+    fn misaligned_weights_give_the_native_bits(
+        seed in any::<u64>(),
+        rows in 1usize..10,
+        cols in 1usize..120,
+    ) {
+        let (w, b, x) = layer(seed, rows, cols);
+        let (bytes, bb) = (le(&w), le(&b));
+        let mut buf = vec![0u8; bytes.len() + 8];
+        let aligned_at = (4 - buf.as_ptr() as usize % 4) % 4;
+        let mut runs = Vec::new();
+        for at in [aligned_at, aligned_at + 1] {
+            buf[at..at + bytes.len()].copy_from_slice(&bytes);
+            let slice = &buf[at..at + bytes.len()];
+            prop_assert_eq!((slice.as_ptr() as usize).is_multiple_of(4), at == aligned_at);
+            let m = MatrixLe::new(slice, rows, cols).unwrap();
+            let mut out = vec![0.0; rows];
+            lanes::linear(m, F32Le::new(&bb).unwrap(), &x, &mut out);
+            out.push(lanes::dot(m.row(rows - 1), &x));
+            if rows >= 4 {
+                out.extend(lanes::dot4([m.row(0), m.row(1), m.row(2), m.row(3)], &x));
+            }
+            runs.push(bits(&out));
+        }
+        prop_assert_eq!(&runs[0], &runs[1]);
+    }
+}
+
+/// Mismatched lengths use the common prefix, as the reference kernels do (no panic).
+#[test]
+fn mismatched_lengths_use_the_common_prefix() {
+    let (w, b, x) = layer(9, 4, 20);
+    let (wb, bb) = (le(&w), le(&b));
+    let row = F32Le::new(&wb[..20 * 4]).unwrap();
+    assert_eq!(
+        lanes::dot(row, &x[..13]).to_bits(),
+        lanes::dot(row.slice(0, 13), &x[..13]).to_bits()
+    );
+    assert_eq!(
+        lanes::dot(row.slice(0, 11), &x).to_bits(),
+        lanes::dot(row.slice(0, 11), &x[..11]).to_bits()
+    );
+    let m = MatrixLe::new(&wb, 4, 20).unwrap();
+    let mut out = [7.0f32; 6];
+    lanes::linear(m, F32Le::new(&bb).unwrap(), &x, &mut out);
+    assert_eq!(
+        &out[4..],
+        &[7.0, 7.0],
+        "rows beyond the matrix are left alone"
+    );
+    lanes::linear(m, F32Le::new(&bb).unwrap(), &[], &mut out);
+    assert_eq!(&out[..4], &b[..], "an empty input leaves the biases");
+}
+
+fn spec(obs: u32, actions: u32, agents: u32, d_h: u32, d_e: u32) -> ModelSpec {
+    ModelSpec {
+        numeric_kind: NumericKind::F32,
+        obs_dim: obs,
+        n_actions: actions,
+        n_agents: agents,
+        d_h,
+        d_e,
+        features: InputFeatures {
+            last_action: true,
+            agent_id: true,
+            intention_encoder: true,
+        },
+    }
+}
+
+/// Runs both kernels over the same inputs (teacher forcing: `last` is given per decision) and
+/// returns the largest |ΔQ| and |Δh|; panics on any differing greedy action.
+struct Pair<'p> {
+    lanes: Policy<'p>,
+    reference: Policy<'p>,
+    states: Vec<(AgentState<64>, AgentState<64>)>,
+    max_dq: f32,
+    max_dh: f32,
+    decisions: usize,
+}
+
+impl<'p> Pair<'p> {
+    fn new(policy: Policy<'p>, agents: usize) -> Self {
+        let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
+        let reference = policy.with_f32_kernels(F32Kernels::Reference);
+        let states = (0..agents)
+            .map(|_| {
+                (
+                    AgentState::new(&lanes).unwrap(),
+                    AgentState::new(&reference).unwrap(),
+                )
+            })
+            .collect();
+        Pair {
+            lanes,
+            reference,
+            states,
+            max_dq: 0.0,
+            max_dh: 0.0,
+            decisions: 0,
+        }
+    }
+
+    /// One decision of `agent` by both; returns the (common) action.
+    fn decide(&mut self, agent: usize, obs: &[f32], avail: &[bool], last: Option<usize>) -> usize {
+        let n = avail.len();
+        let (mut qa, mut qb) = (vec![0.0; n], vec![0.0; n]);
+        let (sa, sb) = &mut self.states[agent];
+        let a = self
+            .lanes
+            .act_with_q_values(sa, agent, obs, avail, last, &mut qa)
+            .unwrap();
+        let b = self
+            .reference
+            .act_with_q_values(sb, agent, obs, avail, last, &mut qb)
+            .unwrap();
+        assert_eq!(
+            a.action, b.action,
+            "decision {}: Q {qa:?} vs {qb:?}",
+            self.decisions
+        );
+        for (x, y) in qa.iter().zip(&qb) {
+            self.max_dq = self.max_dq.max((x - y).abs());
+        }
+        for (x, y) in sa.hidden().iter().zip(sb.hidden()) {
+            self.max_dh = self.max_dh.max((x - y).abs());
+        }
+        self.decisions += 1;
+        a.action
+    }
+}
+
+fn u32_at(b: &[u8], at: usize) -> usize {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
+}
+
+/// The trained 3m agent on the firmware's recorded episode (`firmware/data/`): every greedy
+/// action equals the reference's and the recording's, Q and h within 1e-5.
+#[test]
+fn lanes_take_the_recorded_actions_of_the_trained_agent() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../firmware/data/");
+    let weights = std::fs::read(format!("{dir}weights.bin")).unwrap();
+    let episode = std::fs::read(format!("{dir}episode.bin")).unwrap();
+    let policy = Policy::from_bytes(&weights).unwrap();
+    assert_eq!(&episode[..4], b"APSE");
+    let (steps, agents, obs_dim, n_actions) = (
+        u32_at(&episode, 4),
+        u32_at(&episode, 8),
+        u32_at(&episode, 12),
+        u32_at(&episode, 16),
+    );
+    let mut pair = Pair::new(policy, agents);
+    let mut last = vec![None; agents];
+    let record = obs_dim * 4 + n_actions + 1;
+    let mut at = 20;
+    for _ in 0..steps {
+        for agent in 0..agents {
+            let rec = &episode[at..at + record];
+            at += record;
+            let obs: Vec<f32> = rec[..obs_dim * 4]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            let avail: Vec<bool> = rec[obs_dim * 4..record - 1]
+                .iter()
+                .map(|&b| b != 0)
+                .collect();
+            let action = pair.decide(agent, &obs, &avail, last[agent]);
+            assert_eq!(action, usize::from(rec[record - 1]));
+            last[agent] = Some(action);
+        }
+    }
+    assert_eq!(pair.decisions, steps * agents);
+    assert!(pair.max_dq <= TOLERANCE, "max |dQ| {}", pair.max_dq);
+    assert!(pair.max_dh <= TOLERANCE, "max |dh| {}", pair.max_dh);
+    println!(
+        "trained 3m agent, {} recorded decisions: identical actions, max |dQ| = {:e}, max |dh| = {:e}",
+        pair.decisions, pair.max_dq, pair.max_dh
+    );
+}
+
+/// Random models of several shapes (3m-sized included), closed loop over random observations
+/// and masks: identical actions, Q and h within 1e-5.
+#[test]
+fn lanes_take_the_reference_actions_on_random_models() {
+    let mut rng = runtime::testing::SplitMix64::new(2026);
+    for (k, s) in [
+        spec(75, 8, 3, 64, 64),
+        spec(127, 10, 5, 64, 64),
+        spec(30, 9, 3, 33, 17),
+        spec(5, 4, 2, 8, 6),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let bytes = random_model(&s, 100 + k as u64).unwrap();
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let (agents, obs_dim, n_actions) = (
+            s.n_agents as usize,
+            s.obs_dim as usize,
+            s.n_actions as usize,
+        );
+        let mut pair = Pair::new(policy, agents);
+        let mut last = vec![None; agents];
+        for _ in 0..40 {
+            for agent in 0..agents {
+                let obs: Vec<f32> = (0..obs_dim).map(|_| rng.next_signed_unit()).collect();
+                let mut avail: Vec<bool> = (0..n_actions)
+                    .map(|_| rng.next_signed_unit() > -0.4)
+                    .collect();
+                avail[0] = true;
+                last[agent] = Some(pair.decide(agent, &obs, &avail, last[agent]));
+            }
+        }
+        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
+        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+    }
+}
