@@ -5,8 +5,9 @@
 //! The f32 decision runs twice in the same process, interleaved per model: `decision/…` with
 //! the default kernels (lane-parallel on hosts) and `decision_reference/…` with the scalar
 //! reference (the old sequential order), so the ratio is measured under the same load.
-//! `decision_batch64/…` (and `decision_batch64_reference/…`) time one
-//! `Policy::act_batch` over 64 agents; criterion reports its throughput in decisions/s.
+//! `decision_batch64/…` and `decision_batch1024/…` (and their `_reference` twins) time one
+//! `Policy::act_batch` over 64 / 1024 agents; criterion reports the throughput in decisions/s
+//! (`Kelem/s`).
 //!
 //! `cargo bench -p aps-runtime --bench decision`
 
@@ -21,7 +22,7 @@ use runtime::testing::random_model;
 use runtime::{AgentState, Batch, Policy};
 
 /// Agents per batched call.
-const BATCH: usize = 64;
+const BATCHES: [usize; 2] = [64, 1024];
 
 fn spec(obs: u32, actions: u32, agents: u32) -> ModelSpec {
     ModelSpec {
@@ -83,33 +84,36 @@ fn bench(c: &mut Criterion) {
                 })
             });
         }
-        for (label, kernels) in [
-            ("", F32Kernels::DEFAULT),
-            ("_reference", F32Kernels::Reference),
-        ] {
+        for (batch, (label, kernels)) in BATCHES.into_iter().flat_map(|b| {
+            [
+                ("", F32Kernels::DEFAULT),
+                ("_reference", F32Kernels::Reference),
+            ]
+            .map(|k| (b, k))
+        }) {
             let policy = policy.with_f32_kernels(kernels);
-            let mut states: Vec<AgentState<64>> = (0..BATCH)
+            let mut states: Vec<AgentState<64>> = (0..batch)
                 .map(|_| AgentState::new(&policy).expect("capacity"))
                 .collect();
-            let agent_ids: Vec<usize> = (0..BATCH).map(|i| i % n_agents).collect();
-            let batch_obs: Vec<f32> = (0..BATCH * spec.obs_dim as usize)
+            let agent_ids: Vec<usize> = (0..batch).map(|i| i % n_agents).collect();
+            let batch_obs: Vec<f32> = (0..batch * spec.obs_dim as usize)
                 .map(|k| (k as f32 * 0.37).sin())
                 .collect();
-            let batch_avail = vec![true; BATCH * spec.n_actions as usize];
-            let mut last_actions = vec![None; BATCH];
-            let mut actions = vec![0usize; BATCH];
-            let mut group = c.benchmark_group(format!("decision_batch{BATCH}{label}"));
-            group.throughput(Throughput::Elements(BATCH as u64));
+            let batch_avail = vec![true; batch * spec.n_actions as usize];
+            let mut last_actions = vec![None; batch];
+            let mut actions = vec![0usize; batch];
+            let mut group = c.benchmark_group(format!("decision_batch{batch}{label}"));
+            group.throughput(Throughput::Elements(batch as u64));
             group.bench_function(name, |b| {
                 b.iter(|| {
-                    let batch = Batch {
+                    let inputs = Batch {
                         agent_ids: &agent_ids,
                         obs: black_box(&batch_obs),
                         avail: black_box(&batch_avail),
                         last_actions: &last_actions,
                     };
                     policy
-                        .act_batch(&mut states, &batch, &mut actions, None)
+                        .act_batch(&mut states, &inputs, &mut actions, None)
                         .expect("valid batch");
                     for (l, &a) in last_actions.iter_mut().zip(&actions) {
                         *l = Some(a);

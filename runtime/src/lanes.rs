@@ -8,7 +8,7 @@
 //!
 //! ```text
 //! acc[k] = Σ_{i < m/8} w[8i+k]·x[8i+k]            (k = 0..8, i in increasing order)
-//! s      = ((acc0+acc4) + (acc2+acc6)) + ((acc1+acc5) + (acc3+acc7))
+//! s      = ((acc0+acc4) + (acc1+acc5)) + ((acc2+acc6) + (acc3+acc7))
 //! s     += w[j]·x[j]   for j = m..n in order       (the tail)
 //! ```
 //!
@@ -24,21 +24,73 @@
 
 use crate::kernels::{self, aligned_f32, f32_le, F32Le, GruParams, MatrixLe};
 
-/// Independent accumulators per row (8 f32: one AVX register, two SSE/NEON registers).
+/// Independent accumulators per row (8 f32: two SSE/NEON registers, one AVX register).
 pub const LANES: usize = 8;
 
-/// The fixed reduction of the lane accumulators (a tree matching two 4-wide halves).
+/// Four lanes: one SSE/NEON register once vectorised.
+type Quad = [f32; 4];
+
 #[inline(always)]
-fn reduce(a: [f32; LANES]) -> f32 {
-    ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))
+fn add4(a: Quad, b: Quad) -> Quad {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]]
 }
 
-/// One lane step: `acc[k] += w[k] · x[k]`.
+/// `acc[k] += w[k] · x[k]` (a product, then a sum: never fused).
 #[inline(always)]
-fn mac(acc: &mut [f32; LANES], w: &[f32; LANES], x: &[f32; LANES]) {
-    for k in 0..LANES {
+fn mac4(acc: &mut Quad, w: &Quad, x: &Quad) {
+    for k in 0..4 {
         acc[k] += w[k] * x[k];
     }
+}
+
+/// The two quads of an 8-lane chunk.
+#[inline(always)]
+fn halves(c: &[f32; LANES]) -> (&Quad, &Quad) {
+    let (lo, hi) = c.split_at(4);
+    (
+        lo.first_chunk().unwrap_or(&[0.0; 4]),
+        hi.first_chunk().unwrap_or(&[0.0; 4]),
+    )
+}
+
+/// One row's lane accumulators: lanes 0–3 and 4–7 (two SSE registers).
+#[derive(Clone, Copy)]
+struct Acc {
+    lo: Quad,
+    hi: Quad,
+}
+
+impl Acc {
+    const ZERO: Acc = Acc {
+        lo: [0.0; 4],
+        hi: [0.0; 4],
+    };
+
+    #[inline(always)]
+    fn mac(&mut self, w: &[f32; LANES], x: (&Quad, &Quad)) {
+        let (wl, wh) = halves(w);
+        mac4(&mut self.lo, wl, x.0);
+        mac4(&mut self.hi, wh, x.1);
+    }
+
+    /// The fixed reduction (module doc): `s = lo + hi`, then `(s0 + s1) + (s2 + s3)`.
+    ///
+    /// `black_box` (an identity: the values and so the bits are unchanged) is an optimisation
+    /// barrier for LLVM's SLP vectoriser: when it can see the horizontal sum it re-lays the
+    /// accumulators to match it (two lanes wide, or across the four rows of [`dot4_native`],
+    /// with a shuffle per product; measured 1.4–2× slower). Behind the barrier each row's loop
+    /// is plain `movups`/`mulps`/`addps` on SSE2.
+    #[inline(always)]
+    fn sum(self) -> f32 {
+        let s = core::hint::black_box(add4(self.lo, self.hi));
+        (s[0] + s[1]) + (s[2] + s[3])
+    }
+}
+
+/// The same reduction on eight lanes held in one array (the byte-decoding path).
+#[inline(always)]
+fn reduce(a: [f32; LANES]) -> f32 {
+    ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]))
 }
 
 /// The tail after the reduced lanes: `s += w[j] · x[j]` in order.
@@ -55,32 +107,32 @@ fn tail(mut s: f32, w: &[f32], x: &[f32]) -> f32 {
 fn dot_native(w: &[f32], x: &[f32]) -> f32 {
     let (xc, xt) = x.as_chunks::<LANES>();
     let (wc, wt) = w.as_chunks::<LANES>();
-    let mut acc = [0.0f32; LANES];
+    let mut acc = Acc::ZERO;
     for (wa, xa) in wc.iter().zip(xc) {
-        mac(&mut acc, wa, xa);
+        acc.mac(wa, halves(xa));
     }
-    tail(reduce(acc), wt, xt)
+    tail(acc.sum(), wt, xt)
 }
 
-/// Four native rows against one `x`, all of equal length: each `x` chunk loaded once.
+/// Four native rows against one `x`, all of equal length: each `x` chunk loaded once, eight
+/// independent accumulator registers in flight.
 #[inline(always)]
 fn dot4_native(w: [&[f32]; 4], x: &[f32]) -> [f32; 4] {
     let (xc, xt) = x.as_chunks::<LANES>();
     let [(a, at), (b, bt), (c, ct), (d, dt)] = w.map(|r| r.as_chunks::<LANES>());
-    let (mut s0, mut s1, mut s2, mut s3) =
-        ([0.0f32; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
+    let mut acc = [Acc::ZERO; 4];
     for ((((xa, wa), wb), wc), wd) in xc.iter().zip(a).zip(b).zip(c).zip(d) {
-        mac(&mut s0, wa, xa);
-        mac(&mut s1, wb, xa);
-        mac(&mut s2, wc, xa);
-        mac(&mut s3, wd, xa);
+        let x = halves(xa);
+        acc[0].mac(wa, x);
+        acc[1].mac(wb, x);
+        acc[2].mac(wc, x);
+        acc[3].mac(wd, x);
     }
-    let [s0, s1, s2, s3] = [s0, s1, s2, s3].map(reduce);
     [
-        tail(s0, at, xt),
-        tail(s1, bt, xt),
-        tail(s2, ct, xt),
-        tail(s3, dt, xt),
+        tail(acc[0].sum(), at, xt),
+        tail(acc[1].sum(), bt, xt),
+        tail(acc[2].sum(), ct, xt),
+        tail(acc[3].sum(), dt, xt),
     ]
 }
 

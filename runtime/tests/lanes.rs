@@ -84,7 +84,7 @@ fn dot_follows_the_documented_order() {
             acc[k] += w[8 * i + k] * x[8 * i + k];
         }
     }
-    let mut s = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
     for j in 16..21 {
         s += w[j] * x[j];
     }
