@@ -12,6 +12,9 @@
 // Largest number of actions [`aps_act`] accepts (its mask buffer).
 #define APS_MAX_ACTIONS 256
 
+// Agents that [`aps_act_batch`] converts per pass (its stack buffers); any `n` is accepted.
+#define APS_BATCH_CHUNK 16
+
 // Size of [`ApsPolicy`] in `u64` words (512 bytes).
 #define APS_POLICY_STORAGE_WORDS 64
 
@@ -85,6 +88,8 @@ typedef enum ApsStatus {
   APS_STATUS_NON_FINITE_Q = 39,
   // f32 call or state on an int8 policy, or the reverse.
   APS_STATUS_NUMERIC_KIND_MISMATCH = 40,
+  // A batch array of [`aps_act_batch`] has the wrong length for its `n` agents.
+  APS_STATUS_BATCH_LENGTH = 41,
   // Another decision error (a newer runtime's).
   APS_STATUS_ACT_OTHER = 49,
 } ApsStatus;
@@ -186,6 +191,35 @@ enum ApsStatus aps_act_fixed(const struct ApsPolicy *policy,
                              int32_t *q_out,
                              size_t q_len,
                              uint32_t *action_out);
+
+// The decisions of `n` agents in one call (for simulators): slot `i` decides with
+// `states[i]`, `agent_ids[i]`, `obs[i·d_o ..][..d_o]`, `avail[i·n_actions ..][..n_actions]`
+// and `last_actions_or_negative[i]` (negative: first step), writing `actions_out[i]` and,
+// when `q_out` is not NULL, `q_out[i·n_actions ..][..n_actions]`. Each slot equals one [`aps_act`] call bit for
+// bit. `obs_len` must be `n·d_o`, `avail_len` `n·n_actions` and `q_len` at least
+// `n·n_actions` (else `APS_STATUS_BATCH_LENGTH`). Every slot is checked before any state
+// changes: on a refusal no state has changed, and `*failed_agent_out` (if not NULL) gets the
+// refused slot's index, or `SIZE_MAX` when the refusal is not about one slot. Nothing is
+// allocated (the arrays are converted [`APS_BATCH_CHUNK`] slots at a time on the stack).
+//
+// # Safety
+// `policy` points to initialised storage; `states` to `n` initialised `ApsAgentState` (not
+// used elsewhere during the call); `agent_ids`, `last_actions_or_negative` and `actions_out`
+// to `n` elements each; `obs` to `obs_len` floats; `avail` to `avail_len` bytes; `q_out` (if
+// not NULL) to `q_len` writable floats; `failed_agent_out` is NULL or writable.
+enum ApsStatus aps_act_batch(const struct ApsPolicy *policy,
+                             struct ApsAgentState *states,
+                             size_t n,
+                             const uint32_t *agent_ids,
+                             const float *obs,
+                             size_t obs_len,
+                             const uint8_t *avail,
+                             size_t avail_len,
+                             const int32_t *last_actions_or_negative,
+                             float *q_out,
+                             size_t q_len,
+                             uint32_t *actions_out,
+                             size_t *failed_agent_out);
 
 // A static, NUL-terminated English name of a status (never NULL).
 const char *aps_status_str(enum ApsStatus status);

@@ -24,12 +24,14 @@ use std::mem::{align_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use runtime::format::NumericKind;
-use runtime::{ActError, AgentState, LoadError, Policy};
+use runtime::{ActError, AgentState, Batch, BatchError, LoadError, Policy};
 
 /// Largest `d_h` and `d_e` an [`ApsAgentState`] serves (its capacity `H`).
 pub const APS_MAX_HIDDEN: usize = 128;
 /// Largest number of actions [`aps_act`] accepts (its mask buffer).
 pub const APS_MAX_ACTIONS: usize = 256;
+/// Agents that [`aps_act_batch`] converts per pass (its stack buffers); any `n` is accepted.
+pub const APS_BATCH_CHUNK: usize = 16;
 /// Size of [`ApsPolicy`] in `u64` words (512 bytes).
 pub const APS_POLICY_STORAGE_WORDS: usize = 64;
 /// Size of [`ApsAgentState`] in `u64` words (552 bytes).
@@ -71,6 +73,20 @@ const _: () = assert!(size_of::<PolicyCell>() <= size_of::<ApsPolicy>());
 const _: () = assert!(align_of::<PolicyCell>() <= align_of::<ApsPolicy>());
 const _: () = assert!(size_of::<StateCell>() <= size_of::<ApsAgentState>());
 const _: () = assert!(align_of::<StateCell>() <= align_of::<ApsAgentState>());
+
+/// An [`ApsAgentState`] whose tag [`aps_act_batch`] has checked, so that the runtime's
+/// `Policy::act_batch` can take the caller's array in place.
+#[repr(transparent)]
+struct StateSlot(ApsAgentState);
+
+impl AsMut<AgentState<APS_MAX_HIDDEN>> for StateSlot {
+    fn as_mut(&mut self) -> &mut AgentState<APS_MAX_HIDDEN> {
+        // SAFETY: a `StateSlot` exists only behind `checked_states`, which verified that
+        // `aps_agent_state_init` wrote a `StateCell` here (size and alignment fit, asserted at
+        // compile time); `&mut self` is exclusive.
+        unsafe { &mut (*(&raw mut self.0).cast::<StateCell>()).state }
+    }
+}
 
 /// Model dimensions, from [`aps_policy_info`].
 #[repr(C)]
@@ -159,6 +175,8 @@ pub enum ApsStatus {
     NonFiniteQ = 39,
     /// f32 call or state on an int8 policy, or the reverse.
     NumericKindMismatch = 40,
+    /// A batch array of [`aps_act_batch`] has the wrong length for its `n` agents.
+    BatchLength = 41,
     /// Another decision error (a newer runtime's).
     ActOther = 49,
 }
@@ -199,6 +217,7 @@ impl From<ActError> for ApsStatus {
             ActError::QBufferTooShort { .. } => ApsStatus::QBufferTooShort,
             ActError::NonFiniteQ => ApsStatus::NonFiniteQ,
             ActError::NumericKindMismatch { .. } => ApsStatus::NumericKindMismatch,
+            ActError::BatchLength { .. } => ApsStatus::BatchLength,
             _ => ApsStatus::ActOther,
         }
     }
@@ -532,6 +551,191 @@ pub unsafe extern "C" fn aps_act_fixed(
     })
 }
 
+/// `n` caller-owned states whose tags are checked (the first bad one's index goes to `failed`).
+///
+/// # Safety
+/// `states` is NULL or points to `n` `ApsAgentState`, not used elsewhere during `'a`.
+unsafe fn checked_states<'a>(
+    states: *mut ApsAgentState,
+    n: usize,
+    failed: &mut usize,
+) -> Result<&'a mut [StateSlot], ApsStatus> {
+    // SAFETY: contract of this function.
+    let all = unsafe { slice_out(states, n)? }.unwrap_or(&mut []);
+    if all.len() != n {
+        return Err(ApsStatus::NullPointer);
+    }
+    if let Some(i) = all.iter().position(|s| s.words[0] != STATE_TAG) {
+        *failed = i;
+        return Err(ApsStatus::BadStorage);
+    }
+    let len = all.len();
+    // SAFETY: `StateSlot` is `repr(transparent)` over `ApsAgentState` (same size, alignment and
+    // array stride), and every element's tag was checked above.
+    Ok(unsafe { std::slice::from_raw_parts_mut(all.as_mut_ptr().cast::<StateSlot>(), len) })
+}
+
+/// One chunk of a C batch in the runtime's types.
+struct ChunkInputs {
+    agent_ids: [usize; APS_BATCH_CHUNK],
+    last_actions: [Option<usize>; APS_BATCH_CHUNK],
+    avail: [bool; APS_BATCH_CHUNK * APS_MAX_ACTIONS],
+}
+
+/// The C arrays of [`aps_act_batch`], already checked for length.
+struct CBatch<'c> {
+    agent_ids: &'c [u32],
+    obs: &'c [f32],
+    avail: &'c [u8],
+    last_actions: &'c [i32],
+    obs_dim: usize,
+    n_actions: usize,
+}
+
+impl CBatch<'_> {
+    /// Converts slots `start..start + len` (`len` ≤ [`APS_BATCH_CHUNK`]) into `buf`.
+    fn chunk<'b>(&'b self, start: usize, len: usize, buf: &'b mut ChunkInputs) -> Batch<'b> {
+        let ids = self.agent_ids.get(start..start + len).unwrap_or(&[]);
+        for (slot, &id) in buf.agent_ids.iter_mut().zip(ids) {
+            *slot = id as usize;
+        }
+        let lasts = self.last_actions.get(start..start + len).unwrap_or(&[]);
+        for (slot, &raw) in buf.last_actions.iter_mut().zip(lasts) {
+            *slot = last_action(raw);
+        }
+        let (a0, a1) = (start * self.n_actions, (start + len) * self.n_actions);
+        let avail = self.avail.get(a0..a1).unwrap_or(&[]);
+        for (b, &a) in buf.avail.iter_mut().zip(avail) {
+            *b = a != 0;
+        }
+        let (o0, o1) = (start * self.obs_dim, (start + len) * self.obs_dim);
+        Batch {
+            agent_ids: buf.agent_ids.get(..len).unwrap_or(&[]),
+            obs: self.obs.get(o0..o1).unwrap_or(&[]),
+            avail: buf.avail.get(..avail.len()).unwrap_or(&[]),
+            last_actions: buf.last_actions.get(..len).unwrap_or(&[]),
+        }
+    }
+}
+
+/// The decisions of `n` agents in one call (for simulators): slot `i` decides with
+/// `states[i]`, `agent_ids[i]`, `obs[i·d_o ..][..d_o]`, `avail[i·n_actions ..][..n_actions]`
+/// and `last_actions_or_negative[i]` (negative: first step), writing `actions_out[i]` and,
+/// when `q_out` is not NULL, `q_out[i·n_actions ..][..n_actions]`. Each slot equals one [`aps_act`] call bit for
+/// bit. `obs_len` must be `n·d_o`, `avail_len` `n·n_actions` and `q_len` at least
+/// `n·n_actions` (else `APS_STATUS_BATCH_LENGTH`). Every slot is checked before any state
+/// changes: on a refusal no state has changed, and `*failed_agent_out` (if not NULL) gets the
+/// refused slot's index, or `SIZE_MAX` when the refusal is not about one slot. Nothing is
+/// allocated (the arrays are converted [`APS_BATCH_CHUNK`] slots at a time on the stack).
+///
+/// # Safety
+/// `policy` points to initialised storage; `states` to `n` initialised `ApsAgentState` (not
+/// used elsewhere during the call); `agent_ids`, `last_actions_or_negative` and `actions_out`
+/// to `n` elements each; `obs` to `obs_len` floats; `avail` to `avail_len` bytes; `q_out` (if
+/// not NULL) to `q_len` writable floats; `failed_agent_out` is NULL or writable.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn aps_act_batch(
+    policy: *const ApsPolicy,
+    states: *mut ApsAgentState,
+    n: usize,
+    agent_ids: *const u32,
+    obs: *const f32,
+    obs_len: usize,
+    avail: *const u8,
+    avail_len: usize,
+    last_actions_or_negative: *const i32,
+    q_out: *mut f32,
+    q_len: usize,
+    actions_out: *mut u32,
+    failed_agent_out: *mut usize,
+) -> ApsStatus {
+    let mut failed = usize::MAX;
+    let status = guarded(|| {
+        // SAFETY: contract of this function (each pointer as documented).
+        let (p, ids, obs, avail, lasts, q, actions) = unsafe {
+            (
+                policy_ref(policy)?,
+                slice_in(agent_ids, n)?,
+                slice_in(obs, obs_len)?,
+                slice_in(avail, avail_len)?,
+                slice_in(last_actions_or_negative, n)?,
+                slice_out(q_out, q_len)?,
+                slice_out(actions_out, n)?.ok_or(ApsStatus::NullPointer)?,
+            )
+        };
+        let spec = p.spec();
+        let (obs_dim, n_actions) = (spec.obs_dim as usize, spec.n_actions as usize);
+        if n_actions > APS_MAX_ACTIONS {
+            return Err(ApsStatus::InvalidArgument);
+        }
+        let rows = |width: usize| n.checked_mul(width).ok_or(ApsStatus::BatchLength);
+        let (obs_total, q_total) = (rows(obs_dim)?, rows(n_actions)?);
+        if obs.len() != obs_total || avail.len() != q_total {
+            return Err(ApsStatus::BatchLength);
+        }
+        let mut q = match q {
+            Some(q) => Some(q.get_mut(..q_total).ok_or(ApsStatus::BatchLength)?),
+            None => None,
+        };
+        // SAFETY: contract of this function.
+        let slots = unsafe { checked_states(states, n, &mut failed)? };
+        let c = CBatch {
+            agent_ids: ids,
+            obs,
+            avail,
+            last_actions: lasts,
+            obs_dim,
+            n_actions,
+        };
+        let mut buf = ChunkInputs {
+            agent_ids: [0; APS_BATCH_CHUNK],
+            last_actions: [None; APS_BATCH_CHUNK],
+            avail: [false; APS_BATCH_CHUNK * APS_MAX_ACTIONS],
+        };
+        let mut refused = |start: usize, e: BatchError| {
+            if let Some(i) = e.agent {
+                failed = start + i;
+            }
+            ApsStatus::from(e.error)
+        };
+        // Every chunk is checked before the first one decides.
+        for (k, chunk) in slots.chunks_mut(APS_BATCH_CHUNK).enumerate() {
+            let (start, len) = (k * APS_BATCH_CHUNK, chunk.len());
+            let batch = c.chunk(start, len, &mut buf);
+            let q_len = q.as_ref().map(|_| len * n_actions);
+            p.check_batch(chunk, &batch, len, q_len)
+                .map_err(|e| refused(start, e))?;
+        }
+        let mut chunk_actions = [0usize; APS_BATCH_CHUNK];
+        for (k, chunk) in slots.chunks_mut(APS_BATCH_CHUNK).enumerate() {
+            let (start, len) = (k * APS_BATCH_CHUNK, chunk.len());
+            let batch = c.chunk(start, len, &mut buf);
+            let chunk_q = match q.as_deref_mut() {
+                Some(q) => q.get_mut(start * n_actions..(start + len) * n_actions),
+                None => None,
+            };
+            let out = chunk_actions.get_mut(..len).unwrap_or(&mut []);
+            p.act_batch(chunk, &batch, out, chunk_q)
+                .map_err(|e| refused(start, e))?;
+            for (slot, &a) in actions.iter_mut().skip(start).zip(out.iter()) {
+                *slot = u32::try_from(a).map_err(|_| ApsStatus::ActOther)?;
+            }
+        }
+        Ok(())
+    });
+    if !failed_agent_out.is_null() && failed_agent_out.is_aligned() {
+        let index = if status == ApsStatus::Ok {
+            usize::MAX
+        } else {
+            failed
+        };
+        // SAFETY: non-NULL and aligned; writable by the contract of this function.
+        unsafe { std::ptr::write(failed_agent_out, index) };
+    }
+    status
+}
+
 /// A static, NUL-terminated English name of a status (never NULL).
 #[no_mangle]
 pub extern "C" fn aps_status_str(status: ApsStatus) -> *const c_char {
@@ -568,6 +772,7 @@ pub extern "C" fn aps_status_str(status: ApsStatus) -> *const c_char {
         ApsStatus::QBufferTooShort => b"Q buffer too short\0",
         ApsStatus::NonFiniteQ => b"all available Q-values NaN\0",
         ApsStatus::NumericKindMismatch => b"numeric kind mismatch\0",
+        ApsStatus::BatchLength => b"wrong batch array length\0",
         ApsStatus::ActOther => b"decision error\0",
     };
     s.as_ptr().cast::<c_char>()

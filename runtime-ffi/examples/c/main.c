@@ -6,6 +6,8 @@
  *
  * Output lines: "<step> <agent> <action> <q...>" with f32 Q-values as their 8 hex bit digits
  * or Q.12 integers, the same format as `cargo run -p aps-runtime-ffi --example expected`.
+ * With f32 observations it then replays the episode again through aps_act_batch (all agents
+ * of a step in one call) and checks that every action and Q-value bit equals the first pass.
  *
  *   gcc -std=c99 -Wall -Wextra -Werror -I runtime-ffi/include runtime-ffi/examples/c/main.c \
  *       target/release/libaps_runtime.a -lpthread -ldl -lm -o aps_demo
@@ -89,6 +91,10 @@ int main(int argc, char **argv) {
     }
 
     unsigned mismatches = 0;
+    /* The single-call pass's actions and Q bits, for the batched pass to compare with. */
+    uint32_t *seen_actions = malloc((size_t)steps * agents * sizeof(uint32_t));
+    uint32_t *seen_q = malloc((size_t)steps * agents * n_actions * sizeof(uint32_t));
+    if (!seen_actions || !seen_q) { fprintf(stderr, "out of memory\n"); return 2; }
     const uint8_t *rec = ep + 20;
     for (uint32_t t = 0; t < steps; t++) {
         for (uint32_t a = 0; a < agents; a++, rec += record) {
@@ -118,6 +124,7 @@ int main(int argc, char **argv) {
                     uint32_t bits;
                     memcpy(&bits, &q[k], 4);
                     printf(" %08x", bits);
+                    seen_q[((size_t)t * agents + a) * n_actions + k] = bits;
                 }
             }
             printf("\n");
@@ -126,8 +133,52 @@ int main(int argc, char **argv) {
                 return 2;
             }
             if (action != expected) mismatches++;
+            seen_actions[(size_t)t * agents + a] = action;
             last[a] = (int32_t)action;
         }
+    }
+
+    /* The same episode through the batched call: one aps_act_batch per step. */
+    if (!fixed) {
+        static float obs[MAX_AGENTS * MAX_OBS], q[MAX_AGENTS * MAX_Q];
+        static uint8_t avail[MAX_AGENTS * MAX_Q];
+        uint32_t ids[MAX_AGENTS], actions[MAX_AGENTS];
+        unsigned batch_diffs = 0;
+        for (uint32_t a = 0; a < agents; a++) {
+            aps_agent_state_reset(&states[a]);
+            last[a] = -1;
+            ids[a] = a;
+        }
+        rec = ep + 20;
+        for (uint32_t t = 0; t < steps; t++) {
+            for (uint32_t a = 0; a < agents; a++, rec += record) {
+                for (uint32_t k = 0; k < obs_dim; k++) {
+                    uint32_t bits = u32_le(rec + 4 * k);
+                    memcpy(&obs[a * obs_dim + k], &bits, 4);
+                }
+                memcpy(&avail[a * n_actions], rec + obs_dim * 4, n_actions);
+            }
+            size_t failed = 0;
+            st = aps_act_batch(&policy, states, agents, ids, obs, (size_t)agents * obs_dim, avail,
+                               (size_t)agents * n_actions, last, q, (size_t)agents * n_actions,
+                               actions, &failed);
+            if (st != APS_STATUS_OK) {
+                fprintf(stderr, "step %u: aps_act_batch: %s (agent %zu)\n", t, aps_status_str(st), failed);
+                return 2;
+            }
+            for (uint32_t a = 0; a < agents; a++) {
+                if (actions[a] != seen_actions[(size_t)t * agents + a]) batch_diffs++;
+                for (uint32_t k = 0; k < n_actions; k++) {
+                    uint32_t bits;
+                    memcpy(&bits, &q[a * n_actions + k], 4);
+                    if (bits != seen_q[((size_t)t * agents + a) * n_actions + k]) batch_diffs++;
+                }
+                last[a] = (int32_t)actions[a];
+            }
+        }
+        fprintf(stderr, "aps_act_batch: %u steps of %u agents, %u differences from aps_act\n",
+                steps, agents, batch_diffs);
+        if (batch_diffs) return 1;
     }
 
     /* A refused call reports a status and leaves the state alone. */
@@ -139,6 +190,8 @@ int main(int argc, char **argv) {
     }
     fprintf(stderr, "%u decisions, %u action mismatches against the recorded host actions\n",
             steps * agents, mismatches);
+    free(seen_actions);
+    free(seen_q);
     free(weights);
     free(ep);
     return mismatches ? 1 : 0;
