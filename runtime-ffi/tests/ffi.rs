@@ -314,7 +314,7 @@ fn c_batch(n: usize, t: usize) -> CBatchInputs {
             .map(|k| ((t * 97 + k) as f32 * 0.37).sin())
             .collect(),
         avail: (0..n * 4)
-            .map(|k| u8::from(k % 4 == 0 || (k + t) % 3 != 0))
+            .map(|k| u8::from(k % 4 == 0 || !(k + t).is_multiple_of(3)))
             .collect(),
         last: vec![-1; n],
     }

@@ -94,6 +94,9 @@ enum Net<'a> {
     Int8(QNet<'a>),
 }
 
+/// One slot of a [`Batch`]: `((obs, avail), (agent_id, last_action))`.
+type SlotRow<'b> = ((&'b [f32], &'b [bool]), (&'b usize, &'b Option<usize>));
+
 /// Where the f32 entry points write Q-values.
 enum QOut<'b> {
     None,
@@ -405,10 +408,7 @@ impl<'a> Policy<'a> {
 
     /// Slot `i`'s `((obs, avail), (agent_id, last_action))`, one chunk per slot (`obs_dim` and
     /// `n_actions` are ≥ 1, checked on load; `max(1)` only keeps `chunks_exact` panic-free).
-    fn batch_rows<'b>(
-        &self,
-        batch: &Batch<'b>,
-    ) -> impl Iterator<Item = ((&'b [f32], &'b [bool]), (&'b usize, &'b Option<usize>))> {
+    fn batch_rows<'b>(&self, batch: &Batch<'b>) -> impl Iterator<Item = SlotRow<'b>> {
         batch
             .obs
             .chunks_exact(self.obs_dim().max(1))
