@@ -35,6 +35,7 @@ use runtime::format::{
 };
 use runtime::policy::observation_to_q12;
 use runtime::testing::{random_model, SplitMix64};
+use runtime::float::F32Kernels;
 use runtime::{AgentState, Policy};
 
 const STEPS: u32 = 20;
@@ -125,7 +126,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             )
         }
     };
-    let policy = Policy::from_bytes(&weights)?;
+    // The firmware runs the reference summation order (the Cortex-M default), so the recorded
+    // Q bits must be of that order, not of the host's default lane kernels.
+    let policy = Policy::from_bytes(&weights)?.with_f32_kernels(F32Kernels::Reference);
     let weights_int8 = quantize_int8_file(&weights, &QuantizeOptions::default())?;
     let policy_int8 = Policy::from_bytes(&weights_int8)?;
     let spec = policy.spec();
