@@ -30,12 +30,12 @@
 
 use std::path::PathBuf;
 
+use runtime::float::F32Kernels;
 use runtime::format::{
     quantize_int8_file, Crc32, InputFeatures, ModelSpec, NumericKind, QuantizeOptions,
 };
 use runtime::policy::observation_to_q12;
 use runtime::testing::{random_model, SplitMix64};
-use runtime::float::F32Kernels;
 use runtime::{AgentState, Policy};
 
 const STEPS: u32 = 20;
