@@ -222,6 +222,20 @@ pub fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
 /// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of `out`, `b` and `w`; four rows
 /// per pass ([`dot4`]), bit-identical to one [`dot`] per row.
 pub fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
+    linear_by(w, b, x, out, dot4, dot)
+}
+
+/// [`linear`] with the row sums of `dot4` (four rows) and `dot` (the remainder): one loop for
+/// every summation order ([`crate::lanes::linear`] passes its own).
+#[inline(always)]
+pub(crate) fn linear_by(
+    w: MatrixLe<'_>,
+    b: F32Le<'_>,
+    x: &[f32],
+    out: &mut [f32],
+    dot4: impl Fn([F32Le<'_>; 4], &[f32]) -> [f32; 4],
+    dot: impl Fn(F32Le<'_>, &[f32]) -> f32,
+) {
     let rows = out.len().min(b.len()).min(w.rows());
     let out = out.get_mut(..rows).unwrap_or(&mut []);
     let mut blocks = out.chunks_exact_mut(4);

@@ -194,20 +194,7 @@ pub fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
 /// `out[r] = dot(w.row(r), x) + b[r]` for every `r` in range of `out`, `b` and `w`, four rows
 /// per pass; bit-identical to one [`dot`] per row.
 pub fn linear(w: MatrixLe<'_>, b: F32Le<'_>, x: &[f32], out: &mut [f32]) {
-    let rows = out.len().min(b.len()).min(w.rows());
-    let out = out.get_mut(..rows).unwrap_or(&mut []);
-    let mut blocks = out.chunks_exact_mut(4);
-    let mut r = 0;
-    for block in &mut blocks {
-        let sums = dot4([w.row(r), w.row(r + 1), w.row(r + 2), w.row(r + 3)], x);
-        for (k, (o, s)) in block.iter_mut().zip(sums).enumerate() {
-            *o = s + b.get(r + k).unwrap_or(0.0);
-        }
-        r += 4;
-    }
-    for (k, o) in blocks.into_remainder().iter_mut().enumerate() {
-        *o = dot(w.row(r + k), x) + b.get(r + k).unwrap_or(0.0);
-    }
+    kernels::linear_by(w, b, x, out, dot4, dot)
 }
 
 /// One GRU step as [`kernels::gru_cell`] (same gate formulas, biases and activations) with the

@@ -4,9 +4,11 @@
 //! and whole policies: the same greedy actions as the reference, Q within 1e-5, on the
 //! firmware's recorded episode of the trained 3m agent and on random models.
 
+mod common;
+
+use common::spec;
 use proptest::prelude::*;
 use runtime::float::F32Kernels;
-use runtime::format::{InputFeatures, ModelSpec, NumericKind};
 use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
 use runtime::lanes;
 use runtime::testing::random_model;
@@ -205,22 +207,6 @@ fn mismatched_lengths_use_the_common_prefix() {
     );
     lanes::linear(m, F32Le::new(&bb).unwrap(), &[], &mut out);
     assert_eq!(&out[..4], &b[..], "an empty input leaves the biases");
-}
-
-fn spec(obs: u32, actions: u32, agents: u32, d_h: u32, d_e: u32) -> ModelSpec {
-    ModelSpec {
-        numeric_kind: NumericKind::F32,
-        obs_dim: obs,
-        n_actions: actions,
-        n_agents: agents,
-        d_h,
-        d_e,
-        features: InputFeatures {
-            last_action: true,
-            agent_id: true,
-            intention_encoder: true,
-        },
-    }
 }
 
 /// Runs both kernels over the same inputs (teacher forcing: `last` is given per decision) and
