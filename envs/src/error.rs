@@ -50,6 +50,15 @@ pub enum EnvError {
         /// Number of agents.
         n_agents: usize,
     },
+    /// An environment implemented outside this crate (e.g. a Python environment driven
+    /// through the `aps_rl` package) failed; `message` is its own error text.
+    #[error("environment `{env}`: {message}")]
+    External {
+        /// The environment's name.
+        env: String,
+        /// What it reported.
+        message: String,
+    },
     /// A caller-owned output buffer has the wrong length.
     #[error("{what}: buffer has length {actual}, expected {expected}")]
     BufferSize {

@@ -6,6 +6,8 @@
 //!   and auto-reset.
 //! - [`Policy`]: a `weights.bin` (f32 or int8) run by the no_std runtime, one GRU state per
 //!   agent id (`act`) or per batch slot (`act_batch`).
+//! - [`training`]: `train` / `resume` / `export_weights`, the trainer learning on a user's
+//!   PettingZoo `ParallelEnv` ([`pettingzoo`] adapts it to the trainer's env trait).
 //!
 //! Every bad input (unknown map, wrong array shape, unavailable action, malformed weights file)
 //! is a Python `ValueError` with the Rust error's message, never a panic.
@@ -20,6 +22,9 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
 use envs::{EnvInfo, EnvOptions, MultiAgentEnv};
+
+mod pettingzoo;
+mod training;
 use runtime::AgentState;
 
 /// Largest GRU width (`d_h`, and `d_e`) a [`Policy`] serves.
@@ -622,6 +627,9 @@ impl Policy {
 /// The extension module.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(training::train, m)?)?;
+    m.add_function(wrap_pyfunction!(training::resume, m)?)?;
+    m.add_function(wrap_pyfunction!(training::export_weights, m)?)?;
     m.add_function(wrap_pyfunction!(map_names, m)?)?;
     m.add_function(wrap_pyfunction!(episode_seed_py, m)?)?;
     m.add_class::<Env>()?;

@@ -433,6 +433,15 @@ impl Config {
                 reason: reason.into(),
             })
         };
+        let name_char = |c: char| c.is_ascii_alphanumeric() || "_-.".contains(c);
+        if self.map.is_empty() || !self.map.chars().all(name_char) || self.map.starts_with('.') {
+            // It names the run directory (`{map}__{algo}__seed{S}__…`).
+            return bad(
+                "map",
+                self.map.clone(),
+                "must be a name of letters, digits, `_`, `-` and `.` (not starting with `.`)",
+            );
+        }
         if self.n_envs == 0 {
             return bad("n_envs", self.n_envs.to_string(), "must be ≥ 1");
         }
@@ -646,6 +655,21 @@ mod tests {
             };
             let err = c.validate().unwrap_err();
             assert!(err.to_string().contains("reward_scale"), "{err}");
+        }
+        for map in ["", "../up", "a/b", ".hidden", "python:mod:fn"] {
+            let c = Config {
+                map: map.into(),
+                ..Config::default()
+            };
+            let err = c.validate().unwrap_err();
+            assert!(err.to_string().contains("map"), "{map}: {err}");
+        }
+        for map in envs::map_names() {
+            let c = Config {
+                map: map.into(),
+                ..Config::default()
+            };
+            assert!(c.validate().is_ok(), "{map}");
         }
         assert!(Config::default().validate().is_ok());
     }

@@ -14,7 +14,7 @@ use runtime::format::{self, F32Weights, InputFeatures, ModelSpec, NumericKind, T
 use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::{dead_agents, Teacher};
 use crate::recording::{AttentionStep, RecordLine};
-use crate::setup::{load_run, make_envs, SetupError};
+use crate::setup::{load_run, EnvSource, SetupError};
 
 /// Everything that can go wrong turning an agent into a deployable file.
 #[derive(Debug, thiserror::Error)]
@@ -418,6 +418,17 @@ pub fn record_run(
     episodes: usize,
     attention: bool,
 ) -> Result<Recording, DeployError> {
+    record_run_with(&EnvSource::Registry, run_dir, t, episodes, attention)
+}
+
+/// [`record_run`] on the environments `source` builds.
+pub fn record_run_with(
+    source: &EnvSource,
+    run_dir: &Path,
+    t: Option<u64>,
+    episodes: usize,
+    attention: bool,
+) -> Result<Recording, DeployError> {
     let run = load_run(run_dir, t)?;
     let teacher = run.acting_teacher();
     let probe = match (&teacher, attention) {
@@ -428,7 +439,7 @@ pub fn record_run(
         (None, true) => return Err(DeployError::NoTeacher(run.config.algo.name().into())),
         (_, false) => None,
     };
-    let mut envs = make_envs(&run.config, 1)?;
+    let mut envs = source.make(&run.config, 1)?;
     let env = &mut envs[0];
     let seed = run.config.seed ^ 0x5EC0_4D00_0000_0000;
     Ok(record(

@@ -1,5 +1,6 @@
 //! The run directory: `runs/{map}__{algo}__seed{S}__{timestamp}/` with `config.toml`,
-//! `metrics.jsonl`, `log.txt` and `checkpoints/{t_env}/`.
+//! `metrics.jsonl`, `log.txt`, `env_info.json` (the environment's dimensions) and
+//! `checkpoints/{t_env}/`.
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -133,6 +134,29 @@ impl RunDir {
     /// `checkpoints/`.
     pub fn checkpoints_dir(&self) -> PathBuf {
         self.root.join("checkpoints")
+    }
+
+    /// `env_info.json`: the environment's dimensions, written when the run starts.
+    pub fn env_info_path(&self) -> PathBuf {
+        self.root.join("env_info.json")
+    }
+
+    /// Writes `env_info.json`.
+    pub fn write_env_info(&self, info: &envs::EnvInfo) -> Result<(), RunDirError> {
+        let path = self.env_info_path();
+        let text = serde_json::to_string_pretty(info).expect("EnvInfo serialises");
+        std::fs::write(&path, text + "\n").map_err(io_err("write", &path))
+    }
+
+    /// The dimensions in `env_info.json`.
+    pub fn env_info(&self) -> Result<envs::EnvInfo, RunDirError> {
+        let path = self.env_info_path();
+        let text = std::fs::read_to_string(&path).map_err(io_err("read", &path))?;
+        serde_json::from_str(&text).map_err(|e| RunDirError::Io {
+            op: "parse",
+            path: path.display().to_string(),
+            source: std::io::Error::new(std::io::ErrorKind::InvalidData, e.to_string()),
+        })
     }
 
     /// The saved configuration.

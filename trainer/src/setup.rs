@@ -3,6 +3,7 @@
 //! `eval`, recordings, `weights.bin` and `export`.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use burn::tensor::Device;
 
@@ -42,21 +43,82 @@ pub enum SetupError {
     /// The run directory or its config is missing or unreadable.
     #[error(transparent)]
     RunDir(#[from] RunDirError),
+    /// A resumed run's environment is not the one it started on.
+    #[error("environment `{map}` has changed since the run started: it recorded {recorded:?}, now {actual:?}")]
+    EnvChanged {
+        /// Map name.
+        map: String,
+        /// The dimensions in `env_info.json`.
+        recorded: Box<envs::EnvInfo>,
+        /// The dimensions of the environment built now.
+        actual: Box<envs::EnvInfo>,
+    },
     /// The checkpoint is unreadable.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
 }
 
+/// Builds one environment; a caller's own simulator (e.g. a Python `ParallelEnv`, see the
+/// `aps_rl` package) enters the trainer through this.
+pub type EnvFactory =
+    Arc<dyn Fn() -> Result<Box<dyn envs::MultiAgentEnv>, envs::EnvError> + Send + Sync>;
+
+/// Where a run's environments come from.
+#[derive(Clone, Default)]
+pub enum EnvSource {
+    /// `envs::make_with(cfg.map, cfg.env_args)`: the simulators in `envs`.
+    #[default]
+    Registry,
+    /// A caller's constructor; `cfg.map` only names the run. Such a run records its
+    /// dimensions in `env_info.json`, so `export` and `weights.bin` work without the env.
+    Custom(EnvFactory),
+}
+
+impl std::fmt::Debug for EnvSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Registry => "EnvSource::Registry",
+            Self::Custom(_) => "EnvSource::Custom",
+        })
+    }
+}
+
+impl EnvSource {
+    /// `n` fresh environments for `cfg`.
+    pub fn make(
+        &self,
+        cfg: &Config,
+        n: usize,
+    ) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, SetupError> {
+        let env_err = |source| SetupError::Env {
+            map: cfg.map.clone(),
+            source,
+        };
+        (0..n)
+            .map(|_| match self {
+                Self::Registry => envs::make_with(&cfg.map, cfg.env_args).map_err(env_err),
+                Self::Custom(factory) => factory().map_err(env_err),
+            })
+            .collect()
+    }
+}
+
 /// `n` fresh environments of the configured map, built with the config's `[env_args]`.
 pub fn make_envs(cfg: &Config, n: usize) -> Result<Vec<Box<dyn envs::MultiAgentEnv>>, SetupError> {
-    (0..n)
-        .map(|_| {
-            envs::make_with(&cfg.map, cfg.env_args).map_err(|source| SetupError::Env {
-                map: cfg.map.clone(),
-                source,
-            })
-        })
-        .collect()
+    EnvSource::Registry.make(cfg, n)
+}
+
+/// The environment's dimensions for a saved run: from the registry when `cfg.map` is one of
+/// its maps, else from the `env_info.json` the run wrote (a custom environment's run).
+fn run_env_info(dir: &RunDir, cfg: &Config) -> Result<envs::EnvInfo, SetupError> {
+    match make_envs(cfg, 1) {
+        Ok(envs) => Ok(envs[0].info()),
+        Err(SetupError::Env {
+            source: envs::EnvError::UnknownMap { .. },
+            ..
+        }) if dir.env_info_path().is_file() => Ok(dir.env_info()?),
+        Err(e) => Err(e),
+    }
 }
 
 /// The agent-input layout the config asks for.
@@ -156,7 +218,7 @@ pub fn load_run(run_dir: &Path, checkpoint: Option<u64>) -> Result<LoadedRun, Se
     let config = dir.config()?;
     let (checkpoint_t, ckpt) = dir.checkpoint(checkpoint)?;
     let device = config.backend.device()?;
-    let info = make_envs(&config, 1)?[0].info();
+    let info = run_env_info(&dir, &config)?;
     let spec = input_spec(&config, &info);
     // The full learner template knows every algorithm's architecture (APS's intention encoder,
     // teacher and identity encoder included).

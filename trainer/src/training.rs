@@ -24,7 +24,7 @@ use crate::learners::{Learner, LearnerCounters, UpdateStats};
 use crate::metrics::{LogAccum, TestStats};
 use crate::run_dir::{MetricsWriter, RunDir, RunDirError};
 use crate::runners::{ParallelRunner, RunMode, RunnerError};
-use crate::setup::{build_learner, load_run, make_envs, stream, SetupError};
+use crate::setup::{build_learner, load_run, stream, EnvSource, SetupError};
 
 /// Training failed.
 #[derive(Debug, thiserror::Error)]
@@ -113,10 +113,21 @@ pub fn train(
     runs_base: &Path,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, TrainError> {
+    train_with(cfg, runs_base, EnvSource::Registry, on_progress)
+}
+
+/// Starts a new run under `runs_base` on the environments `source` builds (a caller's own
+/// simulator: `cfg.map` then only names the run).
+pub fn train_with(
+    cfg: Config,
+    runs_base: &Path,
+    source: EnvSource,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary, TrainError> {
     cfg.validate()?;
     std::fs::create_dir_all(runs_base).map_err(crate::run_dir::io_err("create", runs_base))?;
     let dir = RunDir::create(runs_base, &cfg)?;
-    Trainer::new(dir, cfg, None)?.run(on_progress)
+    Trainer::new(dir, cfg, None, source)?.run(on_progress)
 }
 
 /// Starts a new run in exactly `root` (tests, scripted sweeps).
@@ -127,13 +138,23 @@ pub fn train_at(
 ) -> Result<RunSummary, TrainError> {
     cfg.validate()?;
     let dir = RunDir::create_at(root, &cfg)?;
-    Trainer::new(dir, cfg, None)?.run(on_progress)
+    Trainer::new(dir, cfg, None, EnvSource::Registry)?.run(on_progress)
 }
 
 /// Continues `run_dir` from its latest checkpoint, optionally to a new `t_max`.
 pub fn resume(
     run_dir: &Path,
     t_max: Option<u64>,
+    on_progress: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary, TrainError> {
+    resume_with(run_dir, t_max, EnvSource::Registry, on_progress)
+}
+
+/// [`resume`] on the environments `source` builds (the same ones the run started on).
+pub fn resume_with(
+    run_dir: &Path,
+    t_max: Option<u64>,
+    source: EnvSource,
     on_progress: &mut dyn FnMut(&Progress),
 ) -> Result<RunSummary, TrainError> {
     let dir = RunDir::open(run_dir)?;
@@ -145,7 +166,7 @@ pub fn resume(
     }
     cfg.validate()?;
     let (_, ckpt) = dir.checkpoint(None)?;
-    Trainer::new(dir, cfg, Some(ckpt))?.run(on_progress)
+    Trainer::new(dir, cfg, Some(ckpt), source)?.run(on_progress)
 }
 
 /// One iteration of the loop: the episodes collected, the update's statistics (if one was made)
@@ -174,13 +195,32 @@ struct Trainer {
     metrics: MetricsWriter,
     spec: AgentInputSpec,
     device: Device,
+    source: EnvSource,
 }
 
 impl Trainer {
-    fn new(dir: RunDir, cfg: Config, resume_from: Option<PathBuf>) -> Result<Self, TrainError> {
+    fn new(
+        dir: RunDir,
+        cfg: Config,
+        resume_from: Option<PathBuf>,
+        source: EnvSource,
+    ) -> Result<Self, TrainError> {
         let device = cfg.backend.device()?;
-        let envs = make_envs(&cfg, cfg.n_envs)?;
+        let envs = source.make(&cfg, cfg.n_envs)?;
         let info = envs[0].info();
+        if resume_from.is_some() && dir.env_info_path().is_file() {
+            let recorded = dir.env_info()?;
+            if recorded != info {
+                return Err(SetupError::EnvChanged {
+                    map: cfg.map.clone(),
+                    recorded: Box::new(recorded),
+                    actual: Box::new(info),
+                }
+                .into());
+            }
+        } else {
+            dir.write_env_info(&info)?;
+        }
         let spec = crate::setup::input_spec(&cfg, &info);
         let shape = EpisodeShape {
             n_agents: info.n_agents,
@@ -246,7 +286,7 @@ impl Trainer {
             restore(&state.rng_actor)?,
         );
         let test_runner = ParallelRunner::new(
-            make_envs(&cfg, cfg.n_envs)?,
+            source.make(&cfg, cfg.n_envs)?,
             spec,
             device.clone(),
             cfg.seed,
@@ -272,6 +312,7 @@ impl Trainer {
             metrics,
             spec,
             device,
+            source,
         })
     }
 
@@ -369,7 +410,14 @@ impl Trainer {
             return Ok(None);
         }
         let agent = self.learner.acting_agent();
-        let played = play_evaluation(&self.cfg, self.spec, &agent, &self.device, episodes)?;
+        let played = play_evaluation(
+            &self.source,
+            &self.cfg,
+            self.spec,
+            &agent,
+            &self.device,
+            episodes,
+        )?;
         let stats = TestStats::of(&played);
         let mut line = Map::new();
         line.insert("t_env".into(), json!(self.state.t_env));
@@ -384,8 +432,13 @@ impl Trainer {
         // APS: how selective the teacher's attention ended up (1 = uniform, i.e. collapsed),
         // from greedy episodes of the last checkpoint, which holds this agent.
         if self.cfg.aps_config().is_some() {
-            let recorded =
-                crate::deploy::record_run(self.dir.root(), None, ATTENTION_ENTROPY_EPISODES, true);
+            let recorded = crate::deploy::record_run_with(
+                &self.source,
+                self.dir.root(),
+                None,
+                ATTENTION_ENTROPY_EPISODES,
+                true,
+            );
             match recorded {
                 Ok(recording) => {
                     if let Some(h) = recording.attention_entropy() {
@@ -556,7 +609,7 @@ pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
     ));
     let dir = RunDir::create_at(&root, &cfg)?;
     let result = (|| {
-        let mut trainer = Trainer::new(dir, cfg.clone(), None)?;
+        let mut trainer = Trainer::new(dir, cfg.clone(), None, EnvSource::Registry)?;
         let mut warm_updates = 0;
         while warm_updates < 3 {
             let epsilon = trainer.schedule.value(trainer.state.t_env);
@@ -604,13 +657,14 @@ pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
 /// `episodes` greedy episodes of `agent` on `cfg`'s map, from the evaluation seed stream (the
 /// same episodes for the final evaluation and `trainer eval`).
 fn play_evaluation(
+    source: &EnvSource,
     cfg: &Config,
     spec: AgentInputSpec,
     agent: &RnnAgent,
     device: &Device,
     episodes: usize,
 ) -> Result<Vec<Episode>, TrainError> {
-    let envs = make_envs(cfg, cfg.n_envs.min(episodes.max(1)))?;
+    let envs = source.make(cfg, cfg.n_envs.min(episodes.max(1)))?;
     let eval_seed = cfg.seed ^ 0x0E7A_1000_0000_0000;
     let mut runner = ParallelRunner::new(
         envs,
@@ -635,7 +689,14 @@ pub fn evaluate(
 ) -> Result<EvalReport, TrainError> {
     let run = load_run(run_dir, checkpoint_t)?;
     let agent = run.acting_agent();
-    let played = play_evaluation(&run.config, run.spec, &agent, &run.device, episodes)?;
+    let played = play_evaluation(
+        &EnvSource::Registry,
+        &run.config,
+        run.spec,
+        &agent,
+        &run.device,
+        episodes,
+    )?;
     let stats = TestStats::of(&played);
     let k = played.len().max(1) as f32;
     let var = played

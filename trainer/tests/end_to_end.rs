@@ -53,6 +53,79 @@ fn series(m: &[Value], key: &str) -> Vec<f64> {
     m.iter().filter_map(|r| r.get(key)?.as_f64()).collect()
 }
 
+/// A simulator that is not in the registry (a Python `ParallelEnv` in the `aps_rl` package)
+/// trains through `EnvSource::Custom`, resumes, and its run exports without the env: the run
+/// directory records the dimensions in `env_info.json`.
+#[test]
+fn a_custom_environment_trains_resumes_and_exports_without_the_registry() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+    use trainer::setup::EnvSource;
+
+    let built = Arc::new(AtomicUsize::new(0));
+    let counter = built.clone();
+    let source = EnvSource::Custom(Arc::new(move || {
+        counter.fetch_add(1, Ordering::SeqCst);
+        envs::make("two_step")
+    }));
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_config(0);
+    cfg.map = "my_game".into();
+    cfg.algo = Algo::Aps;
+    cfg.t_max = 2000;
+    cfg.final_test_nepisode = 16;
+    let first =
+        training::train_with(cfg, tmp.path(), source.clone(), &mut quiet).expect("custom env");
+    let root = first.run_dir.clone();
+    assert!(root
+        .file_name()
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .starts_with("my_game__aps__seed0__"));
+    assert!(
+        built.load(Ordering::SeqCst) >= 2,
+        "the factory built the envs"
+    );
+    let info = envs::make("two_step").unwrap().info();
+    let recorded: envs::EnvInfo =
+        serde_json::from_str(&std::fs::read_to_string(root.join("env_info.json")).unwrap())
+            .unwrap();
+    assert_eq!(recorded, info);
+
+    // Resuming on an environment of other dimensions is refused, naming the change.
+    let other = EnvSource::Custom(Arc::new(|| envs::make("3m")));
+    let err = training::resume_with(&root, Some(4000), other, &mut quiet).unwrap_err();
+    assert!(err.to_string().contains("has changed"), "{err}");
+
+    // Resume on the same source continues the run to the new budget.
+    let resumed = training::resume_with(&root, Some(4000), source, &mut quiet).unwrap();
+    assert!(resumed.t_env >= 4000 && resumed.final_test_win.is_some());
+    let m = metrics(&root);
+    // The final evaluation and APS's attention recording played on the custom source (with
+    // two agents a row has one partner, so no entropy is logged).
+    assert!(m
+        .iter()
+        .any(|r| r.get("final_test_battle_won_mean").is_some()));
+
+    // Loading, export and weights.bin need only the run directory.
+    let run = trainer::load_run(&root, None).unwrap();
+    assert_eq!(run.info, info);
+    let weights = tmp.path().join("weights.bin");
+    trainer::deploy::export_run(&root, &weights).unwrap();
+    let bytes = std::fs::read(&weights).unwrap();
+    let policy = runtime::Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.spec().n_actions as usize, info.n_actions);
+    assert!(
+        policy.spec().features.intention_encoder,
+        "APS keeps its intention encoder"
+    );
+
+    // Without the env, playing episodes is a clear error naming the unknown map.
+    let err = training::evaluate(&root, None, 4).unwrap_err().to_string();
+    assert!(err.contains("my_game"), "{err}");
+}
+
 #[test]
 fn qmix_solves_the_two_step_game() {
     for seed in [0, 1] {

@@ -4,9 +4,14 @@
     env = aps_rl.parallel_env("3m", seed=0)          # a PettingZoo ParallelEnv
     venv = aps_rl.VectorEnv("2s3z", num_envs=16, seed=0)
     policy = aps_rl.Policy.load("weights.bin")       # f32 or int8, as exported by `export`
+    run = aps_rl.train(lambda: simple_spread_v4.parallel_env(), algo="qmix", t_max=50_000)
+    aps_rl.export_weights(run["run_dir"], "weights.bin")
 
-Everything runs in Rust (`aps_rl._core`): the simulators of the `envs` crate and the policy
-of the `runtime` crate, the same code the trainer learns on and a robot runs.
+Everything runs in Rust (`aps_rl._core`): the simulators of the `envs` crate, the policy
+of the `runtime` crate and the trainer's loop (`train`, `resume`, `export_weights`), the same
+code the `trainer` binary learns with and a robot runs. `train` takes a function returning a
+PettingZoo ``ParallelEnv`` with discrete actions, or one of our map names; see its docstring
+and docs/python.md for how PettingZoo's conventions map to SMAC's.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from . import _core
-from ._core import Env, Policy, VectorEnv, episode_seed, map_names
+from ._core import Env, Policy, VectorEnv, episode_seed, export_weights, map_names, resume, train
 
 __all__ = [
     "Env",
@@ -27,8 +32,11 @@ __all__ = [
     "Policy",
     "VectorEnv",
     "episode_seed",
+    "export_weights",
     "map_names",
     "parallel_env",
+    "resume",
+    "train",
 ]
 
 
