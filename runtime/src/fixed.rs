@@ -236,6 +236,74 @@ pub fn dot_i16(w: I16Le<'_>, x: &[i16]) -> i64 {
     }
 }
 
+/// Words of the packed form of an observation (the longest `i8` layer input) on DSP targets;
+/// 0 elsewhere, where nothing is packed.
+const OBS_WORDS: usize = if cfg!(aps_dsp) {
+    crate::dsp::packed_len(MAX_INT8_COLS)
+} else {
+    0
+};
+
+/// An activation vector that many `i8` rows multiply: on the Cortex-M4 (`thumbv7em`) packed
+/// once for the `SMLAD` kernels ([`crate::dsp`]), elsewhere used as it is by the portable
+/// kernels. Both give the same sums, bit for bit.
+#[derive(Debug, Clone, Copy)]
+pub struct Operand<'x> {
+    x: &'x [i16],
+    packed: &'x [u32],
+}
+
+impl<'x> Operand<'x> {
+    /// `x`, packed into `buf` on DSP targets (`buf` needs [`crate::dsp::packed_len`]`(x.len())`
+    /// words there; a shorter one packs a prefix and the rest runs scalar).
+    #[inline]
+    pub fn new(x: &'x [i16], buf: &'x mut [u32]) -> Self {
+        #[cfg(aps_dsp)]
+        let packed = crate::dsp::pack_i8_operand(x, buf);
+        #[cfg(not(aps_dsp))]
+        let packed: &[u32] = {
+            let _ = buf;
+            &[]
+        };
+        Operand { x, packed }
+    }
+
+    /// The values.
+    pub fn values(&self) -> &'x [i16] {
+        self.x
+    }
+
+    /// [`dot_i8`] of row `w` with these values.
+    #[inline]
+    pub fn dot(&self, w: &[i8]) -> i32 {
+        if cfg!(aps_dsp) {
+            crate::dsp::dot_i8(w, self.packed, self.x)
+        } else {
+            dot_i8(w, self.x)
+        }
+    }
+
+    /// [`dot3_i8`] of three rows with these values.
+    #[inline]
+    pub fn dot3(&self, w: [&[i8]; 3]) -> [i32; 3] {
+        if cfg!(aps_dsp) {
+            crate::dsp::dot3_i8(w, self.packed, self.x)
+        } else {
+            dot3_i8(w, self.x)
+        }
+    }
+}
+
+/// [`dot3_i16`] on the target's best kernel (`SMLALD` on the Cortex-M4).
+#[inline]
+fn dot3_i16_fast(w: [I16Le<'_>; 3], x: &[i16]) -> [i64; 3] {
+    if cfg!(aps_dsp) {
+        crate::dsp::dot3_i16(w, x)
+    } else {
+        dot3_i16(w, x)
+    }
+}
+
 /// A vector of little-endian `i16` stored in bytes.
 #[derive(Debug, Clone, Copy)]
 pub struct I16Le<'a> {
@@ -269,6 +337,12 @@ impl<'a> I16Le<'a> {
             .map(|c| i16::from_le_bytes([c[0], c[1]]))
     }
 
+    /// The little-endian bytes (two per element).
+    #[inline]
+    pub fn bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+
     /// Native view when 2-byte aligned on a little-endian target (same values).
     #[inline]
     fn aligned(&self) -> Option<&'a [i16]> {
@@ -283,13 +357,15 @@ impl<'a> I16Le<'a> {
     }
 }
 
+/// Little-endian `i32` number `i` of `bytes` (0 when out of range). One 32-bit load on the
+/// Cortex-M4: `first_chunk` proves the length, so no byte loads or bounds checks remain.
 #[inline]
 fn i32_at(bytes: &[u8], i: usize) -> i32 {
-    let at = i.saturating_mul(4);
-    match bytes.get(at..at.saturating_add(4)) {
-        Some(b) => i32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-        None => 0,
-    }
+    let word = i
+        .checked_mul(4)
+        .and_then(|at| bytes.get(at..))
+        .and_then(|b| b.first_chunk::<4>());
+    word.map_or(0, |b| i32::from_le_bytes(*b))
 }
 
 /// Bytes of one stored row of `cols` elements of `elem_bytes` each: padded to 4.
@@ -394,20 +470,20 @@ impl<'a> QLinear<'a> {
 
     /// `out[r] = requant(Σ_j q_rj x_j) + b_r` (Q.12) for an `i8` layer, three rows per pass
     /// ([`dot3_i8`]; four rows spill registers on the Cortex-M4 and cost more).
-    pub fn forward_i8(&self, x: &[i16], out: &mut [i32]) {
+    pub fn forward_i8(&self, x: &Operand<'_>, out: &mut [i32]) {
         let rows = out.len().min(self.rows);
         let out = out.get_mut(..rows).unwrap_or(&mut []);
         let mut blocks = out.chunks_exact_mut(3);
         let mut r = 0;
         for block in &mut blocks {
-            let sums = dot3_i8([self.row_i8(r), self.row_i8(r + 1), self.row_i8(r + 2)], x);
+            let sums = x.dot3([self.row_i8(r), self.row_i8(r + 1), self.row_i8(r + 2)]);
             for (k, (o, s)) in block.iter_mut().zip(sums).enumerate() {
                 *o = self.finish(r + k, s);
             }
             r += 3;
         }
         for (k, o) in blocks.into_remainder().iter_mut().enumerate() {
-            *o = self.finish(r + k, dot_i8(self.row_i8(r + k), x));
+            *o = self.finish(r + k, x.dot(self.row_i8(r + k)));
         }
     }
 }
@@ -434,7 +510,7 @@ fn relu_i16(v: i32) -> i16 {
     saturate_i16(v.max(0))
 }
 
-impl QNet<'_> {
+impl<'a> QNet<'a> {
     /// One step up to the new hidden state: reads `h` (Q0.15) and writes `h'` into it, for
     /// agent `agent_id` after `last_action` (`None` at the first step); `obs` is Q3.12. `H`
     /// bounds `d_h` and `d_e` (the caller has checked every length, id and action; mismatched
@@ -447,20 +523,24 @@ impl QNet<'_> {
         last_action: Option<usize>,
         h: &mut [i16],
     ) {
+        // The observation feeds f_ξ and fc1: packed once (on the M4).
+        let mut obs_words = [0u32; OBS_WORDS];
+        let obs = Operand::new(obs, &mut obs_words);
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))), both Q3.12.
         let mut acc = [0i32; H];
         let mut embed = [0i16; H];
         let mut l = [0i16; H];
+        let mut words = [0u32; H];
         let l: &[i16] = match &self.encoder {
             Some((f_xi, f_phi)) => {
                 let d_e = f_xi.rows().min(H);
                 let acc = acc.get_mut(..d_e).unwrap_or(&mut []);
-                f_xi.forward_i8(obs, acc);
+                f_xi.forward_i8(&obs, acc);
                 let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
                 for (e, &a) in embed.iter_mut().zip(acc.iter()) {
                     *e = relu_i16(a);
                 }
-                f_phi.forward_i8(embed, acc);
+                f_phi.forward_i8(&Operand::new(embed, &mut words), acc);
                 let l = l.get_mut(..d_e).unwrap_or(&mut []);
                 for (v, &a) in l.iter_mut().zip(acc.iter()) {
                     *v = saturate_i16(a);
@@ -495,15 +575,16 @@ impl QNet<'_> {
             relu_i16(self.fc1.finish(r, acc))
         };
         let (o_end, l_start) = (layout.obs_end, layout.intention_start());
+        let l = Operand::new(l, &mut words);
         let mut blocks = y.chunks_exact_mut(3);
         let mut r = 0;
         for block in &mut blocks {
             let rows = [r, r + 1, r + 2];
-            let obs_sums = dot3_i8(rows.map(|r| segment(r, 0, o_end)), obs);
-            let l_sums = if l.is_empty() {
+            let obs_sums = obs.dot3(rows.map(|r| segment(r, 0, o_end)));
+            let l_sums = if l.values().is_empty() {
                 [0; 3]
             } else {
-                dot3_i8(rows.map(|r| segment(r, l_start, d_x)), l)
+                l.dot3(rows.map(|r| segment(r, l_start, d_x)))
             };
             for (k, y_k) in block.iter_mut().enumerate() {
                 *y_k = finish(r + k, obs_sums[k], l_sums[k]);
@@ -512,18 +593,20 @@ impl QNet<'_> {
         }
         for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
             let row = r + k;
-            let l_sum = dot_i8(segment(row, l_start, d_x), l);
-            *y_k = finish(row, dot_i8(segment(row, 0, o_end), obs), l_sum);
+            let l_sum = l.dot(segment(row, l_start, d_x));
+            *y_k = finish(row, obs.dot(segment(row, 0, o_end)), l_sum);
         }
 
         // h' = GRUCell(y, h).
         let mut h_new = [0i16; H];
         let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+        let mut y_words = [0u32; H];
+        let y = Operand::new(y, &mut y_words);
         let (ih, hh) = (&self.gru_ih, &self.gru_hh);
         for (j, out) in h_new.iter_mut().enumerate() {
             let rows = [j, d_h + j, 2 * d_h + j];
-            let gi = dot3_i8(rows.map(|r| ih.row_i8(r)), y);
-            let gh = dot3_i16(rows.map(|r| hh.row_i16(r)), h);
+            let gi = y.dot3(rows.map(|r| ih.row_i8(r)));
+            let gh = dot3_i16_fast(rows.map(|r| hh.row_i16(r)), h);
             let i_part = |k: usize| ih.finish(rows[k], gi[k]);
             let h_part = |k: usize| {
                 let (m, shift) = hh.requant(rows[k]);

@@ -20,6 +20,9 @@
 //! - [`fixed`]: the integer path (numeric kind 1): [`fixed::QNet`], `i8`/`i16` weights with
 //!   per-row requantisation, Q3.12 activations, Q0.15 state, table sigmoid/tanh; no floating
 //!   point. The quantiser is [`format::quantize_int8`] (with `std`).
+//! - [`dsp`]: the integer dot products on the Cortex-M4's DSP instructions (`SMLAD`, `SMLALD`,
+//!   `SXTB16`; inline assembly on `thumbv7em`, portable twins elsewhere), bit-identical to
+//!   [`fixed`]'s portable kernels.
 //!
 //!   Both networks have the same API (`step` to the new hidden state, then `q_value` per
 //!   action) and read `fc1`'s columns at the [`format::Fc1Layout`] computed on load; a
@@ -59,6 +62,7 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+pub mod dsp;
 pub mod error;
 pub mod fixed;
 mod fixed_table;

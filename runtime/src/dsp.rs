@@ -1,0 +1,249 @@
+//! The integer dot products on the Cortex-M4's DSP extension: `SMLAD` (two 16 × 16 products
+//! added to a 32-bit sum in one instruction), `SMLALD` (the same into 64 bits) and `SXTB16`
+//! (two bytes of a word sign-extended to the two halves), as CMSIS-NN uses them.
+//!
+//! - `i8` rows × `i16` values: four weights come in one 32-bit load; `SXTB16` of the word gives
+//!   `(w0, w2)` in its halves, `SXTB16` of the word rotated by 8 gives `(w1, w3)`. The values
+//!   are packed once per vector (by [`pack_i8_operand`]) in the matching order, `(x0, x2)` and
+//!   `(x1, x3)`, so one `SMLAD` per pair does two multiply-accumulates. The vector is shared
+//!   by every row of the layer, so the packing is paid once.
+//! - `i16` rows × `i16` values (the recurrent layer, 64-bit sums): the natural pairs `(w0, w1)`
+//!   and `(x0, x1)` go straight into `SMLALD`.
+//!
+//! Every sum is exact in its width (wrapping `i32` for `i8` rows, which cannot overflow for
+//! `cols ≤` [`crate::fixed::MAX_INT8_COLS`], and `i64` for `i16` rows), so the order of the
+//! additions does not matter: the results are bit-identical to [`crate::fixed::dot3_i8`] and
+//! [`crate::fixed::dot3_i16`], and the firmware's bit-exact check under QEMU covers the
+//! instructions themselves. [`insn`] holds the four instructions: inline assembly on
+//! `thumbv7em` (the only `unsafe` in the crate: register-only instructions, no memory access),
+//! and portable twins with the ISA's semantics elsewhere, so the packing and the tails are
+//! tested on the host (`tests/dsp.rs`).
+
+use crate::fixed::I16Le;
+
+/// The four DSP instructions the kernels use.
+pub mod insn {
+    /// `SXTB16 r, v`: bytes 0 and 2 of `v` sign-extended into the low and high halves.
+    #[cfg(aps_dsp)]
+    #[inline(always)]
+    pub fn sxtb16(v: u32) -> u32 {
+        let r: u32;
+        // SAFETY: a register-to-register instruction of ARMv7E-M (the target has it); it reads
+        // and writes no memory, no stack and no flags.
+        #[allow(unsafe_code)]
+        unsafe {
+            core::arch::asm!("sxtb16 {r}, {v}", r = lateout(reg) r, v = in(reg) v,
+                options(pure, nomem, nostack, preserves_flags));
+        }
+        r
+    }
+
+    /// `SXTB16 r, v, ROR #8`: bytes 1 and 3 of `v` sign-extended into the two halves.
+    #[cfg(aps_dsp)]
+    #[inline(always)]
+    pub fn sxtb16_ror8(v: u32) -> u32 {
+        let r: u32;
+        // SAFETY: as in `sxtb16`.
+        #[allow(unsafe_code)]
+        unsafe {
+            core::arch::asm!("sxtb16 {r}, {v}, ror #8", r = lateout(reg) r, v = in(reg) v,
+                options(pure, nomem, nostack, preserves_flags));
+        }
+        r
+    }
+
+    /// `SMLAD r, a, b, acc`: `acc + a.lo·b.lo + a.hi·b.hi` (signed halves), modulo 2³².
+    #[cfg(aps_dsp)]
+    #[inline(always)]
+    pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let r: i32;
+        // SAFETY: a register-only ARMv7E-M instruction; it may set the sticky Q flag, which
+        // nothing here reads (so no `preserves_flags`).
+        #[allow(unsafe_code)]
+        unsafe {
+            core::arch::asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a,
+                b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack));
+        }
+        r
+    }
+
+    /// `SMLALD lo, hi, a, b`: `acc + a.lo·b.lo + a.hi·b.hi` in 64 bits.
+    #[cfg(aps_dsp)]
+    #[inline(always)]
+    pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
+        let mut lo = acc as u32;
+        let mut hi = (acc >> 32) as u32;
+        // SAFETY: a register-only ARMv7E-M instruction that writes only its two accumulator
+        // registers.
+        #[allow(unsafe_code)]
+        unsafe {
+            core::arch::asm!("smlald {lo}, {hi}, {a}, {b}", lo = inout(reg) lo, hi = inout(reg) hi,
+                a = in(reg) a, b = in(reg) b, options(pure, nomem, nostack, preserves_flags));
+        }
+        (i64::from(hi) << 32) | i64::from(lo)
+    }
+
+    #[cfg(not(aps_dsp))]
+    pub use super::portable::{smlad, smlald, sxtb16, sxtb16_ror8};
+}
+
+/// The instructions' semantics in portable Rust (what other targets run, and the host tests'
+/// model of the M4).
+pub mod portable {
+    #[inline]
+    fn lo(v: u32) -> i32 {
+        i32::from(v as u16 as i16)
+    }
+
+    #[inline]
+    fn hi(v: u32) -> i32 {
+        i32::from((v >> 16) as u16 as i16)
+    }
+
+    /// `SXTB16`: bytes 0 and 2 sign-extended into the low and high halves.
+    #[inline]
+    pub fn sxtb16(v: u32) -> u32 {
+        let b0 = u32::from(v as u8 as i8 as i16 as u16);
+        let b2 = u32::from((v >> 16) as u8 as i8 as i16 as u16);
+        b0 | (b2 << 16)
+    }
+
+    /// `SXTB16 …, ROR #8`: bytes 1 and 3 sign-extended into the halves.
+    #[inline]
+    pub fn sxtb16_ror8(v: u32) -> u32 {
+        sxtb16(v.rotate_right(8))
+    }
+
+    /// `SMLAD`: `acc + a.lo·b.lo + a.hi·b.hi`, modulo 2³².
+    #[inline]
+    pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        acc.wrapping_add(lo(a) * lo(b)).wrapping_add(hi(a) * hi(b))
+    }
+
+    /// `SMLALD`: `acc + a.lo·b.lo + a.hi·b.hi` in 64 bits.
+    #[inline]
+    pub fn smlald(a: u32, b: u32, acc: i64) -> i64 {
+        acc.wrapping_add(i64::from(lo(a) * lo(b)))
+            .wrapping_add(i64::from(hi(a) * hi(b)))
+    }
+}
+
+use insn::{smlad, smlald, sxtb16, sxtb16_ror8};
+
+/// `u32` words [`pack_i8_operand`] needs for a vector of `n` values.
+pub const fn packed_len(n: usize) -> usize {
+    n / 4 * 2
+}
+
+#[inline]
+fn pair(lo: i16, hi: i16) -> u32 {
+    u32::from(lo as u16) | (u32::from(hi as u16) << 16)
+}
+
+/// Packs `x` for the `i8` kernels: group `g` of four values becomes `out[2g] = (x0, x2)` and
+/// `out[2g + 1] = (x1, x3)` (low half first). The last `x.len() % 4` values are not packed
+/// (the kernels take them from `x`). Returns the packed prefix of `out`, which holds
+/// [`packed_len`]`(x.len())` words or as many whole groups as fit.
+pub fn pack_i8_operand<'o>(x: &[i16], out: &'o mut [u32]) -> &'o [u32] {
+    let groups = (x.len() / 4).min(out.len() / 2);
+    for (g, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(2)).take(groups) {
+        o[0] = pair(g[0], g[2]);
+        o[1] = pair(g[1], g[3]);
+    }
+    out.get(..groups * 2).unwrap_or(&[])
+}
+
+#[inline]
+fn word(b: &[u8]) -> u32 {
+    u32::from_le_bytes([b[0], b[1], b[2], b[3]])
+}
+
+/// `Σ_j w_j x_j` of an `i8` row over the common prefix of `w` and `x`, with `packed` =
+/// [`pack_i8_operand`]`(x)`; equals [`crate::fixed::dot_i8`]`(w, x)`.
+pub fn dot_i8(w: &[i8], packed: &[u32], x: &[i16]) -> i32 {
+    let n = w.len().min(x.len());
+    let groups = (n / 4).min(packed.len() / 2);
+    let bytes: &[u8] = bytemuck::cast_slice(w);
+    let mut acc = 0i32;
+    for (wb, p) in bytes
+        .chunks_exact(4)
+        .zip(packed.chunks_exact(2))
+        .take(groups)
+    {
+        let v = word(wb);
+        acc = smlad(sxtb16(v), p[0], acc);
+        acc = smlad(sxtb16_ror8(v), p[1], acc);
+    }
+    let start = groups * 4;
+    let tail = w.get(start..n).unwrap_or(&[]).iter();
+    tail.zip(x.get(start..n).unwrap_or(&[]))
+        .fold(acc, |a, (&wj, &xj)| {
+            a.wrapping_add(i32::from(wj) * i32::from(xj))
+        })
+}
+
+/// Three `i8` rows of [`dot_i8`] in one pass over `packed`; equals
+/// [`crate::fixed::dot3_i8`]`(w, x)`.
+pub fn dot3_i8(w: [&[i8]; 3], packed: &[u32], x: &[i16]) -> [i32; 3] {
+    let [a, b, c] = w;
+    let n = x.len().min(a.len()).min(b.len()).min(c.len());
+    let groups = (n / 4).min(packed.len() / 2);
+    let (ba, bb, bc): (&[u8], &[u8], &[u8]) = (
+        bytemuck::cast_slice(a),
+        bytemuck::cast_slice(b),
+        bytemuck::cast_slice(c),
+    );
+    let mut acc = [0i32; 3];
+    let words = ba
+        .chunks_exact(4)
+        .zip(bb.chunks_exact(4))
+        .zip(bc.chunks_exact(4))
+        .zip(packed.chunks_exact(2))
+        .take(groups);
+    for (((wa, wb), wc), p) in words {
+        let (x02, x13) = (p[0], p[1]);
+        let (va, vb, vc) = (word(wa), word(wb), word(wc));
+        acc[0] = smlad(sxtb16_ror8(va), x13, smlad(sxtb16(va), x02, acc[0]));
+        acc[1] = smlad(sxtb16_ror8(vb), x13, smlad(sxtb16(vb), x02, acc[1]));
+        acc[2] = smlad(sxtb16_ror8(vc), x13, smlad(sxtb16(vc), x02, acc[2]));
+    }
+    let start = groups * 4;
+    for j in start..n {
+        let xj = i32::from(x[j]);
+        acc[0] = acc[0].wrapping_add(i32::from(a[j]) * xj);
+        acc[1] = acc[1].wrapping_add(i32::from(b[j]) * xj);
+        acc[2] = acc[2].wrapping_add(i32::from(c[j]) * xj);
+    }
+    acc
+}
+
+/// Three `i16` rows (little-endian bytes) × `x` in `i64`, two products per `SMLALD`; equals
+/// [`crate::fixed::dot3_i16`]`(w, x)`.
+pub fn dot3_i16(w: [I16Le<'_>; 3], x: &[i16]) -> [i64; 3] {
+    let [a, b, c] = w;
+    let n = x.len().min(a.len()).min(b.len()).min(c.len());
+    let pairs = n / 2;
+    let (ba, bb, bc) = (a.bytes(), b.bytes(), c.bytes());
+    let mut acc = [0i64; 3];
+    let words = ba
+        .chunks_exact(4)
+        .zip(bb.chunks_exact(4))
+        .zip(bc.chunks_exact(4))
+        .zip(x.chunks_exact(2))
+        .take(pairs);
+    for (((wa, wb), wc), xp) in words {
+        let x01 = pair(xp[0], xp[1]);
+        acc[0] = smlald(word(wa), x01, acc[0]);
+        acc[1] = smlald(word(wb), x01, acc[1]);
+        acc[2] = smlald(word(wc), x01, acc[2]);
+    }
+    if n % 2 == 1 {
+        let j = n - 1;
+        let xj = i32::from(x[j]);
+        let at = |r: &[u8]| i32::from(i16::from_le_bytes([r[2 * j], r[2 * j + 1]]));
+        acc[0] = acc[0].wrapping_add(i64::from(at(ba) * xj));
+        acc[1] = acc[1].wrapping_add(i64::from(at(bb) * xj));
+        acc[2] = acc[2].wrapping_add(i64::from(at(bc) * xj));
+    }
+    acc
+}
