@@ -112,6 +112,35 @@ pub trait MultiAgentEnv: Send {
     }
 }
 
+/// Checks a joint action before a step: one action per agent, each in `0..n_actions` and
+/// allowed by `avail(agent, action)` (the trait's contract for [`MultiAgentEnv::step`]).
+pub fn check_joint_action(
+    actions: &[usize],
+    n_agents: usize,
+    n_actions: usize,
+    avail: impl Fn(usize, usize) -> bool,
+) -> Result<(), EnvError> {
+    if actions.len() != n_agents {
+        return Err(EnvError::WrongActionCount {
+            expected: n_agents,
+            actual: actions.len(),
+        });
+    }
+    for (agent, &action) in actions.iter().enumerate() {
+        if action >= n_actions {
+            return Err(EnvError::ActionOutOfRange {
+                agent,
+                action,
+                n_actions,
+            });
+        }
+        if !avail(agent, action) {
+            return Err(EnvError::UnavailableAction { agent, action });
+        }
+    }
+    Ok(())
+}
+
 /// Returns [`EnvError::BufferSize`] unless `actual == expected`.
 pub fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<(), EnvError> {
     if expected == actual {

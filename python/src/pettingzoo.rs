@@ -438,24 +438,9 @@ impl MultiAgentEnv for PettingZooEnv {
         if self.over {
             return Err(EnvError::EpisodeOver);
         }
-        if actions.len() != n_agents {
-            return Err(EnvError::WrongActionCount {
-                expected: n_agents,
-                actual: actions.len(),
-            });
-        }
-        for (agent, &action) in actions.iter().enumerate() {
-            if action >= n_actions {
-                return Err(EnvError::ActionOutOfRange {
-                    agent,
-                    action,
-                    n_actions,
-                });
-            }
-            if !self.avail[agent * n_actions + action] {
-                return Err(EnvError::UnavailableAction { agent, action });
-            }
-        }
+        envs::env::check_joint_action(actions, n_agents, n_actions, |agent, action| {
+            self.avail[agent * n_actions + action]
+        })?;
         Python::attach(|py| self.step_py(py, actions).map_err(|e| self.external(py, e)))
     }
 

@@ -181,26 +181,8 @@ impl MultiAgentEnv for SkirmishEnv {
         if self.over {
             return Err(EnvError::EpisodeOver);
         }
-        let n_allies = self.scenario.n_allies();
-        let n_actions = self.scenario.n_ally_actions();
-        if actions.len() != n_allies {
-            return Err(EnvError::WrongActionCount {
-                expected: n_allies,
-                actual: actions.len(),
-            });
-        }
-        for (agent, &action) in actions.iter().enumerate() {
-            if action >= n_actions {
-                return Err(EnvError::ActionOutOfRange {
-                    agent,
-                    action,
-                    n_actions,
-                });
-            }
-            if !self.avail(agent, action) {
-                return Err(EnvError::UnavailableAction { agent, action });
-            }
-        }
+        let (n_allies, n_actions) = (self.scenario.n_allies(), self.scenario.n_ally_actions());
+        crate::env::check_joint_action(actions, n_allies, n_actions, |a, k| self.avail(a, k))?;
         // Enemy decisions read the pre-step state, like the allies'.
         self.enemy_policy
             .act(&self.world, &mut self.rng, &mut self.enemy_actions);
