@@ -2,7 +2,6 @@
 
 use std::path::Path;
 
-use burn::module::Module;
 use trainer::deploy::DeployModel;
 
 use crate::error::ExportError;
@@ -15,7 +14,7 @@ pub struct ExportSummary {
     /// Parameters kept (f_ξ, f_φ, fc1, GRU, fc2).
     pub kept_parameters: usize,
     /// Training-only parameters dropped (the mixer; for APS also the teacher and the identity
-    /// encoder).
+    /// encoder; for MAPPO / IPPO the critic).
     pub dropped_parameters: usize,
     /// Parameters of the target networks, also dropped.
     pub dropped_target_parameters: usize,
@@ -28,15 +27,13 @@ pub fn from_run(
     t: Option<u64>,
 ) -> Result<(DeployModel, ExportSummary), ExportError> {
     let run = trainer::load_run(run_dir, t)?;
-    let learner = &run.learner;
-    let online = learner.online();
-    let model = DeployModel::from_agent(&online.agent, &run.spec)?;
-    let total = online.num_params();
+    let model = DeployModel::from_agent(&run.acting_agent(), &run.spec)?;
+    let counts = run.learner.parameter_counts();
     let summary = ExportSummary {
         checkpoint: run.checkpoint_t,
         kept_parameters: model.parameter_count(),
-        dropped_parameters: total - online.agent.num_params(),
-        dropped_target_parameters: learner.target().num_params(),
+        dropped_parameters: counts.online - counts.agent,
+        dropped_target_parameters: counts.target,
     };
     Ok((model, summary))
 }

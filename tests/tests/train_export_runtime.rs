@@ -9,7 +9,7 @@ use export::record::verify;
 use runtime::Policy;
 use trainer::config::Config;
 use trainer::deploy::record_episodes;
-use trainer::setup::{build_learner, input_spec, make_envs};
+use trainer::setup::{build_any_learner, build_learner, input_spec, make_envs};
 use trainer::training;
 
 fn tiny_config(map: &str, algo: &str) -> Config {
@@ -53,15 +53,32 @@ fn an_exported_qplex_policy_acts_like_the_trainer() {
     check_parity("qplex");
 }
 
+#[test]
+fn an_exported_mappo_actor_acts_like_the_trainer() {
+    check_parity("mappo");
+}
+
+#[test]
+fn an_exported_ippo_actor_acts_like_the_trainer() {
+    check_parity("ippo");
+}
+
 fn check_parity(algo: &str) {
     let mut cfg = tiny_config("3m", algo);
     cfg.set("aps_embed_dim=8").unwrap();
     let run = train(cfg);
     let (model, summary) = export::checkpoint::from_run(&run, None).unwrap();
-    assert!(summary.dropped_parameters > 0, "the mixer must be dropped");
+    assert!(
+        summary.dropped_parameters > 0,
+        "the mixer (PPO: the critic) must be dropped"
+    );
     if algo == "qplex" {
-        let nets = trainer::load_run(&run, None).unwrap();
-        let qplex = nets.learner.online().qplex.as_ref().map(|m| m.num_params());
+        let dir = trainer::run_dir::RunDir::open(&run).unwrap();
+        let cfg = dir.config().unwrap();
+        let info = make_envs(&cfg, 1).unwrap()[0].info();
+        let device = cfg.backend.device().unwrap();
+        let learner = build_learner(&cfg, &info, &device);
+        let qplex = learner.online().qplex.as_ref().map(|m| m.num_params());
         assert_eq!(
             Some(summary.dropped_parameters),
             qplex,
@@ -80,8 +97,8 @@ fn check_parity(algo: &str) {
     let mut env = make_envs(&cfg, 1).unwrap().pop().unwrap();
     let spec = input_spec(&cfg, &env.info());
     let device = cfg.backend.device().unwrap();
-    let mut learner = build_learner(&cfg, &env.info(), &device);
-    trainer::checkpoint::load_into(&ckpt, &mut learner).unwrap();
+    let mut learner = build_any_learner(&cfg, &env.info(), &device);
+    trainer::checkpoint::load_into(&ckpt, learner.as_mut()).unwrap();
     let agent = learner.acting_agent();
     let lines = record_episodes(&agent, &spec, env.as_mut(), 4, 123, &device).unwrap();
     assert!(lines.len() >= 4 * 3);

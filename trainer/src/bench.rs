@@ -192,3 +192,58 @@ pub fn update_parity_dump(device: &Device, qplex: bool) -> serde_json::Value {
         "updates": updates,
     })
 }
+
+/// An [`RnnAgent`](crate::agents::RnnAgent) as the PyTorch twin loads it.
+fn rnn_json(a: &crate::agents::RnnAgent) -> serde_json::Value {
+    serde_json::json!({
+        "fc1": linear_json(&a.fc1),
+        "rnn_ih": linear_json(&a.rnn.ih),
+        "rnn_hh": linear_json(&a.rnn.hh),
+        "fc2": linear_json(&a.fc2),
+    })
+}
+
+/// `trainer bench --dump-update --algo mappo|ippo`: the initial actor and critic, a synthetic
+/// rollout with a time-limited and an early-terminated episode, each update's minibatch plan,
+/// statistics and networks after it (two updates of 3 epochs × 2 minibatches), as JSON for
+/// `bench/torch_ppo_parity.py`.
+pub fn ppo_parity_dump(device: &Device, critic: crate::learners::CriticInput) -> serde_json::Value {
+    let c = PARITY_SHAPES;
+    let hidden = PARITY_NETS.0;
+    let mut learner = crate::test_support::bench_ppo_learner(&c, hidden, critic, (3, 2), device);
+    let batch = crate::test_support::synthetic_rollout(&c, 1);
+    let nets_json = |l: &crate::learners::PpoLearner| {
+        let n = l.networks();
+        serde_json::json!({"actor": rnn_json(&n.actor), "critic": rnn_json(&n.critic)})
+    };
+    let initial = nets_json(&learner);
+    let updates: Vec<serde_json::Value> = (0..2)
+        .map(|_| {
+            let plan = learner.minibatch_plan(batch.b);
+            let s = learner.train(&batch);
+            serde_json::json!({
+                "plan": plan,
+                "pg_loss": s.pg_loss, "critic_loss": s.critic_loss, "entropy": s.entropy,
+                "approx_kl": s.approx_kl, "clip_fraction": s.clip_fraction,
+                "actor_grad_norm": s.grad_norm, "critic_grad_norm": s.critic_grad_norm,
+                "advantage_mean": s.advantage_mean, "value_mean": s.q_taken_mean,
+                "return_mean": s.target_mean,
+                "networks": nets_json(&learner),
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "shapes": c,
+        "hidden": hidden,
+        "critic_input": critic,
+        "ppo": learner.cfg,
+        "batch": {
+            "b": batch.b, "t": batch.t, "lens": batch.lens,
+            "obs": batch.obs, "state": batch.state,
+            "avail": batch.avail, "actions": batch.actions, "reward": batch.reward,
+            "terminated": batch.terminated, "filled": batch.filled,
+        },
+        "initial": initial,
+        "updates": updates,
+    })
+}

@@ -190,6 +190,7 @@ mod tests {
                 updates: 3,
                 last_target_update_episode: 2,
                 state_norm: None,
+                value_norm: Some(crate::learners::gae::ValueNorm::default()),
             },
             rng_actor: RngState::capture(&rng_for(1, 1)),
             rng_test: RngState::capture(&rng_for(1, 2)),

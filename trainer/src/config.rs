@@ -23,6 +23,12 @@ pub enum Algo {
     ApsNoInfo,
     /// APS-w/o-contra: λ_c = 0, no identity encoder.
     ApsNoContra,
+    /// MAPPO (Yu et al. 2022): recurrent PPO actor, centralised critic on the global state
+    /// with the agent id.
+    Mappo,
+    /// IPPO (de Witt et al. 2020): recurrent PPO actor, decentralised critic on the agent's
+    /// own input.
+    Ippo,
 }
 
 impl Algo {
@@ -35,7 +41,15 @@ impl Algo {
             Algo::Aps => "aps",
             Algo::ApsNoInfo => "aps-no-info",
             Algo::ApsNoContra => "aps-no-contra",
+            Algo::Mappo => "mappo",
+            Algo::Ippo => "ippo",
         }
+    }
+
+    /// True for the on-policy actor-critic learners (MAPPO, IPPO): rollouts instead of replay,
+    /// actions sampled from the policy instead of ε-greedy.
+    pub fn is_on_policy(self) -> bool {
+        matches!(self, Algo::Mappo | Algo::Ippo)
     }
 
     /// True for the APS family.
@@ -50,7 +64,7 @@ impl Algo {
             Algo::Aps => Some(ApsVariant::Aps),
             Algo::ApsNoInfo => Some(ApsVariant::NoInfo),
             Algo::ApsNoContra => Some(ApsVariant::NoContra),
-            Algo::Qmix | Algo::Vdn | Algo::Qplex => None,
+            Algo::Qmix | Algo::Vdn | Algo::Qplex | Algo::Mappo | Algo::Ippo => None,
         }
     }
 
@@ -63,10 +77,14 @@ impl Algo {
             "aps" => Ok(Algo::Aps),
             "aps-no-info" => Ok(Algo::ApsNoInfo),
             "aps-no-contra" => Ok(Algo::ApsNoContra),
+            "mappo" => Ok(Algo::Mappo),
+            "ippo" => Ok(Algo::Ippo),
             _ => Err(ConfigError::BadValue {
                 key: "algo".into(),
                 value: name.into(),
-                reason: "expected one of: qmix, vdn, qplex, aps, aps-no-info, aps-no-contra".into(),
+                reason:
+                    "expected one of: qmix, vdn, qplex, aps, aps-no-info, aps-no-contra, mappo, ippo"
+                        .into(),
             }),
         }
     }
@@ -107,7 +125,8 @@ impl BackendKind {
 pub struct Config {
     /// Environment name, as registered in `envs::make`.
     pub map: String,
-    /// Algorithm: `qmix`, `vdn`, `aps`, `aps-no-info` or `aps-no-contra`.
+    /// Algorithm: `qmix`, `vdn`, `qplex`, `aps`, `aps-no-info`, `aps-no-contra`, `mappo` or
+    /// `ippo`.
     pub algo: Algo,
     /// Master seed: network init, exploration, replay sampling and env seeds derive from it.
     pub seed: u64,
@@ -202,6 +221,30 @@ pub struct Config {
     /// APS, not in the paper: the identity encoder sees only each row's n − 1 partner entries
     /// of e (see `ApsConfig::contra_partners_only`).
     pub contra_partners_only: bool,
+    /// MAPPO / IPPO: episodes per on-policy rollout (collected with the current policy, used
+    /// for `ppo_epochs` passes, then dropped). 32 episodes of 3m ≈ 1–2k env steps.
+    pub ppo_rollout_episodes: usize,
+    /// MAPPO / IPPO: passes over each rollout (MAPPO's `ppo_epoch`, 15 in its SMAC runs).
+    pub ppo_epochs: usize,
+    /// MAPPO / IPPO: minibatches per pass, split by episode (MAPPO's `num_mini_batch`, 1).
+    pub ppo_minibatches: usize,
+    /// MAPPO / IPPO: Adam learning rate of actor and critic (MAPPO: 5e-4).
+    pub ppo_lr: f64,
+    /// MAPPO / IPPO: Adam ε (MAPPO's `opti_eps`: 1e-5).
+    pub ppo_optim_eps: f64,
+    /// MAPPO / IPPO: PPO ratio clip ε, also the value clip (MAPPO: 0.2).
+    pub ppo_clip: f32,
+    /// MAPPO / IPPO: entropy bonus coefficient (MAPPO: 0.01).
+    pub ppo_entropy_coef: f32,
+    /// MAPPO / IPPO: GAE λ (MAPPO: 0.95).
+    pub ppo_gae_lambda: f32,
+    /// MAPPO / IPPO: weight of the value loss (MAPPO: 1).
+    pub ppo_value_loss_coef: f32,
+    /// MAPPO / IPPO: Huber δ of the value loss (MAPPO: 10).
+    pub ppo_huber_delta: f32,
+    /// MAPPO / IPPO: value normalisation (MAPPO's `ValueNorm`: the critic predicts returns
+    /// standardised by a running mean and variance).
+    pub ppo_value_norm: bool,
     /// Threads of one learner update (1 = all on one thread; 2 = the target network's unroll
     /// beside the online pass and the GRU's rows split). Results are identical for any value.
     pub learner_threads: usize,
@@ -289,6 +332,17 @@ impl Default for Config {
             teacher_detach_hidden: true,
             teacher_mask_dead: false,
             contra_partners_only: false,
+            ppo_rollout_episodes: 32,
+            ppo_epochs: 15,
+            ppo_minibatches: 1,
+            ppo_lr: 5e-4,
+            ppo_optim_eps: 1e-5,
+            ppo_clip: 0.2,
+            ppo_entropy_coef: 0.01,
+            ppo_gae_lambda: 0.95,
+            ppo_value_loss_coef: 1.0,
+            ppo_huber_delta: 10.0,
+            ppo_value_norm: true,
             learner_threads: 2,
             env_args: envs::EnvOptions::default(),
             preset: None,
@@ -414,13 +468,19 @@ impl Config {
         Ok(())
     }
 
-    /// Where the training loop keeps episodes for this algorithm: every algorithm here is an
-    /// off-policy value learner, so an episode replay of `buffer_size` sampled `batch_size`
-    /// at a time (on-policy learners will ask for a rollout instead).
+    /// Where the training loop keeps episodes for this algorithm: the value learners sample
+    /// `batch_size` episodes from a replay of `buffer_size`; MAPPO / IPPO train on each rollout
+    /// of `ppo_rollout_episodes` once.
     pub fn data_plan(&self) -> crate::components::DataPlan {
-        crate::components::DataPlan::Replay {
-            capacity: self.buffer_size,
-            batch_size: self.batch_size,
+        if self.algo.is_on_policy() {
+            crate::components::DataPlan::OnPolicy {
+                episodes: self.ppo_rollout_episodes,
+            }
+        } else {
+            crate::components::DataPlan::Replay {
+                capacity: self.buffer_size,
+                batch_size: self.batch_size,
+            }
         }
     }
 
@@ -492,6 +552,71 @@ impl Config {
                 "sizes must be ≥ 1",
             );
         }
+        self.validate_ppo()
+    }
+
+    /// The ranges of the `ppo_*` keys (checked whatever the algorithm, so a sweep's bad
+    /// override fails before any run starts).
+    fn validate_ppo(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, value: String, reason: &str| {
+            Err(ConfigError::BadValue {
+                key: key.into(),
+                value,
+                reason: reason.into(),
+            })
+        };
+        let counts = [
+            ("ppo_rollout_episodes", self.ppo_rollout_episodes),
+            ("ppo_epochs", self.ppo_epochs),
+            ("ppo_minibatches", self.ppo_minibatches),
+        ];
+        for (key, v) in counts {
+            if v == 0 {
+                return bad(key, v.to_string(), "must be ≥ 1");
+            }
+        }
+        if self.ppo_minibatches > self.ppo_rollout_episodes {
+            return bad(
+                "ppo_minibatches",
+                self.ppo_minibatches.to_string(),
+                "must be ≤ ppo_rollout_episodes (minibatches are split by episode)",
+            );
+        }
+        if !(self.ppo_lr > 0.0 && self.ppo_lr.is_finite()) {
+            return bad("ppo_lr", self.ppo_lr.to_string(), "must be finite and > 0");
+        }
+        if !(self.ppo_optim_eps > 0.0 && self.ppo_optim_eps.is_finite()) {
+            return bad(
+                "ppo_optim_eps",
+                self.ppo_optim_eps.to_string(),
+                "must be finite and > 0",
+            );
+        }
+        let positive = [
+            ("ppo_clip", self.ppo_clip),
+            ("ppo_huber_delta", self.ppo_huber_delta),
+        ];
+        for (key, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(key, v.to_string(), "must be finite and > 0");
+            }
+        }
+        let non_negative = [
+            ("ppo_entropy_coef", self.ppo_entropy_coef),
+            ("ppo_value_loss_coef", self.ppo_value_loss_coef),
+        ];
+        for (key, v) in non_negative {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(key, v.to_string(), "must be finite and ≥ 0");
+            }
+        }
+        if !(0.0..=1.0).contains(&self.ppo_gae_lambda) {
+            return bad(
+                "ppo_gae_lambda",
+                self.ppo_gae_lambda.to_string(),
+                "must be in [0, 1]",
+            );
+        }
         Ok(())
     }
 }
@@ -525,6 +650,8 @@ mod tests {
             ("qmix.toml", Algo::Qmix),
             ("vdn.toml", Algo::Vdn),
             ("qplex.toml", Algo::Qplex),
+            ("mappo.toml", Algo::Mappo),
+            ("ippo.toml", Algo::Ippo),
         ] {
             let c = Config::from_file(&dir.join(file)).unwrap();
             c.validate().unwrap();
@@ -656,6 +783,34 @@ mod tests {
             let err = c.validate().unwrap_err();
             assert!(err.to_string().contains("reward_scale"), "{err}");
         }
+        for (key, value) in [
+            ("ppo_epochs", "0"),
+            ("ppo_rollout_episodes", "0"),
+            ("ppo_minibatches", "64"),
+            ("ppo_clip", "0"),
+            ("ppo_lr", "-1"),
+            ("ppo_entropy_coef", "-0.1"),
+            ("ppo_gae_lambda", "1.5"),
+            ("ppo_huber_delta", "nan"),
+        ] {
+            let mut c = Config {
+                algo: Algo::Mappo,
+                ..Config::default()
+            };
+            c.set(&format!("{key}={value}")).unwrap();
+            let err = c.validate().unwrap_err();
+            assert!(err.to_string().contains(key), "{key}={value}: {err}");
+        }
+        let c = Config {
+            algo: Algo::Ippo,
+            ..Config::default()
+        };
+        assert_eq!(
+            c.data_plan(),
+            crate::components::DataPlan::OnPolicy { episodes: 32 }
+        );
+        assert_eq!(Algo::parse("mappo").unwrap().name(), "mappo");
+        assert!(Algo::parse("ppo").unwrap_err().to_string().contains("ippo"));
         for map in ["", "../up", "a/b", ".hidden", "python:mod:fn"] {
             let c = Config {
                 map: map.into(),

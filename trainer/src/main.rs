@@ -116,7 +116,8 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         learner_threads: usize,
         /// Instead: write three QMIX (`--algo qplex`: QPLEX) updates on a small batch, with the
-        /// networks before and after, as JSON for `bench/torch_update_parity.py`.
+        /// networks before and after, as JSON for `bench/torch_update_parity.py`; with
+        /// `--algo mappo|ippo` two PPO updates for `bench/torch_ppo_parity.py`.
         #[arg(long)]
         dump_update: Option<PathBuf>,
     },
@@ -585,15 +586,19 @@ fn main() -> anyhow::Result<()> {
             let device = cfg.backend.device()?;
             let algo = Algo::parse(&algo)?;
             if let Some(path) = dump_update {
-                let qplex = match algo {
-                    Algo::Qmix => false,
-                    Algo::Qplex => true,
+                use trainer::learners::CriticInput;
+                let dump = match algo {
+                    Algo::Qmix => trainer::bench::update_parity_dump(&device, false),
+                    Algo::Qplex => trainer::bench::update_parity_dump(&device, true),
+                    Algo::Mappo => {
+                        trainer::bench::ppo_parity_dump(&device, CriticInput::GlobalState)
+                    }
+                    Algo::Ippo => trainer::bench::ppo_parity_dump(&device, CriticInput::Local),
                     other => anyhow::bail!(
-                        "--dump-update writes qmix or qplex updates, not {}",
+                        "--dump-update writes qmix, qplex, mappo or ippo updates, not {}",
                         other.name()
                     ),
                 };
-                let dump = trainer::bench::update_parity_dump(&device, qplex);
                 std::fs::write(&path, serde_json::to_string(&dump)?)
                     .with_context(|| format!("writing {}", path.display()))?;
                 eprintln!("wrote {}", path.display());
@@ -601,7 +606,10 @@ fn main() -> anyhow::Result<()> {
             }
             let aps = match algo {
                 Algo::Qmix | Algo::Qplex => None,
-                Algo::Vdn => anyhow::bail!("bench times qmix, qplex or an APS variant, not vdn"),
+                Algo::Vdn | Algo::Mappo | Algo::Ippo => anyhow::bail!(
+                    "the update bench times qmix, qplex or an APS variant, not {} (time it with `bench --loop`)",
+                    algo.name()
+                ),
                 aps => aps.aps_variant(),
             };
             let bench = trainer::bench::BenchConfig {

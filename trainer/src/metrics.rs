@@ -59,6 +59,52 @@ pub struct LogAccum {
     /// Σ loss_contra (APS).
     #[serde(with = "f64_bits", default)]
     pub loss_contra_sum: f64,
+    /// Σ pg_loss (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub pg_loss_sum: f64,
+    /// Σ critic_loss (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub critic_loss_sum: f64,
+    /// Σ entropy (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub entropy_sum: f64,
+    /// Σ approx_kl (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub approx_kl_sum: f64,
+    /// Σ clip_fraction (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub clip_fraction_sum: f64,
+    /// Σ critic_grad_norm (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub critic_grad_norm_sum: f64,
+    /// Σ advantage_mean (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub advantage_sum: f64,
+}
+
+/// Which update statistics an algorithm's log lines carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpdateKeys {
+    /// QMIX, VDN, QPLEX: the TD statistics.
+    Q,
+    /// APS: the TD statistics and the auxiliary losses.
+    Aps,
+    /// MAPPO / IPPO: the PPO statistics (EPyMARL names) and the critic's `td_error_abs`,
+    /// `q_taken_mean` (mean value) and `target_mean` (mean return).
+    Ppo,
+}
+
+impl UpdateKeys {
+    /// The keys of `algo`.
+    pub fn of(algo: crate::config::Algo) -> Self {
+        if algo.is_on_policy() {
+            UpdateKeys::Ppo
+        } else if algo.is_aps() {
+            UpdateKeys::Aps
+        } else {
+            UpdateKeys::Q
+        }
+    }
 }
 
 impl LogAccum {
@@ -82,6 +128,13 @@ impl LogAccum {
         self.target_sum += f64::from(s.target_mean);
         self.loss_info_sum += f64::from(s.loss_info);
         self.loss_contra_sum += f64::from(s.loss_contra);
+        self.pg_loss_sum += f64::from(s.pg_loss);
+        self.critic_loss_sum += f64::from(s.critic_loss);
+        self.entropy_sum += f64::from(s.entropy);
+        self.approx_kl_sum += f64::from(s.approx_kl);
+        self.clip_fraction_sum += f64::from(s.clip_fraction);
+        self.critic_grad_norm_sum += f64::from(s.critic_grad_norm);
+        self.advantage_sum += f64::from(s.advantage_mean);
     }
 
     /// Mean training return of the window.
@@ -89,9 +142,9 @@ impl LogAccum {
         self.return_sum / self.episodes.max(1) as f64
     }
 
-    /// The window's means as `metrics.jsonl` keys: episode statistics and ε always, update
-    /// statistics when the window had updates (APS's auxiliary losses with `aux_losses`).
-    pub fn write_means(&self, epsilon: f32, aux_losses: bool, record: &mut Map<String, Value>) {
+    /// The window's means as `metrics.jsonl` keys: episode statistics and ε always, the
+    /// `keys` update statistics when the window had updates.
+    pub fn write_means(&self, epsilon: f32, keys: UpdateKeys, record: &mut Map<String, Value>) {
         let k = self.episodes.max(1) as f64;
         record.insert("return_mean".into(), json!(self.return_sum / k));
         record.insert("battle_won_mean".into(), json!(self.won_sum / k));
@@ -99,12 +152,31 @@ impl LogAccum {
         record.insert("epsilon".into(), json!(epsilon));
         if self.updates > 0 {
             let u = self.updates as f64;
+            if keys == UpdateKeys::Ppo {
+                let ppo = [
+                    ("pg_loss", self.pg_loss_sum),
+                    ("critic_loss", self.critic_loss_sum),
+                    ("entropy", self.entropy_sum),
+                    ("approx_kl", self.approx_kl_sum),
+                    ("clip_fraction", self.clip_fraction_sum),
+                    ("agent_grad_norm", self.grad_norm_sum),
+                    ("critic_grad_norm", self.critic_grad_norm_sum),
+                    ("advantage_mean", self.advantage_sum),
+                    ("td_error_abs", self.td_error_abs_sum),
+                    ("q_taken_mean", self.q_taken_sum),
+                    ("target_mean", self.target_sum),
+                ];
+                for (key, sum) in ppo {
+                    record.insert(key.into(), json!(sum / u));
+                }
+                return;
+            }
             record.insert("loss_td".into(), json!(self.loss_td_sum / u));
             record.insert("grad_norm".into(), json!(self.grad_norm_sum / u));
             record.insert("td_error_abs".into(), json!(self.td_error_abs_sum / u));
             record.insert("q_taken_mean".into(), json!(self.q_taken_sum / u));
             record.insert("target_mean".into(), json!(self.target_sum / u));
-            if aux_losses {
+            if keys == UpdateKeys::Aps {
                 record.insert("loss_info".into(), json!(self.loss_info_sum / u));
                 record.insert("loss_contra".into(), json!(self.loss_contra_sum / u));
             }
@@ -161,7 +233,7 @@ mod tests {
         let mut acc = LogAccum::default();
         acc.add_episodes(&[episode(1.0, true, 10), episode(3.0, false, 20)]);
         let mut record = Map::new();
-        acc.write_means(0.5, true, &mut record);
+        acc.write_means(0.5, UpdateKeys::Aps, &mut record);
         assert_eq!(record["return_mean"], json!(2.0));
         assert_eq!(record["battle_won_mean"], json!(0.5));
         assert_eq!(record["ep_length_mean"], json!(15.0));
@@ -173,10 +245,10 @@ mod tests {
         });
         acc.add_update(&UpdateStats::default());
         let mut record = Map::new();
-        acc.write_means(0.5, false, &mut record);
+        acc.write_means(0.5, UpdateKeys::Q, &mut record);
         assert_eq!(record["loss_td"], json!(1.0));
         assert!(!record.contains_key("loss_info"));
-        acc.write_means(0.5, true, &mut record);
+        acc.write_means(0.5, UpdateKeys::Aps, &mut record);
         assert_eq!(record["loss_info"], json!(0.125));
     }
 

@@ -12,7 +12,7 @@ use crate::aps::Teacher;
 use crate::checkpoint::{self, CheckpointError, TrainerState};
 use crate::components::rng_state::rng_for;
 use crate::config::{Algo, Config, ConfigError};
-use crate::learners::{LearnerConfig, QLearner};
+use crate::learners::{CriticInput, Learner, LearnerConfig, PpoConfig, PpoLearner, QLearner};
 use crate::mixers::QplexShape;
 use crate::run_dir::{RunDir, RunDirError};
 
@@ -132,7 +132,52 @@ pub fn input_spec(cfg: &Config, info: &envs::EnvInfo) -> AgentInputSpec {
     }
 }
 
-/// Builds a learner whose networks are initialised from the seed.
+/// Builds the config's learner, networks initialised from the seed: the Q-learner
+/// ([`build_learner`]) or, for MAPPO / IPPO, the PPO learner ([`build_ppo_learner`]).
+pub fn build_any_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> Box<dyn Learner> {
+    if cfg.algo.is_on_policy() {
+        Box::new(build_ppo_learner(cfg, info, device))
+    } else {
+        Box::new(build_learner(cfg, info, device))
+    }
+}
+
+/// Builds the MAPPO / IPPO learner (actor, then critic, drawn from the init stream).
+pub fn build_ppo_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> PpoLearner {
+    let ppo = PpoConfig {
+        gamma: cfg.gamma,
+        gae_lambda: cfg.ppo_gae_lambda,
+        clip: cfg.ppo_clip,
+        entropy_coef: cfg.ppo_entropy_coef,
+        value_loss_coef: cfg.ppo_value_loss_coef,
+        huber_delta: cfg.ppo_huber_delta,
+        value_norm: cfg.ppo_value_norm,
+        epochs: cfg.ppo_epochs,
+        minibatches: cfg.ppo_minibatches,
+        lr: cfg.ppo_lr,
+        optim_eps: cfg.ppo_optim_eps,
+        grad_norm_clip: cfg.grad_norm_clip,
+        critic_input: if cfg.algo == Algo::Mappo {
+            CriticInput::GlobalState
+        } else {
+            CriticInput::Local
+        },
+    };
+    let mut rng = rng_for(cfg.seed, stream::INIT);
+    let mut learner = PpoLearner::new(
+        ppo,
+        input_spec(cfg, info),
+        info.state_dim,
+        cfg.rnn_hidden_dim,
+        &mut rng,
+        device,
+    );
+    learner.seed = cfg.seed;
+    learner.threads = cfg.learner_threads;
+    learner
+}
+
+/// Builds a Q-learner (QMIX, VDN, QPLEX, APS) whose networks are initialised from the seed.
 pub fn build_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) -> QLearner {
     let lcfg = LearnerConfig {
         gamma: cfg.gamma,
@@ -193,7 +238,7 @@ pub struct LoadedRun {
     /// The agent's input layout.
     pub spec: AgentInputSpec,
     /// The learner with the checkpoint loaded.
-    pub learner: QLearner,
+    pub learner: Box<dyn Learner>,
     /// The checkpoint's counters and RNG states.
     pub state: TrainerState,
     /// The device the networks live on.
@@ -222,8 +267,8 @@ pub fn load_run(run_dir: &Path, checkpoint: Option<u64>) -> Result<LoadedRun, Se
     let spec = input_spec(&config, &info);
     // The full learner template knows every algorithm's architecture (APS's intention encoder,
     // teacher and identity encoder included).
-    let mut learner = build_learner(&config, &info, &device);
-    let state = checkpoint::load_into(&ckpt, &mut learner)?;
+    let mut learner = build_any_learner(&config, &info, &device);
+    let state = checkpoint::load_into(&ckpt, learner.as_mut())?;
     Ok(LoadedRun {
         dir,
         config,

@@ -10,7 +10,7 @@ use crate::agents::AgentInputSpec;
 use crate::aps::ApsVariant;
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeBatch, EpisodeShape};
-use crate::learners::{LearnerConfig, QLearner};
+use crate::learners::{CriticInput, LearnerConfig, PpoConfig, PpoLearner, QLearner};
 use crate::mixers::QplexShape;
 
 /// Bench shapes and repetitions.
@@ -65,17 +65,52 @@ impl Default for BenchConfig {
     }
 }
 
-/// A full-length synthetic batch with a random half of the actions masked out.
-pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
-    let mut rng = rng_for(seed, 77);
-    let shape = EpisodeShape {
+/// The episode shape of a bench config.
+pub fn bench_shape(c: &BenchConfig) -> EpisodeShape {
+    EpisodeShape {
         n_agents: c.n_agents,
         n_actions: c.n_actions,
         obs_dim: c.obs_dim,
         state_dim: c.state_dim,
-    };
+    }
+}
+
+/// A full-length synthetic batch with a random half of the actions masked out.
+pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
+    let episodes = synthetic_episodes(c, seed);
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    EpisodeBatch::from_episodes(bench_shape(c), &refs)
+}
+
+/// A synthetic rollout for the PPO tests and parity dump: [`synthetic_episodes`] with
+/// episode 1 cut by the time limit after `steps − 3` steps and episode 3 (if any) terminated
+/// after `steps − 5`, so GAE's bootstrap and the padding are exercised.
+pub fn synthetic_rollout(c: &BenchConfig, seed: u64) -> EpisodeBatch {
+    let mut episodes = synthetic_episodes(c, seed);
+    let (n, a, o, sd) = (c.n_agents, c.n_actions, c.obs_dim, c.state_dim);
+    for (e, cut, terminal) in [(1, 3, false), (3, 5, true)] {
+        let Some(ep) = episodes.get_mut(e) else {
+            continue;
+        };
+        let len = c.steps.saturating_sub(cut).max(1);
+        ep.len = len;
+        ep.obs.truncate((len + 1) * n * o);
+        ep.state.truncate((len + 1) * sd);
+        ep.avail.truncate((len + 1) * n * a);
+        ep.actions.truncate(len * n);
+        ep.reward.truncate(len);
+        ep.terminated = (0..len).map(|s| terminal && s + 1 == len).collect();
+    }
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    EpisodeBatch::from_episodes(bench_shape(c), &refs)
+}
+
+/// Full-length synthetic episodes with a random half of the actions masked out (even ones
+/// terminate at the end, odd ones hit the time limit).
+pub fn synthetic_episodes(c: &BenchConfig, seed: u64) -> Vec<Episode> {
+    let mut rng = rng_for(seed, 77);
     let (n, a, t) = (c.n_agents, c.n_actions, c.steps);
-    let episodes: Vec<Episode> = (0..c.batch)
+    (0..c.batch)
         .map(|e| {
             let mut avail = vec![true; (t + 1) * n * a];
             let mut actions = Vec::with_capacity(t * n);
@@ -103,9 +138,7 @@ pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
                 battle_won: false,
             }
         })
-        .collect();
-    let refs: Vec<&Episode> = episodes.iter().collect();
-    EpisodeBatch::from_episodes(shape, &refs)
+        .collect()
 }
 
 /// A QMIX learner at the bench's shapes with pymarl2's update settings (inputs obs + last
@@ -137,6 +170,43 @@ pub fn bench_learner(c: &BenchConfig, nets: (usize, usize, usize), device: &Devi
         &mut rng_for(0, 0),
         device,
     )
+}
+
+/// A MAPPO (`critic` = [`CriticInput::GlobalState`]) or IPPO learner at the bench's shapes
+/// with the MAPPO paper's update settings, except `epochs` and `minibatches`; GRU size
+/// `hidden`, initialised from seed 0.
+pub fn bench_ppo_learner(
+    c: &BenchConfig,
+    hidden: usize,
+    critic_input: CriticInput,
+    (epochs, minibatches): (usize, usize),
+    device: &Device,
+) -> PpoLearner {
+    let spec = AgentInputSpec {
+        obs_dim: c.obs_dim,
+        n_agents: c.n_agents,
+        n_actions: c.n_actions,
+        last_action: true,
+        agent_id: true,
+    };
+    let cfg = PpoConfig {
+        gamma: 0.99,
+        gae_lambda: 0.95,
+        clip: 0.2,
+        entropy_coef: 0.01,
+        value_loss_coef: 1.0,
+        huber_delta: 10.0,
+        value_norm: true,
+        epochs,
+        minibatches,
+        lr: 5e-4,
+        optim_eps: 1e-5,
+        grad_norm_clip: 10.0,
+        critic_input,
+    };
+    let mut l = PpoLearner::new(cfg, spec, c.state_dim, hidden, &mut rng_for(0, 0), device);
+    l.threads = c.threads;
+    l
 }
 
 /// Shapes of the update-parity dump (small, so the JSON stays readable).

@@ -21,10 +21,10 @@ use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeShape, EpsilonSchedule, Experience, RngState};
 use crate::config::{Config, ConfigError};
 use crate::learners::{Learner, LearnerCounters, UpdateStats};
-use crate::metrics::{LogAccum, TestStats};
+use crate::metrics::{LogAccum, TestStats, UpdateKeys};
 use crate::run_dir::{MetricsWriter, RunDir, RunDirError};
 use crate::runners::{ParallelRunner, RunMode, RunnerError};
-use crate::setup::{build_learner, load_run, stream, EnvSource, SetupError};
+use crate::setup::{build_any_learner, load_run, stream, EnvSource, SetupError};
 
 /// Training failed.
 #[derive(Debug, thiserror::Error)]
@@ -228,7 +228,7 @@ impl Trainer {
             obs_dim: info.obs_dim,
             state_dim: info.state_dim,
         };
-        let mut learner: Box<dyn Learner> = Box::new(build_learner(&cfg, &info, &device));
+        let mut learner = build_any_learner(&cfg, &info, &device);
         let mut state = TrainerState {
             t_env: 0,
             episode: 0,
@@ -320,7 +320,11 @@ impl Trainer {
     fn iterate(&mut self, epsilon: f32) -> Result<Iteration, TrainError> {
         let started = Instant::now();
         let acting = self.learner.acting_agent();
-        let mode = RunMode::Train { epsilon };
+        let mode = if self.cfg.algo.is_on_policy() {
+            RunMode::Sample
+        } else {
+            RunMode::Train { epsilon }
+        };
         let first = self.state.episode;
         if self.experience.ready() {
             if let Some(line) = self.learner.prepare(self.experience.episodes()) {
@@ -485,7 +489,12 @@ impl Trainer {
         let started = Instant::now();
         let t_start = self.state.t_env;
         while self.state.t_env < self.cfg.t_max {
-            let epsilon = self.schedule.value(self.state.t_env);
+            // On-policy learners explore by sampling their policy: no ε.
+            let epsilon = if self.cfg.algo.is_on_policy() {
+                0.0
+            } else {
+                self.schedule.value(self.state.t_env)
+            };
             let Iteration {
                 episodes, stats, ..
             } = self.iterate(epsilon)?;
@@ -509,7 +518,7 @@ impl Trainer {
             let done = t >= self.cfg.t_max;
             if t - self.state.last_log_t >= self.cfg.log_interval || done {
                 let acc = std::mem::take(&mut self.state.accum);
-                acc.write_means(epsilon, self.cfg.algo.is_aps(), &mut record);
+                acc.write_means(epsilon, UpdateKeys::of(self.cfg.algo), &mut record);
                 self.state.last_log_t = t;
                 let elapsed = started.elapsed().as_secs_f64();
                 self.dir.log(&format!(

@@ -147,6 +147,84 @@ fn qmix_solves_the_two_step_game() {
     }
 }
 
+/// The two-step game with a PPO learner: 16-episode rollouts (two iterations of 8 envs).
+fn two_step_ppo(seed: u64, algo: Algo) -> Config {
+    let mut c = two_step_config(seed);
+    c.algo = algo;
+    c.ppo_rollout_episodes = 16;
+    c
+}
+
+/// MAPPO finds the optimum (8) from both seeds; IPPO, whose critics see only their own
+/// inputs, reaches a deterministic equilibrium — the optimum from seed 1, the safe matrix (7)
+/// from seed 0, as independent learners do in the QMIX paper. Masked actions are never
+/// sampled (the env would reject them).
+#[test]
+fn mappo_solves_the_two_step_game_and_ippo_reaches_an_equilibrium() {
+    for (algo, seeds) in [
+        (Algo::Mappo, [(0, 8.0), (1, 8.0)]),
+        (Algo::Ippo, [(0, 7.0), (1, 8.0)]),
+    ] {
+        for (seed, optimum) in seeds {
+            let tmp = tempfile::tempdir().unwrap();
+            let root = tmp.path().join("run");
+            training::train_at(two_step_ppo(seed, algo), &root, &mut quiet).unwrap();
+            let m = metrics(&root);
+            let test_returns = series(&m, "test_return_mean");
+            assert_eq!(
+                test_returns.last().copied(),
+                Some(optimum),
+                "{algo:?} seed {seed}: {test_returns:?}"
+            );
+            assert!(!series(&m, "entropy").is_empty() && series(&m, "loss_td").is_empty());
+            let report = training::evaluate(&root, None, 16).unwrap();
+            assert_eq!(report.return_mean, optimum as f32, "{algo:?} seed {seed}");
+            let last = *checkpoints(&root).last().unwrap();
+            let ckpt = root.join(format!("checkpoints/{last}"));
+            assert!(ckpt.join("agent.bpk").is_file() && ckpt.join("critic.bpk").is_file());
+            assert!(
+                !ckpt.join("target_agent.bpk").exists(),
+                "PPO has no target networks"
+            );
+        }
+    }
+}
+
+/// A run killed mid-rollout (the checkpoint holds no rollout) and resumed writes the same
+/// metrics and checkpoint: collection is a function of the seed, parameters and episode
+/// counter, so the dropped episodes are collected again exactly.
+#[test]
+fn ppo_resume_is_identical_to_an_uninterrupted_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = two_step_ppo(5, Algo::Mappo);
+    cfg.t_max = 3000;
+    cfg.save_model_interval = 1000;
+    let full = tmp.path().join("full");
+    training::train_at(cfg, &full, &mut quiet).unwrap();
+    let ckpts = checkpoints(&full);
+    assert!(ckpts.len() >= 3, "{ckpts:?}");
+    assert!(
+        ckpts.iter().any(|t| t % 32 != 0),
+        "a checkpoint mid-rollout: {ckpts:?}"
+    );
+    let last = *ckpts.last().unwrap();
+    let cut = tmp.path().join("cut");
+    copy_dir(&full, &cut);
+    std::fs::remove_dir_all(cut.join(format!("checkpoints/{last}"))).unwrap();
+    training::resume(&cut, None, &mut quiet).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(full.join("metrics.jsonl")).unwrap(),
+        std::fs::read_to_string(cut.join("metrics.jsonl")).unwrap()
+    );
+    for f in ["agent.bpk", "critic.bpk", "state.json"] {
+        assert_eq!(
+            std::fs::read(full.join(format!("checkpoints/{last}/{f}"))).unwrap(),
+            std::fs::read(cut.join(format!("checkpoints/{last}/{f}"))).unwrap(),
+            "{f} differs after resume"
+        );
+    }
+}
+
 #[test]
 fn qplex_solves_the_two_step_game_and_reloads_from_its_checkpoint() {
     for seed in [0, 1] {

@@ -1,4 +1,6 @@
-//! Masked ε-greedy action selection (pymarl's `EpsilonGreedyActionSelector`).
+//! Action selection: masked ε-greedy over Q-values (pymarl's `EpsilonGreedyActionSelector`)
+//! and masked sampling from policy logits (MAPPO / IPPO; EPyMARL's `soft_policies` with
+//! `mask_before_softmax`).
 
 use rand::Rng;
 
@@ -79,6 +81,74 @@ pub fn select_actions<R: Rng>(
     Ok(())
 }
 
+/// Samples one action per row of policy `logits` (`[rows, n_actions]`, row-major) from the
+/// softmax over the available actions only: unavailable actions have probability exactly 0.
+///
+/// One uniform number is drawn per row (inverse CDF over the available actions in index
+/// order), so the stream's position never depends on the logits. A row whose logits are not
+/// finite falls back to its first available action.
+pub fn sample_actions<R: Rng>(
+    logits: &[f32],
+    avail: &[bool],
+    n_actions: usize,
+    rng: &mut R,
+    out: &mut [usize],
+) -> Result<(), SelectError> {
+    if logits.len() != avail.len() || logits.len() != out.len() * n_actions {
+        return Err(SelectError::Shape {
+            q: logits.len(),
+            avail: avail.len(),
+            out: out.len(),
+            n_actions,
+        });
+    }
+    for (row, ((ls, mask), action)) in logits
+        .chunks_exact(n_actions)
+        .zip(avail.chunks_exact(n_actions))
+        .zip(out.iter_mut())
+        .enumerate()
+    {
+        let first = mask
+            .iter()
+            .position(|&a| a)
+            .ok_or(SelectError::NoAvailableAction { row })?;
+        let u = rng.random::<f64>();
+        let max = ls
+            .iter()
+            .zip(mask)
+            .filter(|(_, &a)| a)
+            .map(|(&l, _)| l)
+            .fold(f32::NEG_INFINITY, f32::max);
+        // exp(l − max) of the available actions, 0 elsewhere (f64: the CDF of a 0.999 action
+        // must not round away its neighbours).
+        let weight = |(l, a): (&f32, &bool)| {
+            if *a {
+                f64::from(l - max).exp()
+            } else {
+                0.0
+            }
+        };
+        let total: f64 = ls.iter().zip(mask).map(weight).sum();
+        if !max.is_finite() || !total.is_finite() || total <= 0.0 {
+            *action = first;
+            continue;
+        }
+        let target = u * total;
+        let mut cumulative = 0.0;
+        *action = first;
+        for (k, w) in ls.iter().zip(mask).map(weight).enumerate() {
+            if w > 0.0 {
+                *action = k; // the last available action with weight absorbs rounding
+                cumulative += w;
+                if target < cumulative {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,5 +224,54 @@ mod tests {
             counts.iter().all(|&c| (800..1200).contains(&c)),
             "{counts:?}"
         );
+    }
+
+    #[test]
+    fn sampling_never_picks_a_masked_action_and_follows_the_softmax() {
+        let mut rng = rng_for(3, 0);
+        // Masked actions carry the largest logits, so a mask bug would show up at once.
+        let logits = [9.0f32, 0.0, (2.0f32).ln(), 9.0];
+        let avail = [false, true, true, false];
+        let mut counts = [0usize; 4];
+        for _ in 0..6000 {
+            let mut out = [0];
+            sample_actions(&logits, &avail, 4, &mut rng, &mut out).unwrap();
+            counts[out[0]] += 1;
+        }
+        assert_eq!((counts[0], counts[3]), (0, 0), "{counts:?}");
+        // p = 1/3 and 2/3 over the two available actions.
+        assert!((1800..2200).contains(&counts[1]), "{counts:?}");
+        assert!((3800..4200).contains(&counts[2]), "{counts:?}");
+    }
+
+    #[test]
+    fn sampling_errors_and_fallbacks() {
+        let mut out = [0];
+        let mut rng = rng_for(0, 0);
+        let err = sample_actions(&[1.0, 2.0], &[false, false], 2, &mut rng, &mut out);
+        assert_eq!(err, Err(SelectError::NoAvailableAction { row: 0 }));
+        sample_actions(
+            &[f32::NAN, 1.0, 0.0],
+            &[false, true, true],
+            3,
+            &mut rng,
+            &mut out,
+        )
+        .unwrap();
+        assert!(out[0] == 1 || out[0] == 2);
+        sample_actions(
+            &[0.0, f32::NAN, 0.0],
+            &[false, true, true],
+            3,
+            &mut rng,
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(
+            out[0], 1,
+            "non-finite logits fall back to the first available action"
+        );
+        let err = sample_actions(&[0.0; 3], &[true; 3], 2, &mut rng, &mut [0, 0]);
+        assert!(matches!(err, Err(SelectError::Shape { .. })));
     }
 }

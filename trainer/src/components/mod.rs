@@ -10,7 +10,7 @@ pub mod experience;
 pub mod rng_state;
 pub mod state_norm;
 
-pub use action_selector::{select_actions, SelectError};
+pub use action_selector::{sample_actions, select_actions, SelectError};
 pub use episode_buffer::{Episode, EpisodeBatch, EpisodeShape, ReplayBuffer};
 pub use epsilon::EpsilonSchedule;
 pub use experience::{DataPlan, Experience, Rollout};

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use burn::module::Module;
 
-use super::{QLearner, QNetworks};
+use super::{PpoLearner, QLearner, QNetworks};
 
 /// burn could not save or load a module or optimizer record.
 #[derive(Debug, thiserror::Error)]
@@ -116,5 +116,43 @@ pub(crate) fn load_q_learner(dir: &Path, learner: &mut QLearner) -> Result<(), M
             message: e.to_string(),
         })?;
     learner.restore(online, target, optim);
+    Ok(())
+}
+
+/// A PPO learner's part of a checkpoint: the actor as `agent.bpk` (what `export` reads, as for
+/// the Q-learners), the critic as `critic.bpk`, and Adam's state.
+pub(crate) fn save_ppo_learner(learner: &PpoLearner, dir: &Path) -> Result<(), ModuleFileError> {
+    let nets = learner.networks();
+    save_module(nets.actor.clone(), &dir.join("agent.bpk"))?;
+    save_module(nets.critic.clone(), &dir.join("critic.bpk"))?;
+    let opt_path = dir.join("optimizer.bpk");
+    learner
+        .optimizer()
+        .save(&opt_path)
+        .map_err(|e| ModuleFileError {
+            what: "save",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Loads what [`save_ppo_learner`] wrote into `learner`.
+pub(crate) fn load_ppo_learner(
+    dir: &Path,
+    learner: &mut PpoLearner,
+) -> Result<(), ModuleFileError> {
+    let template = learner.networks();
+    let actor = load_module(template.actor.clone(), &dir.join("agent.bpk"))?;
+    let critic = load_module(template.critic.clone(), &dir.join("critic.bpk"))?;
+    let opt_path = dir.join("optimizer.bpk");
+    let optim = learner
+        .fresh_optimizer()
+        .load(&opt_path)
+        .map_err(|e| ModuleFileError {
+            what: "load",
+            path: opt_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    learner.restore(super::PpoNetworks { actor, critic }, optim);
     Ok(())
 }

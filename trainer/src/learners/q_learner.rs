@@ -38,7 +38,7 @@ use super::td_lambda::td_lambda_targets_time_major;
 use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
 
 use super::grad::{clip_global_grad_norm, merge_grads};
-use super::learner::{Learner, LearnerCounters};
+use super::learner::{Learner, LearnerCounters, ParameterCounts};
 use super::persist::{self, ModuleFileError};
 
 /// The values of a plain tensor.
@@ -183,6 +183,20 @@ pub struct UpdateStats {
     pub loss_info: f32,
     /// APS `L_contra` (0 when not computed).
     pub loss_contra: f32,
+    /// MAPPO / IPPO: the clipped surrogate loss (0 for the Q-learners).
+    pub pg_loss: f32,
+    /// MAPPO / IPPO: the value loss before its weight.
+    pub critic_loss: f32,
+    /// MAPPO / IPPO: mean policy entropy over the filled steps.
+    pub entropy: f32,
+    /// MAPPO / IPPO: mean KL(π_old ‖ π) estimate over the passes.
+    pub approx_kl: f32,
+    /// MAPPO / IPPO: fraction of decisions whose ratio left `1 ± ε`.
+    pub clip_fraction: f32,
+    /// MAPPO / IPPO: the critic's gradient norm before clipping (`grad_norm` is the actor's).
+    pub critic_grad_norm: f32,
+    /// MAPPO / IPPO: mean GAE advantage before standardisation.
+    pub advantage_mean: f32,
 }
 
 /// The QMIX / VDN learner: online networks, target networks, Adam.
@@ -674,6 +688,7 @@ impl QLearner {
             target_mean: target_sum * scale,
             loss_info,
             loss_contra,
+            ..UpdateStats::default()
         };
 
         self.updates += 1;
@@ -716,6 +731,7 @@ impl Learner for QLearner {
             updates: self.updates,
             last_target_update_episode: self.last_target_update_episode,
             state_norm: self.state_norm.clone(),
+            value_norm: None,
         }
     }
 
@@ -729,6 +745,19 @@ impl Learner for QLearner {
         self.last_target_update_episode = counters.last_target_update_episode;
         self.state_norm = counters.state_norm.clone();
         Ok(())
+    }
+
+    fn acting_teacher(&self) -> Option<crate::aps::Teacher> {
+        QLearner::acting_teacher(self)
+    }
+
+    fn parameter_counts(&self) -> ParameterCounts {
+        let online = self.online();
+        ParameterCounts {
+            online: online.num_params(),
+            agent: online.agent.num_params(),
+            target: self.target().num_params(),
+        }
     }
 }
 

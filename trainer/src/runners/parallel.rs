@@ -11,9 +11,9 @@ use envs::{EnvError, EnvInfo, MultiAgentEnv};
 use rand_chacha::ChaCha8Rng;
 
 use crate::agents::{AgentInputSpec, RnnAgent};
-use crate::components::{select_actions, Episode, SelectError};
+use crate::components::{sample_actions, select_actions, Episode, SelectError};
 
-/// Training (ε-greedy) or testing (greedy).
+/// Training (ε-greedy over Q-values, or sampling from policy logits) or testing (greedy).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RunMode {
     /// ε-greedy with this ε.
@@ -21,7 +21,10 @@ pub enum RunMode {
         /// Exploration rate.
         epsilon: f32,
     },
-    /// Greedy.
+    /// Training for policy-gradient learners: the agent's outputs are logits and each action
+    /// is sampled from their softmax over the available actions.
+    Sample,
+    /// Greedy (the argmax of Q-values or logits).
     Test,
 }
 
@@ -169,7 +172,7 @@ impl ParallelRunner {
         let test = matches!(mode, RunMode::Test);
         let epsilon = match mode {
             RunMode::Train { epsilon } => epsilon,
-            RunMode::Test => 0.0,
+            RunMode::Sample | RunMode::Test => 0.0,
         };
         let mut episodes: Vec<Episode> = (0..n_envs).map(|_| Episode::new()).collect();
         let mut active = vec![true; n_envs];
@@ -216,14 +219,19 @@ impl ParallelRunner {
             let (q, h_next) = agent.forward(x, h); // [E·n, A], [E·n, H]
             h = h_next;
             let q = q.into_data().try_into_vec::<f32>().expect("f32 Q-values");
-            select_actions(
-                &q,
-                &self.avail,
-                a,
-                epsilon,
-                &mut self.rng,
-                &mut self.actions,
-            )
+            match mode {
+                RunMode::Sample => {
+                    sample_actions(&q, &self.avail, a, &mut self.rng, &mut self.actions)
+                }
+                RunMode::Train { .. } | RunMode::Test => select_actions(
+                    &q,
+                    &self.avail,
+                    a,
+                    epsilon,
+                    &mut self.rng,
+                    &mut self.actions,
+                ),
+            }
             .map_err(|source| RunnerError::Select { step, source })?;
             for k in 0..n_envs {
                 if !active[k] {

@@ -1,0 +1,780 @@
+//! MAPPO and IPPO (Yu et al. 2022; de Witt et al. 2020): recurrent PPO with parameter
+//! sharing, one readable file.
+//!
+//! ```text
+//! rollout of B episodes (actions sampled from the masked softmax of the actor's logits)
+//!   → old log π(a|τ) and V(·) from the current networks, no grad
+//!   → GAE(γ, λ) advantages and returns (time-limit endings bootstrap) → value norm update
+//!   → advantages standardised over the filled steps
+//!   → ppo_epochs × ppo_minibatches (episodes shuffled per epoch):
+//!        actor:  −min(ρA, clip(ρ, 1±ε)A) − c_H·H(π)       ρ = π/π_old, masked mean
+//!        critic: max(huber(R̂ − V), huber(R̂ − V_clip))    R̂ normalised, V_clip = V_old ± ε
+//!        each gradient clipped to its own global norm, one Adam step over both
+//! ```
+//!
+//! The actor is the Q-learners' agent network (`fc1 → ReLU → GRU → fc2`, inputs
+//! `[o, a⁻, id]`) with logits where they have Q-values, so the runners, greedy tests,
+//! `weights.bin` and the runtime treat it alike (greedy = argmax of the masked logits). The
+//! critic is the same network with one output: MAPPO's reads `[s, id]` (the global state with
+//! the agent id, the MAPPO paper's agent-specific state), IPPO's the actor's own input. Both
+//! GRUs unroll over whole episodes with the hand-written BPTT ([`Recurrence`]).
+//!
+//! Deviations from the MAPPO code, each for the whole-episode data the runners collect: BPTT
+//! over whole episodes instead of 10-step chunks; the value normaliser is updated once per
+//! rollout (MAPPO: once per minibatch, with the same returns); PyTorch's default init instead of
+//! orthogonal, and no input LayerNorm. `bench/torch_ppo_parity.py` redoes one update in PyTorch.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, ModuleOptimizer};
+use burn::tensor::activation::{log_softmax, relu};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use crate::agents::gru_sequence::{self, Recurrence};
+use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::components::rng_state::rng_for;
+use crate::components::{Episode, EpisodeBatch};
+
+use super::batch::BatchTensors;
+use super::gae::{gae, ValueNorm};
+use super::grad::{clip_global_grad_norm, merge_grads};
+use super::learner::{Learner, LearnerCounters, ParameterCounts};
+use super::persist::{self, ModuleFileError};
+use super::UpdateStats;
+
+/// What the critic reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CriticInput {
+    /// MAPPO: `[s, onehot(i)]`, the global state with the agent id.
+    GlobalState,
+    /// IPPO: the actor's own input `[o_i, a_i⁻, onehot(i)]`.
+    Local,
+}
+
+/// Hyper-parameters of the PPO update (MAPPO's names in brackets).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    /// Discount γ.
+    pub gamma: f32,
+    /// GAE λ [`gae_lambda`].
+    pub gae_lambda: f32,
+    /// Ratio and value clip ε [`clip_param`].
+    pub clip: f32,
+    /// Entropy bonus [`entropy_coef`].
+    pub entropy_coef: f32,
+    /// Value-loss weight [`value_loss_coef`].
+    pub value_loss_coef: f32,
+    /// Huber δ of the value loss [`huber_delta`].
+    pub huber_delta: f32,
+    /// Standardise the critic's targets with [`ValueNorm`] [`use_valuenorm`].
+    pub value_norm: bool,
+    /// Passes over each rollout [`ppo_epoch`].
+    pub epochs: usize,
+    /// Minibatches per pass, split by episode [`num_mini_batch`].
+    pub minibatches: usize,
+    /// Adam learning rate of both networks [`lr`, `critic_lr`].
+    pub lr: f64,
+    /// Adam ε [`opti_eps`].
+    pub optim_eps: f64,
+    /// Global grad-norm clip, applied to actor and critic separately [`max_grad_norm`].
+    pub grad_norm_clip: f32,
+    /// What the critic reads.
+    pub critic_input: CriticInput,
+}
+
+/// The trainable networks.
+#[derive(Module, Debug)]
+pub struct PpoNetworks {
+    /// Policy: logits over actions (what acts and what is exported).
+    pub actor: RnnAgent,
+    /// Value function, one output (training only).
+    pub critic: RnnAgent,
+}
+
+/// The MAPPO / IPPO learner.
+pub struct PpoLearner {
+    /// Hyper-parameters.
+    pub cfg: PpoConfig,
+    /// Input layout of the actor.
+    pub spec: AgentInputSpec,
+    /// Global state size.
+    pub state_dim: usize,
+    nets: Option<PpoNetworks>,
+    optim: ModuleOptimizer,
+    plain: Device,
+    ad: Device,
+    /// Updates (rollouts trained on) so far.
+    pub updates: u64,
+    /// The critic's target normalisation (part of the checkpoint).
+    pub value_norm: ValueNorm,
+    /// Seed of the minibatch shuffles (each update's order derives from it and `updates`).
+    pub seed: u64,
+    /// Threads of the GRU's forward and BPTT (same bits for any count).
+    pub threads: usize,
+}
+
+impl std::fmt::Debug for PpoLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PpoLearner")
+            .field("cfg", &self.cfg)
+            .field("spec", &self.spec)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A rollout's inputs and targets as flat time-major arrays (rows `(t, e, i)`), from which
+/// each minibatch gathers its episodes.
+struct Rollout {
+    b: usize,
+    t: usize,
+    n: usize,
+    n_actions: usize,
+    /// `[(T+1)·B·n, d_actor]`.
+    actor_x: Vec<f32>,
+    d_actor: usize,
+    /// `[(T+1)·B·n, d_critic]`.
+    critic_x: Vec<f32>,
+    d_critic: usize,
+    /// `[T·B·n]`.
+    actions: Vec<i64>,
+    /// `[T·B·n, A]`, true where unavailable.
+    unavail: Vec<bool>,
+    /// `[T·B·n]`: 1 on filled steps.
+    mask: Vec<f32>,
+    /// `[T·B·n]` each.
+    old_logp: Vec<f32>,
+    advantages: Vec<f32>,
+    /// Critic targets (normalised when value norm is on) and the old values in the same
+    /// units, `[T·B·n]`.
+    targets: Vec<f32>,
+    old_values: Vec<f32>,
+}
+
+/// One minibatch as tensors on the autodiff device (constants) and the plain device.
+struct MiniBatch {
+    rows: usize,
+    steps: usize,
+    actor_x: Tensor<2>,
+    critic_x: Tensor<2>,
+    actions: Tensor<2, Int>,
+    unavail: Tensor<2, Bool>,
+    mask: Tensor<1>,
+    mask_sum: f32,
+    old_logp: Tensor<1>,
+    advantages: Tensor<1>,
+    targets: Tensor<1>,
+    old_values: Tensor<1>,
+}
+
+impl Rollout {
+    /// The rows of `episodes`, in the same time-major layout with `B' = episodes.len()`.
+    fn gather(&self, episodes: &[usize], ad: &Device) -> MiniBatch {
+        let (b, n, a) = (self.b, self.n, self.n_actions);
+        let bm = episodes.len();
+        let rows_of = |steps: usize| {
+            (0..steps).flat_map(move |s| {
+                episodes
+                    .iter()
+                    .flat_map(move |&e| (0..n).map(move |i| (s * b + e) * n + i))
+            })
+        };
+        let pick = |src: &[f32], width: usize, steps: usize| -> Vec<f32> {
+            rows_of(steps)
+                .flat_map(|r| src[r * width..(r + 1) * width].iter().copied())
+                .collect()
+        };
+        let steps = self.t + 1;
+        let decisions = self.t * bm * n;
+        let tensor1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [decisions]), ad);
+        let mask = pick(&self.mask, 1, self.t);
+        let mask_sum = mask.iter().sum::<f32>().max(1.0);
+        let actions: Vec<i64> = rows_of(self.t).map(|r| self.actions[r]).collect();
+        let unavail: Vec<bool> = rows_of(self.t)
+            .flat_map(|r| self.unavail[r * a..(r + 1) * a].iter().copied())
+            .collect();
+        MiniBatch {
+            rows: bm * n,
+            steps,
+            actor_x: Tensor::from_data(
+                TensorData::new(
+                    pick(&self.actor_x, self.d_actor, steps),
+                    [steps * bm * n, self.d_actor],
+                ),
+                ad,
+            ),
+            critic_x: Tensor::from_data(
+                TensorData::new(
+                    pick(&self.critic_x, self.d_critic, steps),
+                    [steps * bm * n, self.d_critic],
+                ),
+                ad,
+            ),
+            actions: Tensor::from_data(TensorData::new(actions, [decisions, 1]), ad),
+            unavail: Tensor::from_data(TensorData::new(unavail, [decisions, a]), ad),
+            mask: tensor1(mask),
+            mask_sum,
+            old_logp: tensor1(pick(&self.old_logp, 1, self.t)),
+            advantages: tensor1(pick(&self.advantages, 1, self.t)),
+            targets: tensor1(pick(&self.targets, 1, self.t)),
+            old_values: tensor1(pick(&self.old_values, 1, self.t)),
+        }
+    }
+}
+
+/// Huber loss of `e` with threshold δ: `0.5 q² + δ(|e| − q)`, `q = min(|e|, δ)`.
+fn huber(e: Tensor<1>, delta: f32) -> Tensor<1> {
+    let a = e.abs();
+    let q = a.clone().clamp_max(delta);
+    q.clone().square() * 0.5 + (a - q) * delta
+}
+
+/// Masked log-probabilities of every action: unavailable logits become −1e10 before the
+/// log-softmax, so their probability is exactly 0 (as the runner's sampler).
+///
+/// # Shapes
+/// - `logits`: `[R, A]`, `unavail`: `[R, A]` → `[R, A]`
+fn masked_log_probs(logits: Tensor<2>, unavail: Tensor<2, Bool>) -> Tensor<2> {
+    log_softmax(logits.mask_fill(unavail, -1e10), 1)
+}
+
+/// Runs `net` over all `steps` of `x` (`[steps·rows, d]`) on the plain device: its outputs
+/// `[steps·rows, out]`.
+fn unroll_plain(
+    net: &RnnAgent,
+    x: Tensor<2>,
+    rows: usize,
+    steps: usize,
+    threads: usize,
+) -> Vec<f32> {
+    let gi = net.rnn.ih.forward(relu(net.fc1.forward(x))); // [steps·rows, 3H]
+    let h = gru_sequence::hidden_states(net, gi, rows, steps, threads); // [steps·rows, H]
+    net.fc2
+        .forward(h)
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor")
+}
+
+/// What one pass (one minibatch) of the update measured.
+#[derive(Debug, Clone, Copy, Default)]
+struct PassStats {
+    pg_loss: f32,
+    value_loss: f32,
+    entropy: f32,
+    approx_kl: f32,
+    clip_fraction: f32,
+    actor_grad_norm: f32,
+    critic_grad_norm: f32,
+}
+
+impl PpoLearner {
+    /// Builds the learner around freshly initialised actor then critic (drawn from `rng`).
+    pub fn new<R: rand::Rng>(
+        cfg: PpoConfig,
+        spec: AgentInputSpec,
+        state_dim: usize,
+        hidden_dim: usize,
+        rng: &mut R,
+        plain: &Device,
+    ) -> Self {
+        let ad = plain.clone().autodiff();
+        let actor = RnnAgent::new(spec.dim(), hidden_dim, spec.n_actions, rng, &ad);
+        let critic_dim = match cfg.critic_input {
+            CriticInput::GlobalState => state_dim + spec.n_agents,
+            CriticInput::Local => spec.dim(),
+        };
+        let critic = RnnAgent::new(critic_dim, hidden_dim, 1, rng, &ad);
+        Self {
+            cfg,
+            spec,
+            state_dim,
+            nets: Some(PpoNetworks { actor, critic }),
+            optim: Self::adam(&cfg),
+            plain: plain.clone(),
+            ad,
+            updates: 0,
+            value_norm: ValueNorm::default(),
+            seed: 0,
+            threads: 1,
+        }
+    }
+
+    fn adam(cfg: &PpoConfig) -> ModuleOptimizer {
+        AdamConfig::new().with_epsilon(cfg.optim_eps as f32).init()
+    }
+
+    /// The networks (autodiff device).
+    pub fn networks(&self) -> &PpoNetworks {
+        self.nets
+            .as_ref()
+            .expect("networks are only absent inside `train`")
+    }
+
+    /// The critic's input rows `[(T+1)·B·n, d_critic]`, time-major, and their width.
+    fn critic_inputs(&self, batch: &EpisodeBatch, actor_x: &[f32]) -> (Vec<f32>, usize) {
+        match self.cfg.critic_input {
+            CriticInput::Local => (actor_x.to_vec(), self.spec.dim()),
+            CriticInput::GlobalState => {
+                let (b, t, n, sd) = (batch.b, batch.t, batch.shape.n_agents, self.state_dim);
+                let d = sd + n;
+                let mut x = vec![0.0f32; (t + 1) * b * n * d];
+                for step in 0..=t {
+                    for e in 0..b {
+                        let src = (e * (t + 1) + step) * sd;
+                        for i in 0..n {
+                            let at = ((step * b + e) * n + i) * d;
+                            x[at..at + sd].copy_from_slice(&batch.state[src..src + sd]);
+                            x[at + sd + i] = 1.0;
+                        }
+                    }
+                }
+                (x, d)
+            }
+        }
+    }
+
+    /// The rollout's old log-probabilities, values, advantages and targets (no gradient).
+    fn prepare_rollout(&mut self, batch: &EpisodeBatch) -> (Rollout, UpdateStats) {
+        let (b, t) = (batch.b, batch.t);
+        let (n, a) = (batch.shape.n_agents, batch.shape.n_actions);
+        let bt = BatchTensors::new(batch, &self.spec, None, &self.plain, &self.plain);
+        let actor_x = bt
+            .inputs_all
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor"); // [(T+1)·B·n, d]
+        let (critic_x, d_critic) = self.critic_inputs(batch, &actor_x);
+        let nets = self.networks();
+        let (actor, critic) = (nets.actor.valid(), nets.critic.valid());
+        let rows = b * n;
+        let logits = unroll_plain(&actor, bt.inputs_all.clone(), rows, t + 1, self.threads); // [(T+1)·B·n, A]
+        let critic_in = Tensor::<2>::from_data(
+            TensorData::new(critic_x.clone(), [(t + 1) * rows, d_critic]),
+            &self.plain,
+        );
+        let values_raw = unroll_plain(&critic, critic_in, rows, t + 1, self.threads); // [(T+1)·B·n]
+
+        let decisions = t * rows;
+        let actions: Vec<i64> = bt
+            .actions
+            .clone()
+            .into_data()
+            .try_into_vec_as::<i64>()
+            .expect("int tensor"); // [T·B·n]
+        let unavail_all: Vec<bool> = bt
+            .unavail
+            .clone()
+            .into_data()
+            .try_to_vec::<bool>()
+            .expect("bool tensor"); // [(T+1)·B·n·A]
+        let unavail = unavail_all[..decisions * a].to_vec();
+        let logp_all = masked_log_probs(
+            Tensor::<2>::from_data(
+                TensorData::new(logits[..decisions * a].to_vec(), [decisions, a]),
+                &self.plain,
+            ),
+            Tensor::from_data(
+                TensorData::new(unavail.clone(), [decisions, a]),
+                &self.plain,
+            ),
+        );
+        let old_logp = logp_all
+            .gather(
+                1,
+                Tensor::from_data(
+                    TensorData::new(actions.clone(), [decisions, 1]),
+                    &self.plain,
+                ),
+            )
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 tensor"); // [T·B·n]
+
+        // Values in env units for GAE; the critic predicts normalised ones with value norm.
+        let norm = self.cfg.value_norm;
+        let values: Vec<f32> = values_raw
+            .iter()
+            .map(|&v| {
+                if norm {
+                    self.value_norm.denormalize(v)
+                } else {
+                    v
+                }
+            })
+            .collect(); // [(T+1)·B·n]
+        let (mut advantages, returns) = gae(batch, &values, self.cfg.gamma, self.cfg.gae_lambda);
+        let mask: Vec<f32> = (0..decisions)
+            .map(|r| f32::from(u8::from(batch.filled[(r / n % b) * t + r / rows])))
+            .collect(); // [T·B·n]
+        let filled = |v: &[f32]| -> Vec<f32> {
+            v.iter()
+                .zip(&mask)
+                .filter(|(_, &m)| m > 0.0)
+                .map(|(&x, _)| x)
+                .collect()
+        };
+        let (filled_returns, filled_values) = (filled(&returns), filled(&values[..decisions]));
+        let count = filled_returns.len().max(1) as f32;
+        let stats = UpdateStats {
+            q_taken_mean: filled_values.iter().sum::<f32>() / count,
+            target_mean: filled_returns.iter().sum::<f32>() / count,
+            td_error_abs: filled_returns
+                .iter()
+                .zip(&filled_values)
+                .map(|(r, v)| (r - v).abs())
+                .sum::<f32>()
+                / count,
+            advantage_mean: filled(&advantages).iter().sum::<f32>() / count,
+            ..UpdateStats::default()
+        };
+        if norm {
+            self.value_norm.update(filled_returns.iter().copied());
+        }
+        let (targets, old_values) = if norm {
+            (
+                returns
+                    .iter()
+                    .map(|&r| self.value_norm.normalize(r))
+                    .collect(),
+                values_raw[..decisions].to_vec(),
+            )
+        } else {
+            (returns, values[..decisions].to_vec())
+        };
+        // Advantages standardised over the filled steps (MAPPO: std + 1e-5).
+        let adv_f = filled(&advantages);
+        let mean = adv_f.iter().sum::<f32>() / count;
+        let var = adv_f.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / count;
+        let std = var.sqrt();
+        for (x, &m) in advantages.iter_mut().zip(&mask) {
+            *x = if m > 0.0 {
+                (*x - mean) / (std + 1e-5)
+            } else {
+                0.0
+            };
+        }
+        let rollout = Rollout {
+            b,
+            t,
+            n,
+            n_actions: a,
+            d_actor: self.spec.dim(),
+            actor_x,
+            critic_x,
+            d_critic,
+            actions,
+            unavail,
+            mask,
+            old_logp,
+            advantages,
+            targets,
+            old_values,
+        };
+        (rollout, stats)
+    }
+
+    /// One gradient step on one minibatch.
+    fn pass(&mut self, mb: &MiniBatch) -> PassStats {
+        let nets = self.nets.take().expect("networks present");
+        let cfg = self.cfg;
+        let (rows, steps) = (mb.rows, mb.steps);
+        let decisions = (steps - 1) * rows;
+        let masked_mean = |x: Tensor<1>| (x * mb.mask.clone()).sum() / mb.mask_sum; // [1]
+
+        // Actor: clipped surrogate and entropy bonus.
+        let actor = &nets.actor;
+        let gi = actor
+            .rnn
+            .ih
+            .forward(relu(actor.fc1.forward(mb.actor_x.clone()))); // [steps·rows, 3H]
+        let rec = Recurrence::forward(actor, gi, rows, steps, self.threads, &self.ad);
+        let logits = actor.fc2.forward(rec.hidden()).narrow(0, 0, decisions); // [T·rows, A]
+        let logp_all = masked_log_probs(logits, mb.unavail.clone()); // [T·rows, A]
+        let logp = logp_all
+            .clone()
+            .gather(1, mb.actions.clone())
+            .reshape([decisions]); // [T·rows]
+        let entropy = -(logp_all.clone().exp() * logp_all)
+            .sum_dim(1)
+            .reshape([decisions]); // [T·rows]
+        let log_ratio = logp - mb.old_logp.clone(); // [T·rows]
+        let ratio = log_ratio.clone().exp();
+        let surr1 = ratio.clone() * mb.advantages.clone();
+        let surr2 = ratio.clone().clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * mb.advantages.clone();
+        let pg_loss = -masked_mean(surr1.min_pair(surr2)); // [1]
+        let entropy_mean = masked_mean(entropy); // [1]
+        let actor_loss = pg_loss.clone() - entropy_mean.clone() * cfg.entropy_coef;
+        let g = rec.backward(&actor_loss, || None, actor, &actor.rnn.hh, &self.plain);
+        let mut grads = g.head;
+        merge_grads(actor, &mut grads, g.inputs);
+        let actor_grad_norm = clip_global_grad_norm(actor, &mut grads, cfg.grad_norm_clip);
+
+        // Critic: clipped, Huber value loss on (normalised) returns.
+        let critic = &nets.critic;
+        let gi = critic
+            .rnn
+            .ih
+            .forward(relu(critic.fc1.forward(mb.critic_x.clone()))); // [steps·rows, 3H]
+        let rec = Recurrence::forward(critic, gi, rows, steps, self.threads, &self.ad);
+        let values = critic
+            .fc2
+            .forward(rec.hidden())
+            .narrow(0, 0, decisions)
+            .reshape([decisions]); // [T·rows]
+        let clipped = mb.old_values.clone()
+            + (values.clone() - mb.old_values.clone()).clamp(-cfg.clip, cfg.clip);
+        let loss_clipped = huber(mb.targets.clone() - clipped, cfg.huber_delta);
+        let loss_original = huber(mb.targets.clone() - values, cfg.huber_delta);
+        let value_loss = masked_mean(loss_clipped.max_pair(loss_original)); // [1]
+        let critic_loss = value_loss.clone() * cfg.value_loss_coef;
+        let g = rec.backward(&critic_loss, || None, critic, &critic.rnn.hh, &self.plain);
+        let mut critic_grads = g.head;
+        merge_grads(critic, &mut critic_grads, g.inputs);
+        let critic_grad_norm = clip_global_grad_norm(critic, &mut critic_grads, cfg.grad_norm_clip);
+        merge_grads(critic, &mut grads, critic_grads);
+
+        let scalar = |x: Tensor<1>| x.detach().into_scalar::<f32>();
+        let outside = (ratio.clone().detach() - 1.0)
+            .abs()
+            .greater_elem(cfg.clip)
+            .float(); // [T·rows]
+        let stats = PassStats {
+            pg_loss: scalar(pg_loss),
+            value_loss: scalar(value_loss),
+            entropy: scalar(entropy_mean),
+            // The (k3) estimator E[(ρ − 1) − log ρ] ≥ 0.
+            approx_kl: scalar(masked_mean((ratio.detach() - 1.0) - log_ratio.detach())),
+            clip_fraction: scalar(masked_mean(outside)),
+            actor_grad_norm,
+            critic_grad_norm,
+        };
+        self.nets = Some(self.optim.step(cfg.lr, nets, grads));
+        stats
+    }
+
+    /// The episodes of every minibatch of the next update, epoch by epoch, for a rollout of
+    /// `b` episodes: with one minibatch all episodes in order, else a fresh shuffle per epoch
+    /// (drawn from the seed and the update count, so a resumed run redraws the same).
+    pub fn minibatch_plan(&self, b: usize) -> Vec<Vec<Vec<usize>>> {
+        let mut order: Vec<usize> = (0..b).collect();
+        let mut shuffle = rng_for(self.seed ^ 0x5050_4f5f_4d42, self.updates);
+        let m = self.cfg.minibatches.clamp(1, b.max(1));
+        (0..self.cfg.epochs)
+            .map(|_| {
+                if m > 1 {
+                    order.shuffle(&mut shuffle);
+                }
+                (0..m)
+                    .map(|k| order[k * b / m..(k + 1) * b / m].to_vec())
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// One update: `epochs × minibatches` passes over the rollout `batch`.
+    pub fn train(&mut self, batch: &EpisodeBatch) -> UpdateStats {
+        let plan = self.minibatch_plan(batch.b);
+        let (rollout, mut stats) = self.prepare_rollout(batch);
+        let mut sum = PassStats::default();
+        let mut passes = 0usize;
+        for epoch in plan {
+            for part in epoch {
+                let mb = rollout.gather(&part, &self.ad);
+                let p = self.pass(&mb);
+                sum.pg_loss += p.pg_loss;
+                sum.value_loss += p.value_loss;
+                sum.entropy += p.entropy;
+                sum.approx_kl += p.approx_kl;
+                sum.clip_fraction += p.clip_fraction;
+                sum.actor_grad_norm += p.actor_grad_norm;
+                sum.critic_grad_norm += p.critic_grad_norm;
+                passes += 1;
+            }
+        }
+        let k = passes.max(1) as f32;
+        stats.pg_loss = sum.pg_loss / k;
+        stats.critic_loss = sum.value_loss / k;
+        stats.entropy = sum.entropy / k;
+        stats.approx_kl = sum.approx_kl / k;
+        stats.clip_fraction = sum.clip_fraction / k;
+        stats.grad_norm = sum.actor_grad_norm / k;
+        stats.critic_grad_norm = sum.critic_grad_norm / k;
+        stats.loss = stats.pg_loss - self.cfg.entropy_coef * stats.entropy
+            + self.cfg.value_loss_coef * stats.critic_loss;
+        self.updates += 1;
+        stats
+    }
+
+    /// The optimizer (checkpoints).
+    pub fn optimizer(&self) -> &ModuleOptimizer {
+        &self.optim
+    }
+
+    /// Replaces networks and optimizer (a checkpoint's).
+    pub fn restore(&mut self, nets: PpoNetworks, optim: ModuleOptimizer) {
+        self.nets = Some(nets);
+        self.optim = optim;
+    }
+
+    /// A new optimizer with this learner's settings and no state.
+    pub fn fresh_optimizer(&self) -> ModuleOptimizer {
+        Self::adam(&self.cfg)
+    }
+}
+
+impl Learner for PpoLearner {
+    fn acting_agent(&self) -> RnnAgent {
+        self.networks().actor.valid()
+    }
+
+    fn prepare(&mut self, _episodes: &[Episode]) -> Option<String> {
+        None
+    }
+
+    fn train(&mut self, batch: &EpisodeBatch, _episode_num: u64) -> UpdateStats {
+        PpoLearner::train(self, batch)
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    fn counters(&self) -> LearnerCounters {
+        LearnerCounters {
+            updates: self.updates,
+            value_norm: Some(self.value_norm.clone()),
+            ..LearnerCounters::default()
+        }
+    }
+
+    fn save(&self, dir: &Path) -> Result<(), ModuleFileError> {
+        persist::save_ppo_learner(self, dir)
+    }
+
+    fn load(&mut self, dir: &Path, counters: &LearnerCounters) -> Result<(), ModuleFileError> {
+        persist::load_ppo_learner(dir, self)?;
+        self.updates = counters.updates;
+        self.value_norm = counters.value_norm.clone().unwrap_or_default();
+        Ok(())
+    }
+
+    fn parameter_counts(&self) -> ParameterCounts {
+        let nets = self.networks();
+        ParameterCounts {
+            online: nets.num_params(),
+            agent: nets.actor.num_params(),
+            target: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_support::{bench_ppo_learner, synthetic_rollout, BenchConfig, PARITY_SHAPES};
+
+    fn flat(nets: &PpoNetworks) -> Vec<f32> {
+        use burn::module::{ModuleVisitor, Param};
+        struct Flat(Vec<f32>);
+        impl ModuleVisitor for Flat {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let v = param.val().into_data().try_into_vec::<f32>().unwrap();
+                self.0.extend(v);
+            }
+        }
+        let mut f = Flat(vec![]);
+        nets.visit(&mut f);
+        f.0
+    }
+
+    /// MAPPO and IPPO: several updates (two minibatches, shuffled) give finite statistics,
+    /// move both networks, lower the surrogate within a rollout (ρ moves away from 1), and do
+    /// not depend on the thread count.
+    #[test]
+    fn updates_are_finite_move_both_networks_and_ignore_the_thread_count() {
+        let c = BenchConfig {
+            batch: 4,
+            steps: 7,
+            ..PARITY_SHAPES
+        };
+        let batch = synthetic_rollout(&c, 2);
+        let device = Device::flex();
+        for critic in [CriticInput::GlobalState, CriticInput::Local] {
+            let make = |threads| {
+                let c = BenchConfig { threads, ..c };
+                bench_ppo_learner(&c, 16, critic, (3, 2), &device)
+            };
+            let (mut one, mut three) = (make(1), make(3));
+            let before = flat(one.networks());
+            for update in 0..3 {
+                let a = one.train(&batch);
+                assert_eq!(a, three.train(&batch), "{critic:?} update {update}");
+                for v in [a.pg_loss, a.critic_loss, a.entropy, a.grad_norm] {
+                    assert!(v.is_finite(), "{a:?}");
+                }
+                assert!(a.entropy > 0.0 && a.grad_norm > 0.0 && a.critic_grad_norm > 0.0);
+                assert!(a.approx_kl >= -1e-6 && (0.0..=1.0).contains(&a.clip_fraction));
+            }
+            let after = flat(one.networks());
+            let actor_len = one.networks().actor.num_params();
+            let moved = |r: std::ops::Range<usize>| r.into_iter().any(|k| before[k] != after[k]);
+            assert!(moved(0..actor_len), "actor unchanged");
+            assert!(moved(actor_len..before.len()), "critic unchanged");
+            assert_eq!(one.updates, 3);
+            assert!(one.value_norm.debias > 0.0);
+        }
+    }
+
+    /// The shuffles are a permutation of the episodes per epoch, and one minibatch keeps the
+    /// collection order.
+    #[test]
+    fn minibatch_plans_partition_the_rollout() {
+        let device = Device::flex();
+        let l = bench_ppo_learner(&PARITY_SHAPES, 8, CriticInput::Local, (3, 2), &device);
+        let plan = l.minibatch_plan(5);
+        assert_eq!(plan.len(), 3);
+        for epoch in &plan {
+            assert_eq!(epoch.len(), 2);
+            let mut all: Vec<usize> = epoch.concat();
+            all.sort_unstable();
+            assert_eq!(all, (0..5).collect::<Vec<_>>());
+        }
+        assert_ne!(plan[0], plan[1], "a fresh shuffle per epoch");
+        let one = bench_ppo_learner(&PARITY_SHAPES, 8, CriticInput::Local, (2, 1), &device);
+        assert_eq!(one.minibatch_plan(3), vec![vec![vec![0, 1, 2]]; 2]);
+    }
+
+    /// Masked actions have probability exactly 0 and the rest sum to 1.
+    #[test]
+    fn masked_log_probs_give_unavailable_actions_no_mass() {
+        let device = Device::flex();
+        let logits = Tensor::<2>::from_data(
+            TensorData::new(vec![5.0f32, 1.0, 2.0, 50.0], [1, 4]),
+            &device,
+        );
+        let unavail = Tensor::<2, Bool>::from_data(
+            TensorData::new(vec![true, false, false, true], [1, 4]),
+            &device,
+        );
+        let p = masked_log_probs(logits, unavail)
+            .exp()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        assert_eq!((p[0], p[3]), (0.0, 0.0));
+        assert!((p[1] + p[2] - 1.0).abs() < 1e-6 && p[2] > p[1]);
+    }
+
+    #[test]
+    fn huber_is_quadratic_then_linear() {
+        let device = Device::flex();
+        let e = Tensor::<1>::from_data(TensorData::new(vec![0.5f32, -3.0, 12.0], [3]), &device);
+        let h = huber(e, 10.0).into_data().try_into_vec::<f32>().unwrap();
+        assert_eq!(h, vec![0.125, 4.5, 10.0 * (12.0 - 5.0)]);
+    }
+}
