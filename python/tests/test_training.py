@@ -30,9 +30,13 @@ def wrapped(map_name):
                 team_reward="mean")  # every agent gets the team reward: the mean is that reward
 
 
-@pytest.mark.parametrize("map_name,algo,t_max", [("two_step", "qmix", 4000), ("3m", "aps", 1500)])
-def test_a_wrapped_simulator_trains_exactly_as_the_native_one(tmp_path, map_name, algo, t_max):
-    cfg = dict(TWO_STEP, t_max=t_max, seed=3, algo=algo)
+@pytest.mark.parametrize("map_name,algo,t_max,extra", [
+    ("two_step", "qmix", 4000, {}),
+    ("two_step", "mappo", 4000, {"ppo_rollout_episodes": 16}),  # on-policy: sampled actions
+    ("3m", "aps", 1500, {}),
+])
+def test_a_wrapped_simulator_trains_exactly_as_the_native_one(tmp_path, map_name, algo, t_max, extra):
+    cfg = dict(TWO_STEP, t_max=t_max, seed=3, algo=algo, **extra)
     native = aps_rl.train(map_name, runs_dir=str(tmp_path / "native"), **cfg)
     w = wrapped(map_name)
     via_pz = aps_rl.train(w.pop("env_fn"), name=f"pz_{map_name}", runs_dir=str(tmp_path / "pz"),
@@ -41,7 +45,7 @@ def test_a_wrapped_simulator_trains_exactly_as_the_native_one(tmp_path, map_name
     assert metrics(via_pz) == metrics(native)  # same episodes, updates and tests, line for line
     assert via_pz["t_env"] >= t_max and via_pz["final_test_win"] == native["final_test_win"]
     if map_name == "two_step":
-        assert native["final_test_win"] == 1.0  # QMIX solves it, through either path
+        assert native["final_test_win"] == 1.0  # QMIX and MAPPO solve it, through either path
 
 
 def test_resume_continues_a_pettingzoo_run_and_export_feeds_the_runtime(tmp_path):

@@ -1,4 +1,5 @@
-//! QMIX / VDN / APS trainer on burn with the pymarl component split and run directories.
+//! QMIX / VDN / QPLEX / APS and MAPPO / IPPO trainer on burn with the pymarl component split and
+//! run directories.
 //!
 //! Main flow: [`training::train`] builds the run's parts ([`setup`]: environments, input
 //! layout, learner), then loops collect → store → update → test → log → checkpoint
@@ -10,7 +11,7 @@
 //!    `Experience`, ε schedule, masked ε-greedy, mixer-state standardisation, RNG snapshots).
 //! 2. [`agents`] (input layout, fc1 → ReLU → GRU → fc2, the GRU's hand-written BPTT),
 //!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
-//! 3. [`learners`]: the [`learners::Learner`] seam and the Q-learning update.
+//! 3. [`learners`]: the [`learners::Learner`] seam, the Q-learning update and the PPO update.
 //! 4. [`run_dir`], [`metrics`], [`checkpoint`]: the run directory, `metrics.jsonl`'s
 //!    statistics, atomic checkpoints.
 //! 5. [`runners`]: N environments stepped together, one batched forward per step.

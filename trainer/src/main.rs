@@ -550,7 +550,14 @@ fn main() -> anyhow::Result<()> {
                 Ok(None) => eprintln!("skip {name}: already done"),
                 Err(e) => eprintln!("FAILED {name}: {e}"),
             };
-            let failed = trainer::sweep::run_local(&spec, jobs, &on_finish)?;
+            // One run: in this process. More: one process per run (`sweep task`), so that
+            // concurrent runs' autodiff graphs never share burn's process-wide bookkeeping.
+            let failed = if jobs > 1 {
+                let exe = std::env::current_exe()?;
+                trainer::sweep::run_local_processes(&spec, &spec_path, &exe, jobs, &on_finish)?
+            } else {
+                trainer::sweep::run_local(&spec, jobs, &on_finish)?
+            };
             anyhow::ensure!(failed.is_empty(), "{} of {total} runs failed", failed.len());
         }
         Command::Bench {

@@ -555,7 +555,91 @@ fn run_one(run: &SweepRun) -> Result<Option<RunSummary>, SweepError> {
 /// How one run of a sweep ended: its summary (`None`: it was already done) or the error.
 pub type RunOutcome = Result<Option<RunSummary>, String>;
 
-/// Runs every unfinished run of `spec`, `jobs` at a time (threads of this process); returns the
+/// Runs every unfinished run of `spec`, `jobs` at a time, each in its own process: `exe sweep
+/// task SPEC --index I` (what a SLURM array task runs), its output in `<out>/logs/<run>.log`.
+/// One process per run keeps concurrent runs' autodiff graphs apart: burn 0.22's graph
+/// bookkeeping is process-wide, and two backward passes on two threads can lose each other's
+/// gradients (tracel-ai/burn#5573). Returns the runs that failed with their errors.
+pub fn run_local_processes(
+    spec: &SweepSpec,
+    spec_path: &Path,
+    exe: &Path,
+    jobs: usize,
+    on_finish: &(dyn Fn(&str, &RunOutcome) + Sync),
+) -> Result<Vec<(String, String)>, SweepError> {
+    let logs = spec.out.join("logs");
+    std::fs::create_dir_all(&logs).map_err(io("create", &logs))?;
+    let queue = Mutex::new(spec.runs()?.into_iter().enumerate());
+    let failures = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1) {
+            scope.spawn(|| loop {
+                let Some((index, run)) = queue.lock().expect("queue lock").next() else {
+                    break;
+                };
+                let result = if run.dir.join(DONE).is_file() {
+                    Ok(None)
+                } else {
+                    run_in_process(
+                        exe,
+                        spec_path,
+                        index,
+                        &logs.join(format!("{}.log", run.name)),
+                    )
+                    .and_then(|()| read_done(&run.dir).map(Some))
+                };
+                if let Err(message) = &result {
+                    failures
+                        .lock()
+                        .expect("failures lock")
+                        .push((run.name.clone(), message.clone()));
+                }
+                on_finish(&run.name, &result);
+            });
+        }
+    });
+    Ok(failures.into_inner().expect("failures lock"))
+}
+
+/// `exe sweep task SPEC --index I`, output appended to `log`; an error names the exit status
+/// and the run's `failed.txt` (or the log) when it did not succeed.
+fn run_in_process(exe: &Path, spec_path: &Path, index: usize, log: &Path) -> Result<(), String> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .map_err(|e| format!("open {}: {e}", log.display()))?;
+    let err_file = file
+        .try_clone()
+        .map_err(|e| format!("open {}: {e}", log.display()))?;
+    let status = std::process::Command::new(exe)
+        .arg("sweep")
+        .arg("task")
+        .arg(spec_path)
+        .arg("--index")
+        .arg(index.to_string())
+        .stdout(file)
+        .stderr(err_file)
+        .status()
+        .map_err(|e| format!("start {}: {e}", exe.display()))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("{status}; see {}", log.display()))
+    }
+}
+
+/// The summary a finished run wrote to `done.json`.
+fn read_done(dir: &Path) -> Result<RunSummary, String> {
+    let path = dir.join(DONE);
+    let text =
+        std::fs::read_to_string(&path).map_err(|e| format!("read {}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("parse {}: {e}", path.display()))
+}
+
+/// Runs every unfinished run of `spec`, `jobs` at a time (threads of this process; their
+/// learner updates take turns, see [`crate::training::UPDATE_LOCK`], so `jobs > 1` only
+/// overlaps acting and tests: [`run_local_processes`] is the parallel executor); returns the
 /// runs that failed with their errors (also written to their `failed.txt`).
 pub fn run_local(
     spec: &SweepSpec,

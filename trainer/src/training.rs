@@ -53,6 +53,25 @@ pub enum TrainError {
     ActorPanic,
 }
 
+/// Held for the whole of every learner update. burn 0.22's autodiff graph bookkeeping is
+/// process-wide, and a backward pass on one thread can free another thread's graph steps and
+/// silently lose a gradient (tracel-ai/burn#5573); so runs trained concurrently in one process
+/// (Python threads, `sweep::run_local` with `jobs > 1`) take turns for their updates. A single
+/// run never waits on it: its actor thread uses no autodiff.
+pub static UPDATE_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// One learner update under [`UPDATE_LOCK`].
+fn locked_update(
+    learner: &mut dyn Learner,
+    batch: &crate::components::EpisodeBatch,
+    episode: u64,
+) -> UpdateStats {
+    let _turn = UPDATE_LOCK
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    learner.train(batch, episode)
+}
+
 /// Episodes the final evaluation of an APS run records to measure its teacher's attention
 /// entropy (`final_attention_entropy`).
 pub const ATTENTION_ENTROPY_EPISODES: usize = 32;
@@ -74,7 +93,7 @@ pub struct Progress {
 }
 
 /// What a finished run reports.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct RunSummary {
     /// The run directory.
     pub run_dir: PathBuf,
@@ -349,7 +368,7 @@ impl Trainer {
                 let t = Instant::now();
                 let stats = can_train.then(|| {
                     let batch = experience.next_batch(sample_rng);
-                    learner.train(&batch, episode_num)
+                    locked_update(learner.as_mut(), &batch, episode_num)
                 });
                 (actor.join(), stats, t.elapsed().as_secs_f64())
             });
@@ -369,7 +388,7 @@ impl Trainer {
             self.add_episodes(&episodes);
             let stats = self.experience.ready().then(|| {
                 let batch = self.experience.next_batch(&mut self.sample_rng);
-                self.learner.train(&batch, self.state.episode)
+                locked_update(self.learner.as_mut(), &batch, self.state.episode)
             });
             let wall_s = started.elapsed().as_secs_f64();
             Ok(Iteration {

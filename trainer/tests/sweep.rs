@@ -93,6 +93,14 @@ fn a_killed_sweep_restarts_without_losing_finished_or_checkpointed_work() {
         "{s:?}"
     );
     assert!(s.iter().all(|r| r.final_test_win.is_some()));
+    // `--jobs 2` ran the unfinished run in its own process (`sweep task`), logging beside.
+    assert!(
+        !out.join(format!("logs/{}.log", first.name)).exists(),
+        "done runs are skipped"
+    );
+    if interrupted {
+        assert!(out.join(format!("logs/{}.log", second.name)).is_file());
+    }
     // The finished run was not touched.
     assert_eq!(
         std::fs::read(first.dir.join("done.json")).unwrap(),

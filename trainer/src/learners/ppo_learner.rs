@@ -514,7 +514,9 @@ impl PpoLearner {
         merge_grads(actor, &mut grads, g.inputs);
         let actor_grad_norm = clip_global_grad_norm(actor, &mut grads, cfg.grad_norm_clip);
 
-        // Critic: clipped, Huber value loss on (normalised) returns.
+        // Critic: clipped, Huber value loss on (normalised) returns. (Not on a second thread
+        // beside the actor's pass: two concurrent backward passes in burn 0.22 can free each
+        // other's graph steps and silently lose gradients, tracel-ai/burn#5573.)
         let critic = &nets.critic;
         let gi = critic
             .rnn
@@ -582,10 +584,16 @@ impl PpoLearner {
         let (rollout, mut stats) = self.prepare_rollout(batch);
         let mut sum = PassStats::default();
         let mut passes = 0usize;
+        // With one minibatch every epoch trains on the same rows: gathered once.
+        let mut cached: Option<(Vec<usize>, MiniBatch)> = None;
         for epoch in plan {
             for part in epoch {
-                let mb = rollout.gather(&part, &self.ad);
-                let p = self.pass(&mb);
+                if cached.as_ref().is_none_or(|(rows, _)| *rows != part) {
+                    let mb = rollout.gather(&part, &self.ad);
+                    cached = Some((part, mb));
+                }
+                let (_, mb) = cached.as_ref().expect("gathered above");
+                let p = self.pass(mb);
                 sum.pg_loss += p.pg_loss;
                 sum.value_loss += p.value_loss;
                 sum.entropy += p.entropy;
