@@ -569,36 +569,61 @@ pub fn run_local_processes(
 ) -> Result<Vec<(String, String)>, SweepError> {
     let logs = spec.out.join("logs");
     std::fs::create_dir_all(&logs).map_err(io("create", &logs))?;
-    let queue = Mutex::new(spec.runs()?.into_iter().enumerate());
+    let runs: Vec<(usize, SweepRun)> = spec.runs()?.into_iter().enumerate().collect();
+    Ok(run_pool(runs, jobs, on_finish, |(index, run)| {
+        if run.dir.join(DONE).is_file() {
+            return Ok(None);
+        }
+        let log = logs.join(format!("{}.log", run.name));
+        run_in_process(exe, spec_path, *index, &log).and_then(|()| read_done(&run.dir).map(Some))
+    }))
+}
+
+/// Runs `work` on every item, `jobs` at a time (threads of this process), reporting each
+/// outcome to `on_finish`; returns the failures.
+fn run_pool<T: HasRunName + Send>(
+    items: Vec<T>,
+    jobs: usize,
+    on_finish: &(dyn Fn(&str, &RunOutcome) + Sync),
+    work: impl Fn(&T) -> RunOutcome + Sync,
+) -> Vec<(String, String)> {
+    let queue = Mutex::new(items.into_iter());
     let failures = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
         for _ in 0..jobs.max(1) {
             scope.spawn(|| loop {
-                let Some((index, run)) = queue.lock().expect("queue lock").next() else {
+                let Some(item) = queue.lock().expect("queue lock").next() else {
                     break;
                 };
-                let result = if run.dir.join(DONE).is_file() {
-                    Ok(None)
-                } else {
-                    run_in_process(
-                        exe,
-                        spec_path,
-                        index,
-                        &logs.join(format!("{}.log", run.name)),
-                    )
-                    .and_then(|()| read_done(&run.dir).map(Some))
-                };
+                let result = work(&item);
                 if let Err(message) = &result {
                     failures
                         .lock()
                         .expect("failures lock")
-                        .push((run.name.clone(), message.clone()));
+                        .push((item.run_name().to_string(), message.clone()));
                 }
-                on_finish(&run.name, &result);
+                on_finish(item.run_name(), &result);
             });
         }
     });
-    Ok(failures.into_inner().expect("failures lock"))
+    failures.into_inner().expect("failures lock")
+}
+
+/// What [`run_pool`] names an item by.
+trait HasRunName {
+    fn run_name(&self) -> &str;
+}
+
+impl HasRunName for SweepRun {
+    fn run_name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl HasRunName for (usize, SweepRun) {
+    fn run_name(&self) -> &str {
+        &self.1.name
+    }
 }
 
 /// `exe sweep task SPEC --index I`, output appended to `log`; an error names the exit status
@@ -647,26 +672,9 @@ pub fn run_local(
     on_finish: &(dyn Fn(&str, &RunOutcome) + Sync),
 ) -> Result<Vec<(String, String)>, SweepError> {
     std::fs::create_dir_all(&spec.out).map_err(io("create", &spec.out))?;
-    let queue = Mutex::new(spec.runs()?.into_iter());
-    let failures = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.max(1) {
-            scope.spawn(|| loop {
-                let Some(run) = queue.lock().expect("queue lock").next() else {
-                    break;
-                };
-                let result = run_recording_failure(&run).map_err(|e| e.to_string());
-                if let Err(message) = &result {
-                    failures
-                        .lock()
-                        .expect("failures lock")
-                        .push((run.name.clone(), message.clone()));
-                }
-                on_finish(&run.name, &result);
-            });
-        }
-    });
-    Ok(failures.into_inner().expect("failures lock"))
+    Ok(run_pool(spec.runs()?, jobs, on_finish, |run| {
+        run_recording_failure(run).map_err(|e| e.to_string())
+    }))
 }
 
 /// Trains run `index` of the grid (one SLURM array task): skips it when done, resumes it from

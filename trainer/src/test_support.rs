@@ -65,6 +65,31 @@ impl Default for BenchConfig {
     }
 }
 
+/// A one-agent, one-action episode with these rewards, terminated at its end or cut by the
+/// time limit (the TD(λ) and GAE tests).
+pub fn reward_episode(rewards: &[f32], terminal: bool) -> Episode {
+    let l = rewards.len();
+    Episode {
+        len: l,
+        obs: vec![0.0; l + 1],
+        state: vec![0.0; l + 1],
+        avail: vec![true; l + 1],
+        actions: vec![0; l],
+        reward: rewards.to_vec(),
+        terminated: (0..l).map(|s| terminal && s + 1 == l).collect(),
+        episode_return: rewards.iter().sum(),
+        battle_won: false,
+    }
+}
+
+/// The shape of [`reward_episode`]s.
+pub const REWARD_EPISODE_SHAPE: EpisodeShape = EpisodeShape {
+    n_agents: 1,
+    n_actions: 1,
+    obs_dim: 1,
+    state_dim: 1,
+};
+
 /// The episode shape of a bench config.
 pub fn bench_shape(c: &BenchConfig) -> EpisodeShape {
     EpisodeShape {
@@ -141,16 +166,21 @@ pub fn synthetic_episodes(c: &BenchConfig, seed: u64) -> Vec<Episode> {
         .collect()
 }
 
-/// A QMIX learner at the bench's shapes with pymarl2's update settings (inputs obs + last
-/// action + agent id; `nets` = GRU size, mixer embed, hypernet size), initialised from seed 0.
-pub fn bench_learner(c: &BenchConfig, nets: (usize, usize, usize), device: &Device) -> QLearner {
-    let spec = AgentInputSpec {
+/// The agent input layout of the bench learners: obs, last action, agent id.
+fn bench_spec(c: &BenchConfig) -> AgentInputSpec {
+    AgentInputSpec {
         obs_dim: c.obs_dim,
         n_agents: c.n_agents,
         n_actions: c.n_actions,
         last_action: true,
         agent_id: true,
-    };
+    }
+}
+
+/// A QMIX learner at the bench's shapes with pymarl2's update settings (inputs obs + last
+/// action + agent id; `nets` = GRU size, mixer embed, hypernet size), initialised from seed 0.
+pub fn bench_learner(c: &BenchConfig, nets: (usize, usize, usize), device: &Device) -> QLearner {
+    let spec = bench_spec(c);
     let lcfg = LearnerConfig {
         gamma: 0.99,
         td_lambda: 0.6,
@@ -182,13 +212,7 @@ pub fn bench_ppo_learner(
     (epochs, minibatches): (usize, usize),
     device: &Device,
 ) -> PpoLearner {
-    let spec = AgentInputSpec {
-        obs_dim: c.obs_dim,
-        n_agents: c.n_agents,
-        n_actions: c.n_actions,
-        last_action: true,
-        agent_id: true,
-    };
+    let spec = bench_spec(c);
     let cfg = PpoConfig {
         gamma: 0.99,
         gae_lambda: 0.95,

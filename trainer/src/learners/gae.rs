@@ -116,31 +116,9 @@ impl ValueNorm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::components::{Episode, EpisodeShape};
 
-    const SHAPE: EpisodeShape = EpisodeShape {
-        n_agents: 1,
-        n_actions: 1,
-        obs_dim: 1,
-        state_dim: 1,
-    };
+    use crate::test_support::{reward_episode as ep, REWARD_EPISODE_SHAPE as SHAPE};
 
-    fn ep(rewards: &[f32], terminal: bool) -> Episode {
-        let l = rewards.len();
-        Episode {
-            len: l,
-            obs: vec![0.0; l + 1],
-            state: vec![0.0; l + 1],
-            avail: vec![true; l + 1],
-            actions: vec![0; l],
-            reward: rewards.to_vec(),
-            terminated: (0..l).map(|s| terminal && s + 1 == l).collect(),
-            episode_return: rewards.iter().sum(),
-            battle_won: false,
-        }
-    }
-
-    /// Hand-computed GAE on a terminated and a time-limited episode (padded to T = 3).
     #[test]
     fn gae_matches_the_recursion_by_hand() {
         let (a, b) = (ep(&[1.0, 0.0, 2.0], true), ep(&[0.5, 1.0], false));

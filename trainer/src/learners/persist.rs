@@ -87,34 +87,41 @@ fn load_networks(
     })
 }
 
+/// Adam's state as `optimizer.bpk` in `dir`.
+fn save_optimizer(optim: &burn::optim::ModuleOptimizer, dir: &Path) -> Result<(), ModuleFileError> {
+    let path = dir.join("optimizer.bpk");
+    optim.save(&path).map_err(|e| ModuleFileError {
+        what: "save",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// `fresh` with the state [`save_optimizer`] wrote into `dir`.
+fn load_optimizer(
+    fresh: burn::optim::ModuleOptimizer,
+    dir: &Path,
+) -> Result<burn::optim::ModuleOptimizer, ModuleFileError> {
+    let path = dir.join("optimizer.bpk");
+    fresh.load(&path).map_err(|e| ModuleFileError {
+        what: "load",
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
 /// A Q-learner's part of a checkpoint: online and target networks and Adam's state.
 pub(crate) fn save_q_learner(learner: &QLearner, dir: &Path) -> Result<(), ModuleFileError> {
     save_networks(learner.online(), dir, "")?;
     save_networks(learner.target(), dir, "target_")?;
-    let opt_path = dir.join("optimizer.bpk");
-    learner
-        .optimizer()
-        .save(&opt_path)
-        .map_err(|e| ModuleFileError {
-            what: "save",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })
+    save_optimizer(learner.optimizer(), dir)
 }
 
 /// Loads what [`save_q_learner`] wrote into `learner`.
 pub(crate) fn load_q_learner(dir: &Path, learner: &mut QLearner) -> Result<(), ModuleFileError> {
     let online = load_networks(learner.online(), dir, "")?;
     let target = load_networks(learner.target(), dir, "target_")?;
-    let opt_path = dir.join("optimizer.bpk");
-    let optim = learner
-        .fresh_optimizer()
-        .load(&opt_path)
-        .map_err(|e| ModuleFileError {
-            what: "load",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+    let optim = load_optimizer(learner.fresh_optimizer(), dir)?;
     learner.restore(online, target, optim);
     Ok(())
 }
@@ -125,15 +132,7 @@ pub(crate) fn save_ppo_learner(learner: &PpoLearner, dir: &Path) -> Result<(), M
     let nets = learner.networks();
     save_module(nets.actor.clone(), &dir.join("agent.bpk"))?;
     save_module(nets.critic.clone(), &dir.join("critic.bpk"))?;
-    let opt_path = dir.join("optimizer.bpk");
-    learner
-        .optimizer()
-        .save(&opt_path)
-        .map_err(|e| ModuleFileError {
-            what: "save",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })
+    save_optimizer(learner.optimizer(), dir)
 }
 
 /// Loads what [`save_ppo_learner`] wrote into `learner`.
@@ -144,15 +143,7 @@ pub(crate) fn load_ppo_learner(
     let template = learner.networks();
     let actor = load_module(template.actor.clone(), &dir.join("agent.bpk"))?;
     let critic = load_module(template.critic.clone(), &dir.join("critic.bpk"))?;
-    let opt_path = dir.join("optimizer.bpk");
-    let optim = learner
-        .fresh_optimizer()
-        .load(&opt_path)
-        .map_err(|e| ModuleFileError {
-            what: "load",
-            path: opt_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+    let optim = load_optimizer(learner.fresh_optimizer(), dir)?;
     learner.restore(super::PpoNetworks { actor, critic }, optim);
     Ok(())
 }
