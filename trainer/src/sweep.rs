@@ -863,6 +863,9 @@ contra_partners_only = true
         let mut n = 0;
         for entry in std::fs::read_dir(dir).unwrap() {
             let path = entry.unwrap().path();
+            if path.extension().is_none_or(|e| e != "toml") {
+                continue; // a sweep's log beside its spec
+            }
             let spec = SweepSpec::from_file(&path).unwrap();
             assert!(!spec.runs().unwrap().is_empty());
             n += 1;
