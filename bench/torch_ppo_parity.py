@@ -16,11 +16,15 @@ exits 1 when one exceeds --tol.
 """
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
 import torch
 import torch.nn as nn
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from torch_update_parity import load_linear  # noqa: E402
 
 
 class RnnAgent(nn.Module):
@@ -41,12 +45,8 @@ class RnnAgent(nn.Module):
 
 
 def load(agent, p):
-    def lin(layer, q):
-        layer.weight.data = torch.tensor(q["weight"], dtype=torch.float32).view_as(layer.weight)
-        layer.bias.data = torch.tensor(q["bias"], dtype=torch.float32).view_as(layer.bias)
-
-    lin(agent.fc1, p["fc1"])
-    lin(agent.fc2, p["fc2"])
+    load_linear(agent.fc1, p["fc1"])
+    load_linear(agent.fc2, p["fc2"])
     agent.rnn.weight_ih.data = torch.tensor(p["rnn_ih"]["weight"]).view_as(agent.rnn.weight_ih)
     agent.rnn.bias_ih.data = torch.tensor(p["rnn_ih"]["bias"]).view_as(agent.rnn.bias_ih)
     agent.rnn.weight_hh.data = torch.tensor(p["rnn_hh"]["weight"]).view_as(agent.rnn.weight_hh)
