@@ -4,11 +4,12 @@
 # onnxruntime (`export/tests/onnx_check.py --latency`: checks the Q-values, then times one
 # `session.run` per decision, 1 intra- and 1 inter-op thread) and through the runtime
 # (`runtime/examples/time_decisions.rs`: the same passes over the same decisions, f32 with the
-# lane and the reference kernels, int8, and `act_batch`), then prints a table and the ratio.
+# column, lane and reference kernels, int8, and `act_batch`), then prints a table and the ratios.
 # Defaults: the trained 3m agent and its recorded episode in firmware/data/.
 #
 #   export/scripts/ort_compare.sh [WEIGHTS.bin [RECORD.jsonl]]
 #   REPEATS=100 BATCH=1024 EXPORT=target/release/export export/scripts/ort_compare.sh
+#   ONNX=agent.onnx export/scripts/ort_compare.sh    # an already exported agent.onnx of WEIGHTS
 #
 # Needs `pip install onnx onnxruntime numpy`; builds the release `export` binary (burn, slow the
 # first time) and the `time_decisions` example. Writes onnx.json / rust.json to $OUT (default a
@@ -29,9 +30,13 @@ else
 fi
 python3 -c "import onnx, onnxruntime, numpy" || { echo "ort_compare.sh: ERROR: pip install onnx onnxruntime numpy" >&2; exit 2; }
 
-[ -x "$E" ] || cargo build --release -p aps-export --bin export
 cargo build --release -p aps-runtime --example time_decisions
-"$E" --weights "$weights" --format onnx --to "$out/agent.onnx" >&2
+if [ -n "${ONNX:-}" ]; then
+  cp "$ONNX" "$out/agent.onnx"
+else
+  [ -x "$E" ] || cargo build --release -p aps-export --bin export
+  "$E" --weights "$weights" --format onnx --to "$out/agent.onnx" >&2
+fi
 python3 export/tests/onnx_check.py --onnx "$out/agent.onnx" --record "$record" --latency "$repeats" >"$out/onnx.json"
 "$target_dir/release/examples/time_decisions" "$weights" "$record" --repeats "$repeats" --batch "$batch" >"$out/rust.json"
 
@@ -47,14 +52,19 @@ print(f"{weights}: {rust['decisions']} recorded decisions, {rust['macs_per_decis
       f"recording: actions {check['action_agreement']:.4f}, max |dQ| {check['max_abs_dq']:.1e}")
 print("| path | ns/decision (median) | fastest pass | vs onnxruntime |")
 print("| --- | --- | --- | --- |")
-rows = [("onnxruntime, 1 thread", ort), ("runtime f32, lane kernels", rust["f32_lanes"]),
+rows = [("onnxruntime, 1 thread", ort), ("runtime f32, column kernels", rust["f32_columns"]),
+        ("runtime f32, lane kernels", rust["f32_lanes"]),
         ("runtime f32, reference kernels", rust["f32_reference"]),
         ("runtime int8 (f32 obs in)", rust["int8_f32_obs"])]
 for name, d in rows:
     print(f"| {name} | {ns(d):.0f} | {d['ns_per_decision_min']:.0f} | {ns(ort) / ns(d):.1f}x |")
-for key, name in [("batch_f32_lanes", "lane kernels"), ("batch_f32_reference", "reference kernels")]:
+for key, name in [("batch_f32_columns", "column kernels"), ("batch_f32_lanes", "lane kernels"),
+                  ("batch_f32_reference", "reference kernels")]:
     b = rust[key]
     print(f"act_batch, {b['batch']} agents, {name}: {b['decisions_per_s_median']:,.0f} decisions/s "
           f"(median; best {b['decisions_per_s_max']:,.0f})")
-print(f"ratio onnxruntime / runtime f32 (lanes): {ns(ort) / ns(rust['f32_lanes']):.1f}")
+print(f"ratio onnxruntime / runtime f32 (columns): {ns(ort) / ns(rust['f32_columns']):.1f}; "
+      f"(lanes): {ns(ort) / ns(rust['f32_lanes']):.1f}; columns vs lanes: "
+      f"{ns(rust['f32_lanes']) / ns(rust['f32_columns']):.2f}x, vs reference: "
+      f"{ns(rust['f32_reference']) / ns(rust['f32_columns']):.2f}x")
 PY

@@ -64,6 +64,8 @@ typedef enum ApsStatus {
   APS_STATUS_INTEGER_RANGE = 22,
   // An int8 requantisation pair or row padding is invalid.
   APS_STATUS_INVALID_QUANTIZATION = 23,
+  // The column storage given to `aps_policy_use_columns` is too short.
+  APS_STATUS_COLUMN_STORAGE_TOO_SHORT = 24,
   // Another load error (a newer runtime's).
   APS_STATUS_LOAD_OTHER = 29,
   // Wrong observation length.
@@ -133,6 +135,24 @@ size_t aps_agent_state_size(void);
 // # Safety
 // `bytes` points to `len` readable bytes; `out` points to writable `ApsPolicy` storage.
 enum ApsStatus aps_policy_load(const uint8_t *bytes, size_t len, struct ApsPolicy *out);
+
+// Writes to `out` the number of `float`s `aps_policy_use_columns` needs for `policy` (its
+// weights once more; 0 for an int8 policy).
+//
+// # Safety
+// `policy` points to `ApsPolicy` storage; `out` to a writable `size_t`.
+enum ApsStatus aps_policy_column_storage_len(const struct ApsPolicy *policy, size_t *out);
+
+// Switches a loaded f32 policy to the column-major kernels (the fastest on hosts; see the
+// runtime's `columns` module): writes a transposed copy of the weights into `storage`
+// (`len` floats, at least `aps_policy_column_storage_len`) and keeps using it. Keep `storage`
+// valid and unchanged while `policy` is used. An int8 policy is left as it is. On
+// `APS_STATUS_COLUMN_STORAGE_TOO_SHORT` nothing changes.
+//
+// # Safety
+// `policy` points to loaded `ApsPolicy` storage not used elsewhere during the call; `storage`
+// to `len` writable floats that nothing else writes while the policy is used.
+enum ApsStatus aps_policy_use_columns(struct ApsPolicy *policy, float *storage, size_t len);
 
 // Writes the policy's dimensions to `out`.
 //

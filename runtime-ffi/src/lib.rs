@@ -151,6 +151,8 @@ pub enum ApsStatus {
     IntegerRange = 22,
     /// An int8 requantisation pair or row padding is invalid.
     InvalidQuantization = 23,
+    /// The column storage given to `aps_policy_use_columns` is too short.
+    ColumnStorageTooShort = 24,
     /// Another load error (a newer runtime's).
     LoadOther = 29,
     /// Wrong observation length.
@@ -198,6 +200,7 @@ impl From<LoadError> for ApsStatus {
             LoadError::NonFiniteWeight { .. } => ApsStatus::NonFiniteWeight,
             LoadError::IntegerRange { .. } => ApsStatus::IntegerRange,
             LoadError::InvalidQuantization { .. } => ApsStatus::InvalidQuantization,
+            LoadError::ColumnStorageTooShort { .. } => ApsStatus::ColumnStorageTooShort,
             _ => ApsStatus::LoadOther,
         }
     }
@@ -359,6 +362,63 @@ pub unsafe extern "C" fn aps_policy_load(
         // SAFETY: `out` is valid for writes of an `ApsPolicy`, which is at least as large and
         // as aligned as a `PolicyCell` (compile-time asserts).
         unsafe { std::ptr::write(out.cast::<PolicyCell>(), cell) };
+        Ok(())
+    })
+}
+
+/// Writes to `out` the number of `float`s `aps_policy_use_columns` needs for `policy` (its
+/// weights once more; 0 for an int8 policy).
+///
+/// # Safety
+/// `policy` points to `ApsPolicy` storage; `out` to a writable `size_t`.
+#[no_mangle]
+pub unsafe extern "C" fn aps_policy_column_storage_len(
+    policy: *const ApsPolicy,
+    out: *mut usize,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        let p = unsafe { policy_ref(policy)? };
+        // SAFETY: contract of this function.
+        let out = unsafe { slice_out(out, 1)? }.ok_or(ApsStatus::NullPointer)?;
+        out[0] = p.column_storage_len();
+        Ok(())
+    })
+}
+
+/// Switches a loaded f32 policy to the column-major kernels (the fastest on hosts; see the
+/// runtime's `columns` module): writes a transposed copy of the weights into `storage`
+/// (`len` floats, at least `aps_policy_column_storage_len`) and keeps using it. Keep `storage`
+/// valid and unchanged while `policy` is used. An int8 policy is left as it is. On
+/// `APS_STATUS_COLUMN_STORAGE_TOO_SHORT` nothing changes.
+///
+/// # Safety
+/// `policy` points to loaded `ApsPolicy` storage not used elsewhere during the call; `storage`
+/// to `len` writable floats that nothing else writes while the policy is used.
+#[no_mangle]
+pub unsafe extern "C" fn aps_policy_use_columns(
+    policy: *mut ApsPolicy,
+    storage: *mut f32,
+    len: usize,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        let current = *unsafe { policy_ref(policy)? };
+        // SAFETY: `storage` is `len` writable floats that the caller keeps valid and does
+        // not write while the policy lives (function doc), which the `'static` stands for.
+        let storage: &'static mut [f32] = match unsafe { slice_out(storage, len)? } {
+            Some(s) => s,
+            None if len == 0 => &mut [],
+            None => return Err(ApsStatus::NullPointer),
+        };
+        let policy_new = current.with_column_storage(storage)?;
+        let cell = PolicyCell {
+            tag: POLICY_TAG,
+            policy: policy_new,
+        };
+        // SAFETY: `policy` points to a loaded `PolicyCell` (checked by `policy_ref`), which
+        // this call replaces as a whole.
+        unsafe { std::ptr::write(policy.cast::<PolicyCell>(), cell) };
         Ok(())
     })
 }
@@ -760,6 +820,7 @@ pub extern "C" fn aps_status_str(status: ApsStatus) -> *const c_char {
         ApsStatus::NonFiniteWeight => b"non-finite weight\0",
         ApsStatus::IntegerRange => b"int8 layer too wide\0",
         ApsStatus::InvalidQuantization => b"invalid int8 quantisation\0",
+        ApsStatus::ColumnStorageTooShort => b"column storage too short\0",
         ApsStatus::LoadOther => b"load error\0",
         ApsStatus::ObservationLength => b"wrong observation length\0",
         ApsStatus::NonFiniteObservation => b"non-finite observation\0",

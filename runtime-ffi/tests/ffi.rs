@@ -86,19 +86,40 @@ fn uninitialised_storage_and_null_pointers_are_refused() {
     }
 }
 
-/// Runs 10 decisions through the C interface and through the runtime; returns whether all
-/// actions and Q-values matched.
-fn same_decisions(file: &[u8], fixed: bool) {
-    let policy = Policy::from_bytes(file).unwrap();
+/// Runs 10 decisions through the C interface and through the runtime (with the column
+/// kernels on both sides when `columns`); asserts that all actions and Q-values match.
+fn same_decisions(file: &[u8], fixed: bool, columns: bool) {
+    let mut rust_storage = vec![0.0f32; Policy::from_bytes(file).unwrap().column_storage_len()];
+    let mut c_storage = rust_storage.clone();
+    let mut policy = Policy::from_bytes(file).unwrap();
+    if columns {
+        policy = policy.with_column_storage(&mut rust_storage).unwrap();
+    }
     let mut reference = AgentState::<128>::new(&policy).unwrap();
     let mut p = zeroed_policy();
     let mut s = zeroed_state();
-    // SAFETY: `file` outlives `p`; the storage is ours.
+    // SAFETY: `file` and `c_storage` outlive `p`; the storage is ours.
     unsafe {
         assert_eq!(
             aps_policy_load(file.as_ptr(), file.len(), &mut p),
             ApsStatus::Ok
         );
+        if columns {
+            let mut len = usize::MAX;
+            assert_eq!(aps_policy_column_storage_len(&p, &mut len), ApsStatus::Ok);
+            assert_eq!(len, c_storage.len());
+            if len > 0 {
+                // Too short: refused, nothing changes.
+                assert_eq!(
+                    aps_policy_use_columns(&mut p, c_storage.as_mut_ptr(), len - 1),
+                    ApsStatus::ColumnStorageTooShort
+                );
+            }
+            assert_eq!(
+                aps_policy_use_columns(&mut p, c_storage.as_mut_ptr(), len),
+                ApsStatus::Ok
+            );
+        }
         assert_eq!(aps_agent_state_init(&p, &mut s), ApsStatus::Ok);
         let mut info = ApsPolicyInfo::default();
         assert_eq!(aps_policy_info(&p, &mut info), ApsStatus::Ok);
@@ -172,9 +193,12 @@ fn same_decisions(file: &[u8], fixed: bool) {
 #[test]
 fn decisions_equal_the_runtime_for_both_kinds() {
     let f32_file = runtime::testing::random_model(&spec(), 3).unwrap();
-    same_decisions(&f32_file, false);
+    same_decisions(&f32_file, false, false);
+    same_decisions(&f32_file, false, true);
     let int_file = quantize_int8_file(&f32_file, &Default::default()).unwrap();
-    same_decisions(&int_file, true);
+    same_decisions(&int_file, true, false);
+    // An int8 policy needs no column storage and keeps its kernels.
+    same_decisions(&int_file, true, true);
 }
 
 #[test]

@@ -2,10 +2,11 @@
 //! which checksums and validates the whole file), for the f32 file and its int8 quantisation
 //! (`decision_int8/…`: `Policy::act_fixed` on a Q3.12 observation, no floating point).
 //!
-//! The f32 decision runs twice in the same process, interleaved per model: `decision/…` with
-//! the default kernels (lane-parallel on hosts) and `decision_reference/…` with the scalar
-//! reference (the old sequential order), so the ratio is measured under the same load.
-//! `decision_batch64/…` and `decision_batch1024/…` (and their `_reference` twins) time one
+//! The f32 decision runs three times in the same process, one after another per model:
+//! `decision/…` with the default kernels (lane-parallel on hosts), `decision_reference/…` with
+//! the scalar reference (the old sequential order) and `decision_columns/…` with the column
+//! kernels (`Policy::with_column_storage`).
+//! `decision_batch64/…` and `decision_batch1024/…` (and their `_reference`/`_columns` twins) time one
 //! `Policy::act_batch` over 64 / 1024 agents; criterion reports the throughput in decisions/s
 //! (`Kelem/s`).
 //!
@@ -57,11 +58,18 @@ fn bench(c: &mut Criterion) {
         let obs: Vec<f32> = (0..spec.obs_dim).map(|k| (k as f32 * 0.37).sin()).collect();
         let avail = vec![true; spec.n_actions as usize];
         let n_agents = spec.n_agents as usize;
-        for (label, kernels) in [
-            ("", F32Kernels::DEFAULT),
-            ("_reference", F32Kernels::Reference),
-        ] {
-            let policy = policy.with_f32_kernels(kernels);
+        let mut storage = vec![0.0f32; policy.column_storage_len()];
+        let variants = [
+            ("", policy.with_f32_kernels(F32Kernels::DEFAULT)),
+            ("_reference", policy.with_f32_kernels(F32Kernels::Reference)),
+            (
+                "_columns",
+                policy
+                    .with_column_storage(&mut storage)
+                    .expect("storage of the right length"),
+            ),
+        ];
+        for (label, policy) in variants {
             let mut states: Vec<AgentState<64>> = (0..n_agents)
                 .map(|_| AgentState::new(&policy).expect("capacity"))
                 .collect();
@@ -84,14 +92,7 @@ fn bench(c: &mut Criterion) {
                 })
             });
         }
-        for (batch, (label, kernels)) in BATCHES.into_iter().flat_map(|b| {
-            [
-                ("", F32Kernels::DEFAULT),
-                ("_reference", F32Kernels::Reference),
-            ]
-            .map(|k| (b, k))
-        }) {
-            let policy = policy.with_f32_kernels(kernels);
+        for (batch, (label, policy)) in BATCHES.into_iter().flat_map(|b| variants.map(|v| (b, v))) {
             let mut states: Vec<AgentState<64>> = (0..batch)
                 .map(|_| AgentState::new(&policy).expect("capacity"))
                 .collect();

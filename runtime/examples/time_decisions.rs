@@ -1,8 +1,9 @@
 //! Host time per decision of a weights file on a recording (`trainer eval --record` JSON
 //! lines), the way `export/tests/onnx_check.py --latency` times onnxruntime: passes over every
 //! recorded decision in order (the recorded last action fed in, hidden state reset at `t = 0`),
-//! median and fastest pass in ns per decision, the passes of the three variants alternating. Timed: f32 with the default (lane) kernels, f32
-//! with the reference kernels, the int8 quantisation of the same file (f32 observations in),
+//! median and fastest pass in ns per decision, the passes of the variants alternating. Timed:
+//! f32 with the column kernels (`Policy::with_column_storage`), with the default (lane)
+//! kernels and with the reference kernels, the int8 quantisation of the same file (f32 observations in),
 //! and `Policy::act_batch` over `--batch` slots (decisions per second). Prints one JSON object.
 //!
 //! ```text
@@ -176,17 +177,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let int8 = Policy::from_bytes(&int8_bytes)?;
     let reference = policy.with_f32_kernels(F32Kernels::Reference);
     let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
-    let singles = time_passes(&[lanes, reference, int8], &rows, repeats)?;
-    let batches = time_batch(&[lanes, reference], &rows, batch, repeats)?;
+    let mut storage = vec![0.0f32; policy.column_storage_len()];
+    let columns = policy.with_column_storage(&mut storage)?;
+    let singles = time_passes(&[columns, lanes, reference, int8], &rows, repeats)?;
+    let batches = time_batch(&[columns, lanes, reference], &rows, batch, repeats)?;
     let report = json!({
         "decisions": rows.len(),
         "repeats": repeats,
         "macs_per_decision": policy.spec().macs_per_decision(),
-        "f32_lanes": singles[0],
-        "f32_reference": singles[1],
-        "int8_f32_obs": singles[2],
-        "batch_f32_lanes": batches[0],
-        "batch_f32_reference": batches[1],
+        "f32_columns": singles[0],
+        "f32_lanes": singles[1],
+        "f32_reference": singles[2],
+        "int8_f32_obs": singles[3],
+        "batch_f32_columns": batches[0],
+        "batch_f32_lanes": batches[1],
+        "batch_f32_reference": batches[2],
     });
     println!("{report}");
     Ok(())

@@ -114,6 +114,14 @@ pub enum LoadError {
         /// The row.
         row: usize,
     },
+    /// The storage given to [`Policy::with_column_storage`](crate::Policy::with_column_storage)
+    /// is shorter than [`Policy::column_storage_len`](crate::Policy::column_storage_len).
+    ColumnStorageTooShort {
+        /// f32 elements needed.
+        needed: usize,
+        /// f32 elements given.
+        actual: usize,
+    },
 }
 
 /// A model dimension named in [`LoadError::InvalidDimension`] and [`ActError`] context.
@@ -309,6 +317,10 @@ impl fmt::Display for LoadError {
                 )
             }
             LoadError::MalformedHeader => f.write_str("malformed header"),
+            LoadError::ColumnStorageTooShort { needed, actual } => write!(
+                f,
+                "column storage too short: {needed} f32 elements needed, {actual} given"
+            ),
             LoadError::UnsupportedNumericKind { found } => {
                 write!(f, "unsupported numeric kind {found}")
             }

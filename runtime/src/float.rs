@@ -7,6 +7,8 @@
 //! the lane-parallel one of [`crate::lanes`] (SIMD on hosts). Both are deterministic functions
 //! of the input bits on every target; they differ from each other by reordered f32 sums.
 
+#[cfg(feature = "columns")]
+use crate::columns::ColumnNet;
 use crate::format::Fc1Layout;
 use crate::kernels::{self, F32Le, GruParams, MatrixLe};
 use crate::lanes;
@@ -21,6 +23,11 @@ pub enum F32Kernels {
     /// compiler; Q-values within 1e-5 of the reference and identical greedy actions on the
     /// tested models.
     Lanes,
+    /// The column-major kernels ([`crate::columns`]) on a transposed copy of the weights in
+    /// caller-owned storage, set by [`crate::Policy::with_column_storage`]: the reference's
+    /// sums bit for bit, polynomial `sigmoid`/`tanh`; the fastest on hosts. A policy without
+    /// that storage cannot run them ([`crate::Policy::with_f32_kernels`] keeps its kernels).
+    Columns,
 }
 
 impl F32Kernels {
@@ -44,6 +51,23 @@ impl F32Kernels {
 impl Default for F32Kernels {
     fn default() -> Self {
         F32Kernels::DEFAULT
+    }
+}
+
+/// Stands in for `ColumnNet` when the `columns` feature is off (never constructed).
+#[cfg(not(feature = "columns"))]
+enum NoColumns {}
+
+#[cfg(not(feature = "columns"))]
+impl NoColumns {
+    fn step<const H: usize>(&self, _: &[f32], _: usize, _: Option<usize>, _: &mut [f32]) {
+        match *self {}
+    }
+    fn q_value(&self, _: usize, _: &[f32]) -> f32 {
+        match *self {}
+    }
+    fn q_values(&self, _: &[f32], _: &mut [f32]) {
+        match *self {}
     }
 }
 
@@ -141,9 +165,29 @@ pub struct F32Net<'a> {
     pub fc2: LinearLe<'a>,
     /// The summation order of every layer.
     pub kernels: F32Kernels,
+    /// The column storage written by [`columns::fill`], when the caller gave one (needed by
+    /// [`F32Kernels::Columns`]).
+    pub columns: Option<&'a [f32]>,
 }
 
-impl F32Net<'_> {
+impl<'a> F32Net<'a> {
+    /// The column-major view of the layers, when [`F32Kernels::Columns`] runs.
+    #[cfg(feature = "columns")]
+    #[inline(always)]
+    fn column_net(&self) -> Option<ColumnNet<'a>> {
+        match (self.kernels, self.columns) {
+            (F32Kernels::Columns, Some(storage)) => ColumnNet::view(self, storage),
+            _ => None,
+        }
+    }
+
+    /// Without the `columns` feature no policy has column storage.
+    #[cfg(not(feature = "columns"))]
+    #[inline(always)]
+    fn column_net(&self) -> Option<NoColumns> {
+        None
+    }
+
     /// One step up to the new hidden state: reads `h` and writes `h'` into it, for agent
     /// `agent_id` after `last_action` (`None` at the first step). `H` bounds `d_h` and `d_e`
     /// (the caller has checked every length, id and action; mismatched lengths use common
@@ -160,15 +204,21 @@ impl F32Net<'_> {
                 self.step_with::<ReferenceSums, H>(obs, agent_id, last_action, h)
             }
             F32Kernels::Lanes => self.step_with::<LaneSums, H>(obs, agent_id, last_action, h),
+            F32Kernels::Columns => match self.column_net() {
+                Some(net) => net.step::<H>(obs, agent_id, last_action, h),
+                // Unreachable through `Policy` (it sets `Columns` only with storage).
+                None => self.step_with::<LaneSums, H>(obs, agent_id, last_action, h),
+            },
         }
     }
 
     /// `Q[a] = fc2(h)[a]` (0 for an action out of range).
     pub fn q_value(&self, a: usize, h: &[f32]) -> f32 {
         match self.fc2.b.get(a) {
-            Some(b) if a < self.fc2.rows() => match self.kernels {
-                F32Kernels::Reference => kernels::dot(self.fc2.w.row(a), h) + b,
-                F32Kernels::Lanes => lanes::dot(self.fc2.w.row(a), h) + b,
+            Some(b) if a < self.fc2.rows() => match (self.kernels, self.column_net()) {
+                (F32Kernels::Reference, _) => kernels::dot(self.fc2.w.row(a), h) + b,
+                (_, Some(net)) => net.q_value(a, h),
+                _ => lanes::dot(self.fc2.w.row(a), h) + b,
             },
             _ => 0.0,
         }
@@ -177,9 +227,10 @@ impl F32Net<'_> {
     /// All Q-values `fc2(h)` into `q[..n_actions]` (fewer when `q` is shorter), four rows per
     /// pass; each equal in bits to [`q_value`](Self::q_value).
     pub fn q_values(&self, h: &[f32], q: &mut [f32]) {
-        match self.kernels {
-            F32Kernels::Reference => kernels::linear(self.fc2.w, self.fc2.b, h, q),
-            F32Kernels::Lanes => lanes::linear(self.fc2.w, self.fc2.b, h, q),
+        match (self.kernels, self.column_net()) {
+            (F32Kernels::Reference, _) => kernels::linear(self.fc2.w, self.fc2.b, h, q),
+            (_, Some(net)) => net.q_values(h, q),
+            _ => lanes::linear(self.fc2.w, self.fc2.b, h, q),
         }
     }
 

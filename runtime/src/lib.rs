@@ -62,6 +62,8 @@
 #[cfg(feature = "std")]
 extern crate std;
 
+#[cfg(feature = "columns")]
+pub mod columns;
 pub mod dsp;
 pub mod error;
 pub mod fixed;

@@ -18,6 +18,8 @@
 //! dispatches to the network of its kind and takes the masked argmax
 //! ([`kernels::argmax_masked_generic`], one rule for both).
 
+#[cfg(feature = "columns")]
+use crate::columns;
 use crate::error::{ActError, BatchError, BatchPart, LoadError};
 use crate::fixed::{self, QLinear, QNet};
 use crate::float::{F32Kernels, F32Net, LinearLe};
@@ -73,6 +75,9 @@ pub fn observation_to_q12(v: f32) -> i16 {
 pub fn q12_to_f32(q: i32) -> f32 {
     q as f32 / fixed::ACT_ONE as f32
 }
+
+/// Most actions whose Q-values `act` computes in one pass on the stack (more: one at a time).
+const Q_BLOCK: usize = 32;
 
 /// A header dimension as `usize` (`parse` bounded it by [`format::MAX_DIM`]).
 fn dim(v: u32) -> usize {
@@ -188,6 +193,7 @@ impl<'a> Policy<'a> {
                     },
                     fc2: linear(fc2)?,
                     kernels: F32Kernels::DEFAULT,
+                    columns: None,
                 })
             }
         };
@@ -218,12 +224,67 @@ impl<'a> Policy<'a> {
     /// [`Policy::from_bytes`] picks [`F32Kernels::DEFAULT`]: the lane-parallel (SIMD) order on
     /// hosts, the sequential reference on Cortex-M. Use [`F32Kernels::Reference`] on a host to
     /// reproduce a microcontroller's Q-value bits exactly.
+    /// [`F32Kernels::Columns`] needs the storage of
+    /// [`with_column_storage`](Self::with_column_storage): without it, asking for them keeps
+    /// the current kernels (read [`f32_kernels`](Self::f32_kernels) back to see which run).
     #[must_use]
     pub fn with_f32_kernels(mut self, kernels: F32Kernels) -> Self {
         if let Net::F32(net) = &mut self.net {
-            net.kernels = kernels;
+            if kernels != F32Kernels::Columns || net.columns.is_some() {
+                net.kernels = kernels;
+            }
         }
         self
+    }
+
+    #[cfg(feature = "columns")]
+    /// f32 elements of the storage [`with_column_storage`](Self::with_column_storage) needs:
+    /// the weights and biases once more (`weight_bytes / 4` for an f32 policy), 0 for an int8
+    /// policy.
+    pub fn column_storage_len(&self) -> usize {
+        match &self.net {
+            Net::F32(net) => columns::storage_len(net),
+            Net::Int8(_) => 0,
+        }
+    }
+
+    #[cfg(feature = "columns")]
+    /// This policy running [`F32Kernels::Columns`] on a transposed copy of its weights, written
+    /// into `storage` (caller-owned, at least [`column_storage_len`](Self::column_storage_len)
+    /// elements; nothing is allocated). The fastest f32 path on hosts; see [`crate::columns`]
+    /// for its numerics. An int8 policy is returned unchanged (it ignores f32 kernels).
+    ///
+    /// # Errors
+    /// [`LoadError::ColumnStorageTooShort`] when `storage` is too short (nothing written).
+    pub fn with_column_storage<'s>(self, storage: &'s mut [f32]) -> Result<Policy<'s>, LoadError>
+    where
+        'a: 's,
+    {
+        let Policy {
+            spec,
+            weight_bytes,
+            net,
+        } = self;
+        let net = match net {
+            Net::F32(mut net) => {
+                let needed = columns::storage_len(&net);
+                if !columns::fill(&net, storage) {
+                    return Err(LoadError::ColumnStorageTooShort {
+                        needed,
+                        actual: storage.len(),
+                    });
+                }
+                net.columns = Some(&*storage);
+                net.kernels = F32Kernels::Columns;
+                Net::F32(net)
+            }
+            Net::Int8(q) => Net::Int8(q),
+        };
+        Ok(Policy {
+            spec,
+            weight_bytes,
+            net,
+        })
     }
 
     /// The f32 kernels this policy runs (`None` for an int8 policy).
@@ -663,6 +724,14 @@ impl<'a> Policy<'a> {
                 let out = out.get_mut(..self.n_actions()).unwrap_or(&mut []);
                 net.q_values(h, out);
                 kernels::argmax_masked(out.iter().copied(), avail)
+            }
+            // Up to Q_BLOCK actions: all Q-values in one pass (each equal in bits to
+            // `q_value`), else one row at a time.
+            QOut::None if self.n_actions() <= Q_BLOCK => {
+                let mut q = [0.0f32; Q_BLOCK];
+                let q = q.get_mut(..self.n_actions()).unwrap_or(&mut []);
+                net.q_values(h, q);
+                kernels::argmax_masked(q.iter().copied(), avail)
             }
             QOut::None => {
                 let q = (0..self.n_actions()).map(|a| net.q_value(a, h));

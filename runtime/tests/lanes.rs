@@ -12,7 +12,7 @@ use runtime::float::F32Kernels;
 use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
 use runtime::lanes;
 use runtime::testing::random_model;
-use runtime::{AgentState, Policy};
+use runtime::Policy;
 
 const TOLERANCE: f32 = 1e-5;
 
@@ -209,109 +209,15 @@ fn mismatched_lengths_use_the_common_prefix() {
     assert_eq!(&out[..4], &b[..], "an empty input leaves the biases");
 }
 
-/// Runs both kernels over the same inputs (teacher forcing: `last` is given per decision) and
-/// returns the largest |ΔQ| and |Δh|; panics on any differing greedy action.
-struct Pair<'p> {
-    lanes: Policy<'p>,
-    reference: Policy<'p>,
-    states: Vec<(AgentState<64>, AgentState<64>)>,
-    max_dq: f32,
-    max_dh: f32,
-    decisions: usize,
-}
-
-impl<'p> Pair<'p> {
-    fn new(policy: Policy<'p>, agents: usize) -> Self {
-        let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
-        let reference = policy.with_f32_kernels(F32Kernels::Reference);
-        let states = (0..agents)
-            .map(|_| {
-                (
-                    AgentState::new(&lanes).unwrap(),
-                    AgentState::new(&reference).unwrap(),
-                )
-            })
-            .collect();
-        Pair {
-            lanes,
-            reference,
-            states,
-            max_dq: 0.0,
-            max_dh: 0.0,
-            decisions: 0,
-        }
-    }
-
-    /// One decision of `agent` by both; returns the (common) action.
-    fn decide(&mut self, agent: usize, obs: &[f32], avail: &[bool], last: Option<usize>) -> usize {
-        let n = avail.len();
-        let (mut qa, mut qb) = (vec![0.0; n], vec![0.0; n]);
-        let (sa, sb) = &mut self.states[agent];
-        let a = self
-            .lanes
-            .act_with_q_values(sa, agent, obs, avail, last, &mut qa)
-            .unwrap();
-        let b = self
-            .reference
-            .act_with_q_values(sb, agent, obs, avail, last, &mut qb)
-            .unwrap();
-        assert_eq!(
-            a.action, b.action,
-            "decision {}: Q {qa:?} vs {qb:?}",
-            self.decisions
-        );
-        for (x, y) in qa.iter().zip(&qb) {
-            self.max_dq = self.max_dq.max((x - y).abs());
-        }
-        for (x, y) in sa.hidden().iter().zip(sb.hidden()) {
-            self.max_dh = self.max_dh.max((x - y).abs());
-        }
-        self.decisions += 1;
-        a.action
-    }
-}
-
-fn u32_at(b: &[u8], at: usize) -> usize {
-    u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
-}
-
 /// The trained 3m agent on the firmware's recorded episode (`firmware/data/`): every greedy
 /// action equals the reference's and the recording's, Q and h within 1e-5.
 #[test]
 fn lanes_take_the_recorded_actions_of_the_trained_agent() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../firmware/data/");
-    let weights = std::fs::read(format!("{dir}weights.bin")).unwrap();
-    let episode = std::fs::read(format!("{dir}episode.bin")).unwrap();
+    let weights = common::firmware_weights();
     let policy = Policy::from_bytes(&weights).unwrap();
-    assert_eq!(&episode[..4], b"APSE");
-    let (steps, agents, obs_dim, n_actions) = (
-        u32_at(&episode, 4),
-        u32_at(&episode, 8),
-        u32_at(&episode, 12),
-        u32_at(&episode, 16),
-    );
-    let mut pair = Pair::new(policy, agents);
-    let mut last = vec![None; agents];
-    let record = obs_dim * 4 + n_actions + 1;
-    let mut at = 20;
-    for _ in 0..steps {
-        for agent in 0..agents {
-            let rec = &episode[at..at + record];
-            at += record;
-            let obs: Vec<f32> = rec[..obs_dim * 4]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-                .collect();
-            let avail: Vec<bool> = rec[obs_dim * 4..record - 1]
-                .iter()
-                .map(|&b| b != 0)
-                .collect();
-            let action = pair.decide(agent, &obs, &avail, last[agent]);
-            assert_eq!(action, usize::from(rec[record - 1]));
-            last[agent] = Some(action);
-        }
-    }
-    assert_eq!(pair.decisions, steps * agents);
+    let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
+    let pair =
+        common::replay_firmware_episode(lanes, policy.with_f32_kernels(F32Kernels::Reference));
     assert!(pair.max_dq <= TOLERANCE, "max |dQ| {}", pair.max_dq);
     assert!(pair.max_dh <= TOLERANCE, "max |dh| {}", pair.max_dh);
     println!(
@@ -324,35 +230,16 @@ fn lanes_take_the_recorded_actions_of_the_trained_agent() {
 /// and masks: identical actions, Q and h within 1e-5.
 #[test]
 fn lanes_take_the_reference_actions_on_random_models() {
-    let mut rng = runtime::testing::SplitMix64::new(2026);
-    for (k, s) in [
-        spec(75, 8, 3, 64, 64),
-        spec(127, 10, 5, 64, 64),
-        spec(30, 9, 3, 33, 17),
-        spec(5, 4, 2, 8, 6),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (k, s) in common::closed_loop_specs().into_iter().enumerate() {
         let bytes = random_model(&s, 100 + k as u64).unwrap();
         let policy = Policy::from_bytes(&bytes).unwrap();
-        let (agents, obs_dim, n_actions) = (
-            s.n_agents as usize,
-            s.obs_dim as usize,
-            s.n_actions as usize,
+        let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
+        let pair = common::closed_loop(
+            &s,
+            lanes,
+            policy.with_f32_kernels(F32Kernels::Reference),
+            2026 + k as u64,
         );
-        let mut pair = Pair::new(policy, agents);
-        let mut last = vec![None; agents];
-        for _ in 0..40 {
-            for agent in 0..agents {
-                let obs: Vec<f32> = (0..obs_dim).map(|_| rng.next_signed_unit()).collect();
-                let mut avail: Vec<bool> = (0..n_actions)
-                    .map(|_| rng.next_signed_unit() > -0.4)
-                    .collect();
-                avail[0] = true;
-                last[agent] = Some(pair.decide(agent, &obs, &avail, last[agent]));
-            }
-        }
         assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
         assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
     }

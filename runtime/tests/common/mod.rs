@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 use runtime::format::{InputFeatures, ModelSpec, NumericKind, TensorId};
+use runtime::{AgentState, Policy};
 
 /// A spec with every feature on.
 pub fn spec(obs: u32, actions: u32, agents: u32, d_h: u32, d_e: u32) -> ModelSpec {
@@ -60,4 +61,162 @@ pub fn golden_path(name: &str) -> std::path::PathBuf {
 /// Whether golden files should be rewritten (`APS_BLESS=1`).
 pub fn bless() -> bool {
     std::env::var_os("APS_BLESS").is_some_and(|v| v == "1")
+}
+
+/// Runs a candidate policy (other f32 kernels of the same weights) beside the reference over
+/// the same inputs (teacher forcing: `last` is given per decision) and keeps the largest |ΔQ|
+/// and |Δh|; panics on any differing greedy action.
+pub struct Pair<'p> {
+    candidate: Policy<'p>,
+    reference: Policy<'p>,
+    states: Vec<(AgentState<64>, AgentState<64>)>,
+    /// Largest |ΔQ| so far.
+    pub max_dq: f32,
+    /// Largest |Δh| so far.
+    pub max_dh: f32,
+    /// Decisions compared.
+    pub decisions: usize,
+}
+
+impl<'p> Pair<'p> {
+    pub fn new(candidate: Policy<'p>, reference: Policy<'p>, agents: usize) -> Self {
+        let states = (0..agents)
+            .map(|_| {
+                (
+                    AgentState::new(&candidate).unwrap(),
+                    AgentState::new(&reference).unwrap(),
+                )
+            })
+            .collect();
+        Pair {
+            candidate,
+            reference,
+            states,
+            max_dq: 0.0,
+            max_dh: 0.0,
+            decisions: 0,
+        }
+    }
+
+    /// One decision of `agent` by both; returns the (common) action.
+    pub fn decide(
+        &mut self,
+        agent: usize,
+        obs: &[f32],
+        avail: &[bool],
+        last: Option<usize>,
+    ) -> usize {
+        let n = avail.len();
+        let (mut qa, mut qb) = (vec![0.0; n], vec![0.0; n]);
+        let (sa, sb) = &mut self.states[agent];
+        let a = self
+            .candidate
+            .act_with_q_values(sa, agent, obs, avail, last, &mut qa)
+            .unwrap();
+        let b = self
+            .reference
+            .act_with_q_values(sb, agent, obs, avail, last, &mut qb)
+            .unwrap();
+        assert_eq!(
+            a.action, b.action,
+            "decision {}: Q {qa:?} vs {qb:?}",
+            self.decisions
+        );
+        for (x, y) in qa.iter().zip(&qb) {
+            self.max_dq = self.max_dq.max((x - y).abs());
+        }
+        for (x, y) in sa.hidden().iter().zip(sb.hidden()) {
+            self.max_dh = self.max_dh.max((x - y).abs());
+        }
+        self.decisions += 1;
+        a.action
+    }
+}
+
+fn u32_at(b: &[u8], at: usize) -> usize {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
+}
+
+fn firmware_file(name: &str) -> Vec<u8> {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../firmware/data/");
+    std::fs::read(format!("{dir}{name}")).unwrap()
+}
+
+/// The trained 3m agent's f32 weights (`firmware/data/weights.bin`).
+pub fn firmware_weights() -> Vec<u8> {
+    firmware_file("weights.bin")
+}
+
+/// Replays the firmware's recorded episode (`firmware/data/episode.bin`) through both
+/// policies of the trained 3m agent; every action must also equal the recording's.
+pub fn replay_firmware_episode<'p>(candidate: Policy<'p>, reference: Policy<'p>) -> Pair<'p> {
+    let episode = firmware_file("episode.bin");
+    assert_eq!(&episode[..4], b"APSE");
+    let (steps, agents, obs_dim, n_actions) = (
+        u32_at(&episode, 4),
+        u32_at(&episode, 8),
+        u32_at(&episode, 12),
+        u32_at(&episode, 16),
+    );
+    let mut pair = Pair::new(candidate, reference, agents);
+    let mut last = vec![None; agents];
+    let record = obs_dim * 4 + n_actions + 1;
+    let mut at = 20;
+    for _ in 0..steps {
+        for agent in 0..agents {
+            let rec = &episode[at..at + record];
+            at += record;
+            let obs: Vec<f32> = rec[..obs_dim * 4]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            let avail: Vec<bool> = rec[obs_dim * 4..record - 1]
+                .iter()
+                .map(|&b| b != 0)
+                .collect();
+            let action = pair.decide(agent, &obs, &avail, last[agent]);
+            assert_eq!(action, usize::from(rec[record - 1]));
+            last[agent] = Some(action);
+        }
+    }
+    assert_eq!(pair.decisions, steps * agents);
+    pair
+}
+
+/// Model shapes of the closed-loop comparisons: 3m-sized, bigger, odd and small.
+pub fn closed_loop_specs() -> Vec<ModelSpec> {
+    vec![
+        spec(75, 8, 3, 64, 64),
+        spec(127, 10, 5, 64, 64),
+        spec(30, 9, 3, 33, 17),
+        spec(5, 4, 2, 8, 6),
+    ]
+}
+
+/// 40 steps of every agent of `s`, random observations and masks (seeded), closed loop.
+pub fn closed_loop<'p>(
+    s: &ModelSpec,
+    candidate: Policy<'p>,
+    reference: Policy<'p>,
+    seed: u64,
+) -> Pair<'p> {
+    let mut rng = runtime::testing::SplitMix64::new(seed);
+    let (agents, obs_dim, n_actions) = (
+        s.n_agents as usize,
+        s.obs_dim as usize,
+        s.n_actions as usize,
+    );
+    let mut pair = Pair::new(candidate, reference, agents);
+    let mut last = vec![None; agents];
+    for _ in 0..40 {
+        for agent in 0..agents {
+            let obs: Vec<f32> = (0..obs_dim).map(|_| rng.next_signed_unit()).collect();
+            let mut avail: Vec<bool> = (0..n_actions)
+                .map(|_| rng.next_signed_unit() > -0.4)
+                .collect();
+            avail[0] = true;
+            last[agent] = Some(pair.decide(agent, &obs, &avail, last[agent]));
+        }
+    }
+    pair
 }

@@ -1,0 +1,483 @@
+//! Column-major f32 kernels ([`F32Kernels::Columns`](crate::float::F32Kernels)): the agent
+//! network on a transposed copy of its weights in **caller-owned** f32 storage
+//! ([`crate::Policy::with_column_storage`]), for hosts (simulators, robots with an
+//! application processor) where a decision should cost little more than streaming the weights.
+//!
+//! # Why a transposed copy
+//! The file stores every matrix row-major (`[rows][cols]`), which suits one dot product per
+//! output (the reference and [`crate::lanes`]). At this crate's sizes (rows of 64–200 columns)
+//! a dot product per row spends as much time reducing its SIMD lanes and finishing its tail as
+//! multiplying. Column-major (`wᵀ[j][r] = W[r][j]`) turns a layer into `acc[r] += wᵀ[j][r]·x[j]`
+//! over `j`: a block of [`BLOCK`] outputs stays in registers, every step is one broadcast and
+//! [`BLOCK`] contiguous multiply-adds, and nothing needs reducing.
+//!
+//! # Numerics
+//! - **Sums:** each output still runs `acc = 0; acc += W[r][j]·x[j]` for `j` in increasing
+//!   order, then adds the bias: exactly the reference's order, so every pre-activation (every
+//!   layer output before `sigmoid`/`tanh`) is **bit-identical** to [`crate::kernels`].
+//! - **Activations:** `sigmoid` and `tanh` use [`exp`], a branch-free polynomial the compiler
+//!   vectorises over a block of units, instead of `libm`'s scalar `expf`/`tanhf`. Its relative
+//!   error is below 2.5 ε (3e-7) on `[−87, 88]` (tested against `f64`), so hidden states and Q-values
+//!   differ from the reference by rounding only: within 1e-5 and with identical greedy actions
+//!   on the tested models (`tests/columns.rs`). The result is still a function of the input
+//!   bits alone (no fused multiply-add, no reassociation, no table), the same on every target.
+//!
+//! The storage layout, in `f32` elements, layer after layer (`ξ`, `φ` when the model has the
+//! intention encoder; then `fc1`, `W_ih`, `W_hh`, `fc2`): `wᵀ` (`cols × rows`) then the bias
+//! (`rows`). [`storage_len`] gives its length; [`fill`] writes it from the file's layers.
+
+use crate::float::{F32Net, LinearLe};
+use crate::format::Fc1Layout;
+use crate::kernels;
+
+/// Outputs summed together in registers (8 SSE / 4 AVX registers of accumulators).
+pub const BLOCK: usize = 32;
+
+/// A layer in column storage: `wᵀ` `[cols][rows]` and the bias `[rows]`.
+#[derive(Debug, Clone, Copy)]
+pub struct ColumnLinear<'a> {
+    wt: &'a [f32],
+    bias: &'a [f32],
+    rows: usize,
+}
+
+impl<'a> ColumnLinear<'a> {
+    /// A layer of `rows` outputs from `wt` (`[cols][rows]`: `cols = wt.len() / rows`) and
+    /// `bias` (`[rows]`), or `None` when the lengths do not fit.
+    pub fn new(wt: &'a [f32], bias: &'a [f32], rows: usize) -> Option<Self> {
+        (rows > 0 && wt.len().is_multiple_of(rows) && bias.len() == rows).then_some(ColumnLinear {
+            wt,
+            bias,
+            rows,
+        })
+    }
+
+    /// Number of outputs.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Column `j` of `W` (`W[..][j]`, contiguous); empty when out of range.
+    fn column(&self, j: usize) -> &'a [f32] {
+        let start = j.saturating_mul(self.rows);
+        self.wt
+            .get(start..start.saturating_add(self.rows))
+            .unwrap_or(&[])
+    }
+
+    /// `acc[k] = Σ_j W[row0 + k][col0 + j] · x[j]` in increasing `j` from 0 (the reference's
+    /// order; the bias is not added). Rows or columns out of range contribute nothing.
+    #[inline(always)]
+    fn block_sums<const B: usize>(&self, row0: usize, col0: usize, x: &[f32]) -> [f32; B] {
+        let mut acc = [0.0f32; B];
+        if self.rows == 0 {
+            return acc;
+        }
+        let columns = self
+            .wt
+            .get(col0.saturating_mul(self.rows)..)
+            .unwrap_or(&[])
+            .chunks_exact(self.rows);
+        for (column, &xj) in columns.zip(x) {
+            if let Some(w) = column.get(row0..).and_then(|c| c.first_chunk::<B>()) {
+                for k in 0..B {
+                    acc[k] += w[k] * xj;
+                }
+            }
+        }
+        acc
+    }
+
+    /// `W[row0 + k][j]` for `k < B` (zeros out of range).
+    #[inline(always)]
+    fn column_block<const B: usize>(&self, row0: usize, j: usize) -> [f32; B] {
+        self.column(j)
+            .get(row0..)
+            .and_then(|c| c.first_chunk::<B>())
+            .copied()
+            .unwrap_or([0.0; B])
+    }
+
+    /// `b[row0 + k]` for `k < B` (zeros out of range).
+    #[inline(always)]
+    fn bias_block<const B: usize>(&self, row0: usize) -> [f32; B] {
+        self.bias
+            .get(row0..)
+            .and_then(|c| c.first_chunk::<B>())
+            .copied()
+            .unwrap_or([0.0; B])
+    }
+
+    /// `out[r] = Σ_j W[r][j]·x[j] + b[r]` for every `r` in range of `out` (the reference's
+    /// `linear`, bit for bit).
+    pub fn forward(&self, x: &[f32], out: &mut [f32]) {
+        let rows = out.len().min(self.rows);
+        for_blocks(rows, &mut |row0, len| {
+            let dst = out.get_mut(row0..row0 + len).unwrap_or(&mut []);
+            match len {
+                BLOCK => write(dst, self.linear_block::<BLOCK>(row0, x)),
+                8 => write(dst, self.linear_block::<8>(row0, x)),
+                _ => write(dst, self.linear_block::<1>(row0, x)),
+            }
+        });
+    }
+
+    #[inline(always)]
+    fn linear_block<const B: usize>(&self, row0: usize, x: &[f32]) -> [f32; B] {
+        let mut s = self.block_sums::<B>(row0, 0, x);
+        let b = self.bias_block::<B>(row0);
+        for k in 0..B {
+            s[k] += b[k];
+        }
+        s
+    }
+
+    /// `Σ_j W[r][j]·x[j] + b[r]` for one row `r` (0 out of range), strided over the columns.
+    pub fn row_value(&self, r: usize, x: &[f32]) -> f32 {
+        if r >= self.rows {
+            return 0.0;
+        }
+        let s = self.block_sums::<1>(r, 0, x)[0];
+        s + self.bias.get(r).copied().unwrap_or(0.0)
+    }
+}
+
+/// Copies `src` into the front of `dst` (common prefix).
+#[inline(always)]
+fn write<const B: usize>(dst: &mut [f32], src: [f32; B]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = s;
+    }
+}
+
+/// Splits `0..rows` into blocks of [`BLOCK`], then 8, then 1 outputs, calling `f(row0, len)`.
+#[inline(always)]
+fn for_blocks(rows: usize, f: &mut impl FnMut(usize, usize)) {
+    let mut row0 = 0;
+    for len in [BLOCK, 8, 1] {
+        while row0 + len <= rows {
+            f(row0, len);
+            row0 += len;
+        }
+    }
+}
+
+/// The network's layers in column storage (see the module doc for the layout).
+#[derive(Debug, Clone, Copy)]
+pub struct ColumnNet<'a> {
+    /// `f_ξ` and `f_φ`, when the intention encoder is present.
+    pub encoder: Option<(ColumnLinear<'a>, ColumnLinear<'a>)>,
+    /// `fc1`, `d_h` outputs over `d_x` inputs.
+    pub fc1: ColumnLinear<'a>,
+    /// Which `fc1` columns read which part of the agent input.
+    pub fc1_layout: Fc1Layout,
+    /// `W_ih` and `W_hh`, `3 d_h` outputs each (gates r, z, n).
+    pub gru_ih: ColumnLinear<'a>,
+    /// See `gru_ih`.
+    pub gru_hh: ColumnLinear<'a>,
+    /// `fc2`, `n_actions` outputs.
+    pub fc2: ColumnLinear<'a>,
+}
+
+/// The row-major layers of `net` in storage order.
+fn layers<'n, 'a>(net: &'n F32Net<'a>) -> impl Iterator<Item = LinearLe<'a>> + 'n {
+    let gru = |w, b| LinearLe { w, b };
+    net.encoder.iter().flat_map(|(xi, phi)| [*xi, *phi]).chain([
+        net.fc1,
+        gru(net.gru.w_ih, net.gru.b_ih),
+        gru(net.gru.w_hh, net.gru.b_hh),
+        net.fc2,
+    ])
+}
+
+/// f32 elements of `net`'s column storage: `Σ (rows·cols + rows)` over its layers.
+pub fn storage_len(net: &F32Net<'_>) -> usize {
+    layers(net)
+        .map(|l| l.rows().saturating_mul(l.cols()).saturating_add(l.rows()))
+        .fold(0usize, usize::saturating_add)
+}
+
+/// Writes `net`'s transposed layers into the front of `storage`; `false` (nothing written)
+/// when `storage` is shorter than [`storage_len`]. Extra elements are left untouched.
+pub fn fill(net: &F32Net<'_>, storage: &mut [f32]) -> bool {
+    if storage.len() < storage_len(net) {
+        return false;
+    }
+    let mut rest: &mut [f32] = storage;
+    for layer in layers(net) {
+        let (rows, cols) = (layer.rows(), layer.cols());
+        let Some((wt, tail)) = core::mem::take(&mut rest).split_at_mut_checked(rows * cols) else {
+            return false;
+        };
+        let Some((bias, tail)) = tail.split_at_mut_checked(rows) else {
+            return false;
+        };
+        rest = tail;
+        for r in 0..rows {
+            for (j, w) in layer.w.row(r).iter().enumerate() {
+                if let Some(slot) = wt.get_mut(j * rows + r) {
+                    *slot = w;
+                }
+            }
+        }
+        for (slot, b) in bias.iter_mut().zip(layer.b.iter()) {
+            *slot = b;
+        }
+    }
+    true
+}
+
+impl<'a> ColumnNet<'a> {
+    /// The layers of `net` in `storage` written by [`fill`] (no copy), or `None` when
+    /// `storage` is shorter than [`storage_len`].
+    pub fn view(net: &F32Net<'_>, storage: &'a [f32]) -> Option<Self> {
+        let mut rest = storage;
+        let mut cut = |layer: LinearLe<'_>| -> Option<ColumnLinear<'a>> {
+            let rows = layer.rows();
+            let (wt, tail) = rest.split_at_checked(rows.checked_mul(layer.cols())?)?;
+            let (bias, tail) = tail.split_at_checked(rows)?;
+            rest = tail;
+            Some(ColumnLinear { wt, bias, rows })
+        };
+        let encoder = match &net.encoder {
+            Some((xi, phi)) => Some((cut(*xi)?, cut(*phi)?)),
+            None => None,
+        };
+        let fc1 = cut(net.fc1)?;
+        let gru_ih = cut(LinearLe {
+            w: net.gru.w_ih,
+            b: net.gru.b_ih,
+        })?;
+        let gru_hh = cut(LinearLe {
+            w: net.gru.w_hh,
+            b: net.gru.b_hh,
+        })?;
+        let fc2 = cut(net.fc2)?;
+        Some(ColumnNet {
+            encoder,
+            fc1,
+            fc1_layout: net.fc1_layout,
+            gru_ih,
+            gru_hh,
+            fc2,
+        })
+    }
+}
+
+impl ColumnNet<'_> {
+    /// One step up to the new hidden state, as [`F32Net::step`] (same inputs and contract).
+    pub fn step<const H: usize>(
+        &self,
+        obs: &[f32],
+        agent_id: usize,
+        last_action: Option<usize>,
+        h: &mut [f32],
+    ) {
+        // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
+        let mut embed = [0.0f32; H]; // [d_e]
+        let mut intention = [0.0f32; H]; // [d_e]
+        let intention = match &self.encoder {
+            Some((f_xi, f_phi)) => {
+                let d_e = f_xi.rows();
+                let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
+                f_xi.forward(obs, embed);
+                kernels::relu_in_place(embed);
+                let l = intention.get_mut(..d_e).unwrap_or(&mut []);
+                f_phi.forward(embed, l);
+                &*l
+            }
+            None => &[][..],
+        };
+
+        // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
+        let d_h = self.fc1.rows();
+        let mut y = [0.0f32; H]; // [d_h]
+        let y = y.get_mut(..d_h).unwrap_or(&mut []);
+        let fc1 = Fc1Step {
+            fc1: &self.fc1,
+            layout: &self.fc1_layout,
+            action_col: self.fc1_layout.action_col(last_action),
+            agent_col: self.fc1_layout.agent_col(agent_id),
+            obs,
+            intention,
+        };
+        for_blocks(d_h, &mut |row0, len| {
+            let dst = y.get_mut(row0..row0 + len).unwrap_or(&mut []);
+            match len {
+                BLOCK => write(dst, fc1.block::<BLOCK>(row0)),
+                8 => write(dst, fc1.block::<8>(row0)),
+                _ => write(dst, fc1.block::<1>(row0)),
+            }
+        });
+
+        // h' = GRUCell(y, h).
+        let mut h_new = [0.0f32; H]; // [d_h]
+        let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+        gru_cell(&self.gru_ih, &self.gru_hh, y, h, h_new);
+        for (v, &n) in h.iter_mut().zip(h_new.iter()) {
+            *v = n;
+        }
+    }
+
+    /// `Q[a] = fc2(h)[a]` (0 for an action out of range).
+    pub fn q_value(&self, a: usize, h: &[f32]) -> f32 {
+        self.fc2.row_value(a, h)
+    }
+
+    /// All Q-values `fc2(h)` into `q[..n_actions]` (fewer when `q` is shorter).
+    pub fn q_values(&self, h: &[f32], q: &mut [f32]) {
+        self.fc2.forward(h, q);
+    }
+}
+
+/// `fc1` of one step: its inputs and which one-hot columns are set.
+struct Fc1Step<'s, 'a> {
+    fc1: &'s ColumnLinear<'a>,
+    layout: &'s Fc1Layout,
+    action_col: Option<usize>,
+    agent_col: Option<usize>,
+    obs: &'s [f32],
+    intention: &'s [f32],
+}
+
+impl Fc1Step<'_, '_> {
+    /// `y[row0 + k]`, summed as the reference's `fc1`: the observation sum, then the action's
+    /// and the agent's one-hot column, then the intention sum, then the bias, then ReLU.
+    #[inline(always)]
+    fn block<const B: usize>(&self, row0: usize) -> [f32; B] {
+        let obs = self.obs.get(..self.layout.obs_end).unwrap_or(self.obs);
+        let mut acc = self.fc1.block_sums::<B>(row0, 0, obs);
+        for col in [self.action_col, self.agent_col].into_iter().flatten() {
+            let w = self.fc1.column_block::<B>(row0, col);
+            for k in 0..B {
+                acc[k] += w[k];
+            }
+        }
+        if !self.intention.is_empty() {
+            let l = self
+                .fc1
+                .block_sums::<B>(row0, self.layout.intention_start(), self.intention);
+            for k in 0..B {
+                acc[k] += l[k];
+            }
+        }
+        let b = self.fc1.bias_block::<B>(row0);
+        for k in 0..B {
+            acc[k] = kernels::relu(acc[k] + b[k]);
+        }
+        acc
+    }
+}
+
+/// One step of `torch.nn.GRUCell` as [`kernels::gru_cell`] (same formulas, the same
+/// pre-activation bits), [`sigmoid`]/[`tanh`] for `libm`'s, a block of units at a time:
+/// `ih`/`hh` have `3H` outputs (gates r, z, n), `h_new` gets `H = h_new.len()` units (it must
+/// not alias `h`; `h` is read whole before anything is written).
+pub fn gru_cell(
+    ih: &ColumnLinear<'_>,
+    hh: &ColumnLinear<'_>,
+    x: &[f32],
+    h: &[f32],
+    h_new: &mut [f32],
+) {
+    let units = h_new.len();
+    let cell = GruStep {
+        ih,
+        hh,
+        units,
+        x,
+        h,
+    };
+    for_blocks(units, &mut |u0, len| {
+        let dst = h_new.get_mut(u0..u0 + len).unwrap_or(&mut []);
+        match len {
+            BLOCK => write(dst, cell.block::<BLOCK>(u0)),
+            8 => write(dst, cell.block::<8>(u0)),
+            _ => write(dst, cell.block::<1>(u0)),
+        }
+    });
+}
+
+/// The GRU cell of one step.
+struct GruStep<'s, 'a> {
+    ih: &'s ColumnLinear<'a>,
+    hh: &'s ColumnLinear<'a>,
+    units: usize,
+    x: &'s [f32],
+    h: &'s [f32],
+}
+
+impl GruStep<'_, '_> {
+    /// `h'[u0 + k]` with the reference's gate formulas ([`kernels::gru_cell`]) and the same
+    /// pre-activation bits; [`sigmoid`]/[`tanh`] replace `libm`'s.
+    #[inline(always)]
+    fn block<const B: usize>(&self, u0: usize) -> [f32; B] {
+        let gate = |g: usize| -> ([f32; B], [f32; B]) {
+            let row0 = g * self.units + u0;
+            let mut i = self.ih.block_sums::<B>(row0, 0, self.x);
+            let mut h = self.hh.block_sums::<B>(row0, 0, self.h);
+            let (bi, bh) = (self.ih.bias_block::<B>(row0), self.hh.bias_block::<B>(row0));
+            for k in 0..B {
+                i[k] += bi[k];
+                h[k] += bh[k];
+            }
+            (i, h)
+        };
+        let (ir, hr) = gate(0);
+        let (iz, hz) = gate(1);
+        let (in_, hn) = gate(2);
+        let h_old: [f32; B] = self
+            .h
+            .get(u0..)
+            .and_then(|c| c.first_chunk::<B>())
+            .copied()
+            .unwrap_or([0.0; B]);
+        let mut out = [0.0f32; B];
+        for k in 0..B {
+            let r = sigmoid(ir[k] + hr[k]);
+            let z = sigmoid(iz[k] + hz[k]);
+            let n = tanh(in_[k] + r * hn[k]);
+            out[k] = (1.0 - z) * n + z * h_old[k];
+        }
+        out
+    }
+}
+
+/// `e^x` for the activations: Cody–Waite reduction `x = n·ln 2 + r` (`|r| ≤ ln 2 / 2`), a
+/// degree-6 Taylor polynomial for `e^r`, and `2^n` built in the exponent bits. Branch-free
+/// (the compiler vectorises it over a block); the input is clamped to `[−87, 88]`, so the
+/// result is a normal finite number, and NaN stays NaN. Relative error below 2.5 ε (3e-7) on
+/// the range.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    // `clamp` returns NaN for NaN (and never panics with these constant bounds).
+    let x = x.clamp(-87.0, 88.0);
+    // n = round(x / ln 2) by the 1.5·2^23 trick (exact for |x / ln 2| < 2^22).
+    const ROUND: f32 = 12_582_912.0;
+    let n = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
+    // ln 2 split so that n·LN2_HI is exact for |n| ≤ 128.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // 2^n for n in [−126, 127]: the exponent field. `as i32` maps NaN to 0 (the product stays
+    // NaN through p).
+    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    two_n * p
+}
+
+/// Logistic sigmoid `1 / (1 + e^{−x})` with [`exp`]; in `(0, 1]`, NaN for NaN.
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// `tanh x = 2·sigmoid(2x) − 1`; within 1.2e-7 absolute of `tanh` (the rounding of the
+/// subtraction near 0 dominates).
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    2.0 * sigmoid(2.0 * x) - 1.0
+}

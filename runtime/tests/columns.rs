@@ -1,0 +1,315 @@
+//! The column-major f32 kernels (`runtime::columns`, `F32Kernels::Columns`) against the
+//! scalar reference: layer sums bit-identical to `kernels::linear` on random shapes (every
+//! block size and remainder), the polynomial activations against f64, the GRU cell and whole
+//! policies within 1e-5 with the same greedy actions (the trained 3m agent's recorded episode
+//! and random models), batched decisions equal to single ones, and the storage API's errors.
+
+mod common;
+
+use common::spec;
+use proptest::prelude::*;
+use runtime::columns::{self, ColumnLinear};
+use runtime::float::F32Kernels;
+use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
+use runtime::testing::{random_model, SplitMix64};
+use runtime::{AgentState, Batch, LoadError, Policy};
+
+const TOLERANCE: f32 = 1e-5;
+
+fn le(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// `W` `[rows][cols]` as `Wᵀ` `[cols][rows]`.
+fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0; rows * cols];
+    for r in 0..rows {
+        for j in 0..cols {
+            t[j * rows + r] = w[r * cols + j];
+        }
+    }
+    t
+}
+
+/// A `rows × cols` layer in the trained range and an input in ±4.
+fn layer(seed: u64, rows: usize, cols: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = SplitMix64::new(seed);
+    let bound = 1.0 / (cols.max(1) as f32).sqrt();
+    let w = (0..rows * cols)
+        .map(|_| rng.next_signed_unit() * bound)
+        .collect();
+    let b = (0..rows).map(|_| rng.next_signed_unit() * bound).collect();
+    let x = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
+    (w, b, x)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// Every output of a column-major layer has the reference's bits (the same sequential
+    /// sum), for row counts covering the 32-, 8- and 1-row blocks and their remainders.
+    #[test]
+    fn layer_sums_equal_the_reference_bits(
+        seed in any::<u64>(),
+        rows in 1usize..100,
+        cols in 1usize..160,
+    ) {
+        let (w, b, x) = layer(seed, rows, cols);
+        let (wb, bb) = (le(&w), le(&b));
+        let mut reference = vec![0.0; rows];
+        kernels::linear(MatrixLe::new(&wb, rows, cols).unwrap(), F32Le::new(&bb).unwrap(), &x, &mut reference);
+        let wt = transpose(&w, rows, cols);
+        let layer = ColumnLinear::new(&wt, &b, rows).unwrap();
+        let mut out = vec![0.0; rows];
+        layer.forward(&x, &mut out);
+        for r in 0..rows {
+            prop_assert_eq!(out[r].to_bits(), reference[r].to_bits(), "row {}", r);
+            prop_assert_eq!(layer.row_value(r, &x).to_bits(), reference[r].to_bits());
+        }
+    }
+
+    /// The GRU cell within 1e-5 of the reference cell.
+    #[test]
+    fn gru_cell_is_close_to_the_reference(
+        seed in any::<u64>(),
+        units in 1usize..80,
+        input in 1usize..90,
+    ) {
+        let (w_ih, b_ih, x) = layer(seed, 3 * units, input);
+        let (w_hh, b_hh, h4) = layer(seed ^ 0x5555, 3 * units, units);
+        let h: Vec<f32> = h4.iter().map(|v| v / 4.0).collect();
+        let bytes = [le(&w_ih), le(&b_ih), le(&w_hh), le(&b_hh)];
+        let p = GruParams {
+            w_ih: MatrixLe::new(&bytes[0], 3 * units, input).unwrap(),
+            b_ih: F32Le::new(&bytes[1]).unwrap(),
+            w_hh: MatrixLe::new(&bytes[2], 3 * units, units).unwrap(),
+            b_hh: F32Le::new(&bytes[3]).unwrap(),
+        };
+        let mut reference = vec![0.0; units];
+        kernels::gru_cell(&p, &x, &h, &mut reference);
+        let (ih_t, hh_t) = (transpose(&w_ih, 3 * units, input), transpose(&w_hh, 3 * units, units));
+        let ih = ColumnLinear::new(&ih_t, &b_ih, 3 * units).unwrap();
+        let hh = ColumnLinear::new(&hh_t, &b_hh, 3 * units).unwrap();
+        let mut out = vec![0.0; units];
+        columns::gru_cell(&ih, &hh, &x, &h, &mut out);
+        for u in 0..units {
+            prop_assert!((out[u] - reference[u]).abs() <= TOLERANCE, "unit {}: {} vs {}", u, out[u], reference[u]);
+        }
+    }
+}
+
+/// `columns::exp` within 2.5 ε relative (3e-7) of `e^x` (f64) over its range, and saturating outside it;
+/// `sigmoid`/`tanh` within 2.5e-7 of libm's everywhere the GRU meets them.
+#[test]
+fn activations_are_accurate() {
+    let mut worst_ulp = 0.0f64;
+    let mut x = -87.0f32;
+    while x <= 88.0 {
+        let exact = f64::from(x).exp();
+        let got = f64::from(columns::exp(x));
+        let eps = f64::from(f32::EPSILON) * exact.abs();
+        worst_ulp = worst_ulp.max((got - exact).abs() / eps);
+        x += 0.001_3;
+    }
+    assert!(worst_ulp <= 2.5, "exp: {worst_ulp} ε");
+    assert!(columns::exp(-200.0) > 0.0 && columns::exp(-200.0) < 1e-37);
+    assert!(columns::exp(200.0).is_finite());
+    assert!(columns::exp(f32::NAN).is_nan());
+    let mut worst = 0.0f32;
+    let mut x = -30.0f32;
+    while x <= 30.0 {
+        worst = worst.max((columns::sigmoid(x) - kernels::sigmoid(x)).abs());
+        worst = worst.max((columns::tanh(x) - kernels::tanh(x)).abs());
+        x += 0.000_7;
+    }
+    assert!(worst <= 2.5e-7, "sigmoid/tanh: {worst}");
+    assert_eq!(columns::sigmoid(200.0), 1.0);
+    assert_eq!(columns::tanh(100.0), 1.0);
+    assert_eq!(columns::tanh(-100.0), -1.0);
+    println!("exp: {worst_ulp:.2} ε relative; sigmoid/tanh vs libm: {worst:e}");
+}
+
+/// Storage of `policy.column_storage_len()` f32, filled.
+fn with_columns<'s>(policy: Policy<'s>, storage: &'s mut Vec<f32>) -> Policy<'s> {
+    *storage = vec![0.0; policy.column_storage_len()];
+    policy.with_column_storage(storage).unwrap()
+}
+
+/// The trained 3m agent on the firmware's recorded episode: the recorded and the reference's
+/// actions, Q and h within 1e-5.
+#[test]
+fn columns_take_the_recorded_actions_of_the_trained_agent() {
+    let weights = common::firmware_weights();
+    let policy = Policy::from_bytes(&weights).unwrap();
+    let mut storage = Vec::new();
+    let fast = with_columns(policy, &mut storage);
+    assert_eq!(fast.f32_kernels(), Some(F32Kernels::Columns));
+    let pair =
+        common::replay_firmware_episode(fast, policy.with_f32_kernels(F32Kernels::Reference));
+    assert!(pair.max_dq <= TOLERANCE, "max |dQ| {}", pair.max_dq);
+    assert!(pair.max_dh <= TOLERANCE, "max |dh| {}", pair.max_dh);
+    println!(
+        "trained 3m agent, {} recorded decisions: identical actions, max |dQ| = {:e}, max |dh| = {:e}",
+        pair.decisions, pair.max_dq, pair.max_dh
+    );
+}
+
+/// Random models (3m-sized, bigger, odd, small), closed loop: identical actions, Q and h
+/// within 1e-5.
+#[test]
+fn columns_take_the_reference_actions_on_random_models() {
+    for (k, s) in common::closed_loop_specs().into_iter().enumerate() {
+        let bytes = random_model(&s, 100 + k as u64).unwrap();
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let mut storage = Vec::new();
+        let fast = with_columns(policy, &mut storage);
+        let reference = policy.with_f32_kernels(F32Kernels::Reference);
+        let pair = common::closed_loop(&s, fast, reference, 2026 + k as u64);
+        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
+        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+    }
+}
+
+/// Models without the intention encoder, the previous action or the agent id: the same.
+#[test]
+fn columns_follow_every_input_layout() {
+    for (k, (last_action, agent_id, intention_encoder)) in [
+        (false, false, false),
+        (true, false, false),
+        (false, true, true),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut s = spec(21, 6, 3, 40, 12);
+        s.features = runtime::format::InputFeatures {
+            last_action,
+            agent_id,
+            intention_encoder,
+        };
+        let bytes = random_model(&s, 7 + k as u64).unwrap();
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let mut storage = Vec::new();
+        let fast = with_columns(policy, &mut storage);
+        let reference = policy.with_f32_kernels(F32Kernels::Reference);
+        let pair = common::closed_loop(&s, fast, reference, 99 + k as u64);
+        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
+        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+    }
+}
+
+/// `act_batch` on a column policy equals one `act_with_q_values` per slot, bit for bit.
+#[test]
+fn batched_column_decisions_equal_single_ones() {
+    let s = spec(75, 8, 3, 64, 64);
+    let bytes = random_model(&s, 5).unwrap();
+    let mut storage = Vec::new();
+    let policy = with_columns(Policy::from_bytes(&bytes).unwrap(), &mut storage);
+    let n = 70;
+    let mut rng = SplitMix64::new(3);
+    let ids: Vec<usize> = (0..n).map(|i| i % 3).collect();
+    let obs: Vec<f32> = (0..n * 75).map(|_| rng.next_signed_unit()).collect();
+    let avail: Vec<bool> = (0..n * 8).map(|i| i % 8 != 3).collect();
+    let last: Vec<Option<usize>> = (0..n).map(|i| (i % 4 != 0).then_some(i % 8)).collect();
+    let mut batch_states: Vec<AgentState<64>> =
+        (0..n).map(|_| AgentState::new(&policy).unwrap()).collect();
+    let mut single_states = batch_states.clone();
+    let (mut actions, mut q) = (vec![0; n], vec![0.0; n * 8]);
+    for _ in 0..3 {
+        let batch = Batch {
+            agent_ids: &ids,
+            obs: &obs,
+            avail: &avail,
+            last_actions: &last,
+        };
+        policy
+            .act_batch(&mut batch_states, &batch, &mut actions, Some(&mut q))
+            .unwrap();
+        for i in 0..n {
+            let mut qi = vec![0.0; 8];
+            let d = policy
+                .act_with_q_values(
+                    &mut single_states[i],
+                    ids[i],
+                    &obs[i * 75..(i + 1) * 75],
+                    &avail[i * 8..(i + 1) * 8],
+                    last[i],
+                    &mut qi,
+                )
+                .unwrap();
+            assert_eq!(d.action, actions[i]);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&qi), bits(&q[i * 8..(i + 1) * 8]));
+            assert_eq!(
+                bits(single_states[i].hidden()),
+                bits(batch_states[i].hidden())
+            );
+        }
+    }
+}
+
+/// `act` (no Q out) picks the same action and value as `act_with_q_values`.
+#[test]
+fn act_without_q_values_agrees() {
+    let s = spec(30, 9, 3, 33, 17);
+    let bytes = random_model(&s, 11).unwrap();
+    let mut storage = Vec::new();
+    let policy = with_columns(Policy::from_bytes(&bytes).unwrap(), &mut storage);
+    let mut rng = SplitMix64::new(4);
+    let (mut a, mut b): (AgentState<64>, AgentState<64>) = (
+        AgentState::new(&policy).unwrap(),
+        AgentState::new(&policy).unwrap(),
+    );
+    let avail = [true, false, true, true, true, false, true, true, true];
+    let mut last = None;
+    for t in 0..20 {
+        let obs: Vec<f32> = (0..30).map(|_| rng.next_signed_unit()).collect();
+        let d = policy.act(&mut a, t % 3, &obs, &avail, last).unwrap();
+        let mut q = [0.0; 9];
+        let e = policy
+            .act_with_q_values(&mut b, t % 3, &obs, &avail, last, &mut q)
+            .unwrap();
+        assert_eq!(
+            (d.action, d.q_value.to_bits()),
+            (e.action, e.q_value.to_bits())
+        );
+        last = Some(d.action);
+    }
+}
+
+/// Too short a storage is refused with the lengths; an int8 policy is returned unchanged; a
+/// policy without storage cannot be switched to the column kernels.
+#[test]
+fn column_storage_is_checked() {
+    let s = spec(5, 4, 2, 8, 6);
+    let bytes = random_model(&s, 1).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let needed = policy.column_storage_len();
+    assert_eq!(needed as u64 * 4, policy.weight_bytes());
+    let mut short = vec![0.0f32; needed - 1];
+    match policy.with_column_storage(&mut short) {
+        Err(LoadError::ColumnStorageTooShort { needed: n, actual }) => {
+            assert_eq!((n, actual), (needed, needed - 1));
+        }
+        other => panic!("expected ColumnStorageTooShort, got {other:?}"),
+    }
+    assert!(short.iter().all(|&v| v == 0.0), "nothing written");
+    assert_eq!(
+        policy.with_f32_kernels(F32Kernels::Columns).f32_kernels(),
+        Some(F32Kernels::DEFAULT)
+    );
+    let mut storage = vec![0.0f32; needed + 3];
+    let fast = policy.with_column_storage(&mut storage).unwrap();
+    assert_eq!(fast.f32_kernels(), Some(F32Kernels::Columns));
+    // Switching away and back keeps the storage.
+    let back = fast
+        .with_f32_kernels(F32Kernels::Reference)
+        .with_f32_kernels(F32Kernels::Columns);
+    assert_eq!(back.f32_kernels(), Some(F32Kernels::Columns));
+    let q = runtime::format::quantize_int8_file(&bytes, &Default::default()).unwrap();
+    let int8 = Policy::from_bytes(&q).unwrap();
+    assert_eq!(int8.column_storage_len(), 0);
+    let mut none: Vec<f32> = Vec::new();
+    let int8 = int8.with_column_storage(&mut none).unwrap();
+    assert_eq!(int8.f32_kernels(), None);
+}
