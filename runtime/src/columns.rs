@@ -227,6 +227,32 @@ pub fn fill(net: &F32Net<'_>, storage: &mut [f32]) -> bool {
     true
 }
 
+/// The first element of `storage` that differs (in bits) from what [`fill`] writes for `net`,
+/// or `None` when it holds exactly that (a storage shorter than [`storage_len`] differs at
+/// its length).
+pub fn first_difference(net: &F32Net<'_>, storage: &[f32]) -> Option<usize> {
+    let mut at = 0usize;
+    for layer in layers(net) {
+        let rows = layer.rows();
+        for j in 0..layer.cols() {
+            for r in 0..rows {
+                let want = layer.w.row(r).get(j).unwrap_or(0.0);
+                match storage.get(at) {
+                    Some(v) if v.to_bits() == want.to_bits() => at += 1,
+                    _ => return Some(at),
+                }
+            }
+        }
+        for b in layer.b.iter() {
+            match storage.get(at) {
+                Some(v) if v.to_bits() == b.to_bits() => at += 1,
+                _ => return Some(at),
+            }
+        }
+    }
+    None
+}
+
 impl<'a> ColumnNet<'a> {
     /// The layers of `net` in `storage` written by [`fill`] (no copy), or `None` when
     /// `storage` is shorter than [`storage_len`].

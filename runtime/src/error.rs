@@ -122,6 +122,13 @@ pub enum LoadError {
         /// f32 elements given.
         actual: usize,
     },
+    /// The storage given to
+    /// [`Policy::with_filled_column_storage`](crate::Policy::with_filled_column_storage) is
+    /// not the transposed weights of this policy.
+    ColumnStorageMismatch {
+        /// The first element that differs.
+        index: usize,
+    },
 }
 
 /// A model dimension named in [`LoadError::InvalidDimension`] and [`ActError`] context.
@@ -320,6 +327,10 @@ impl fmt::Display for LoadError {
             LoadError::ColumnStorageTooShort { needed, actual } => write!(
                 f,
                 "column storage too short: {needed} f32 elements needed, {actual} given"
+            ),
+            LoadError::ColumnStorageMismatch { index } => write!(
+                f,
+                "column storage is not this policy's transposed weights (element {index} differs)"
             ),
             LoadError::UnsupportedNumericKind { found } => {
                 write!(f, "unsupported numeric kind {found}")

@@ -249,6 +249,79 @@ impl<'a> Policy<'a> {
     }
 
     #[cfg(feature = "columns")]
+    /// Writes the storage [`with_filled_column_storage`](Self::with_filled_column_storage)
+    /// takes, for owners that can lend it only shared (a struct that keeps the file and the
+    /// storage together); nothing for an int8 policy.
+    ///
+    /// # Errors
+    /// [`LoadError::ColumnStorageTooShort`] (nothing written).
+    pub fn fill_column_storage(&self, storage: &mut [f32]) -> Result<(), LoadError> {
+        match &self.net {
+            Net::F32(net) if !columns::fill(net, storage) => {
+                Err(LoadError::ColumnStorageTooShort {
+                    needed: columns::storage_len(net),
+                    actual: storage.len(),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    #[cfg(feature = "columns")]
+    /// [`with_column_storage`](Self::with_column_storage) on storage that
+    /// [`fill_column_storage`](Self::fill_column_storage) already wrote. It is checked element
+    /// by element (one pass over the weights), so storage of another policy, or changed since,
+    /// is refused rather than run.
+    ///
+    /// # Errors
+    /// [`LoadError::ColumnStorageTooShort`], or [`LoadError::ColumnStorageMismatch`] with the
+    /// first differing element.
+    pub fn with_filled_column_storage<'s>(self, storage: &'s [f32]) -> Result<Policy<'s>, LoadError>
+    where
+        'a: 's,
+    {
+        if let Net::F32(net) = &self.net {
+            let needed = columns::storage_len(net);
+            if storage.len() < needed {
+                return Err(LoadError::ColumnStorageTooShort {
+                    needed,
+                    actual: storage.len(),
+                });
+            }
+            if let Some(index) = columns::first_difference(net, storage) {
+                return Err(LoadError::ColumnStorageMismatch { index });
+            }
+        }
+        Ok(self.running_columns(storage))
+    }
+
+    /// This policy on column storage already checked or written (int8: unchanged).
+    #[cfg(feature = "columns")]
+    fn running_columns<'s>(self, storage: &'s [f32]) -> Policy<'s>
+    where
+        'a: 's,
+    {
+        let Policy {
+            spec,
+            weight_bytes,
+            net,
+        } = self;
+        let net = match net {
+            Net::F32(mut net) => {
+                net.columns = Some(storage);
+                net.kernels = F32Kernels::Columns;
+                Net::F32(net)
+            }
+            Net::Int8(q) => Net::Int8(q),
+        };
+        Policy {
+            spec,
+            weight_bytes,
+            net,
+        }
+    }
+
+    #[cfg(feature = "columns")]
     /// This policy running [`F32Kernels::Columns`] on a transposed copy of its weights, written
     /// into `storage` (caller-owned, at least [`column_storage_len`](Self::column_storage_len)
     /// elements; nothing is allocated). The fastest f32 path on hosts; see [`crate::columns`]
@@ -260,31 +333,8 @@ impl<'a> Policy<'a> {
     where
         'a: 's,
     {
-        let Policy {
-            spec,
-            weight_bytes,
-            net,
-        } = self;
-        let net = match net {
-            Net::F32(mut net) => {
-                let needed = columns::storage_len(&net);
-                if !columns::fill(&net, storage) {
-                    return Err(LoadError::ColumnStorageTooShort {
-                        needed,
-                        actual: storage.len(),
-                    });
-                }
-                net.columns = Some(&*storage);
-                net.kernels = F32Kernels::Columns;
-                Net::F32(net)
-            }
-            Net::Int8(q) => Net::Int8(q),
-        };
-        Ok(Policy {
-            spec,
-            weight_bytes,
-            net,
-        })
+        self.fill_column_storage(storage)?;
+        Ok(self.running_columns(storage))
     }
 
     /// The f32 kernels this policy runs (`None` for an int8 policy).

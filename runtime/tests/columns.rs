@@ -6,19 +6,15 @@
 
 mod common;
 
-use common::spec;
+use common::{layer, le, spec, GruCase};
 use proptest::prelude::*;
 use runtime::columns::{self, ColumnLinear};
 use runtime::float::F32Kernels;
-use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
+use runtime::kernels::{self, F32Le, MatrixLe};
 use runtime::testing::{random_model, SplitMix64};
 use runtime::{AgentState, Batch, LoadError, Policy};
 
 const TOLERANCE: f32 = 1e-5;
-
-fn le(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
 
 /// `W` `[rows][cols]` as `Wᵀ` `[cols][rows]`.
 fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
@@ -29,18 +25,6 @@ fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
         }
     }
     t
-}
-
-/// A `rows × cols` layer in the trained range and an input in ±4.
-fn layer(seed: u64, rows: usize, cols: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let mut rng = SplitMix64::new(seed);
-    let bound = 1.0 / (cols.max(1) as f32).sqrt();
-    let w = (0..rows * cols)
-        .map(|_| rng.next_signed_unit() * bound)
-        .collect();
-    let b = (0..rows).map(|_| rng.next_signed_unit() * bound).collect();
-    let x = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
-    (w, b, x)
 }
 
 proptest! {
@@ -75,23 +59,14 @@ proptest! {
         units in 1usize..80,
         input in 1usize..90,
     ) {
-        let (w_ih, b_ih, x) = layer(seed, 3 * units, input);
-        let (w_hh, b_hh, h4) = layer(seed ^ 0x5555, 3 * units, units);
-        let h: Vec<f32> = h4.iter().map(|v| v / 4.0).collect();
-        let bytes = [le(&w_ih), le(&b_ih), le(&w_hh), le(&b_hh)];
-        let p = GruParams {
-            w_ih: MatrixLe::new(&bytes[0], 3 * units, input).unwrap(),
-            b_ih: F32Le::new(&bytes[1]).unwrap(),
-            w_hh: MatrixLe::new(&bytes[2], 3 * units, units).unwrap(),
-            b_hh: F32Le::new(&bytes[3]).unwrap(),
-        };
+        let case = GruCase::new(seed, units, input);
         let mut reference = vec![0.0; units];
-        kernels::gru_cell(&p, &x, &h, &mut reference);
-        let (ih_t, hh_t) = (transpose(&w_ih, 3 * units, input), transpose(&w_hh, 3 * units, units));
-        let ih = ColumnLinear::new(&ih_t, &b_ih, 3 * units).unwrap();
-        let hh = ColumnLinear::new(&hh_t, &b_hh, 3 * units).unwrap();
+        kernels::gru_cell(&case.params(units, input), &case.x, &case.h, &mut reference);
+        let (ih_t, hh_t) = (transpose(&case.w_ih, 3 * units, input), transpose(&case.w_hh, 3 * units, units));
+        let ih = ColumnLinear::new(&ih_t, &case.b_ih, 3 * units).unwrap();
+        let hh = ColumnLinear::new(&hh_t, &case.b_hh, 3 * units).unwrap();
         let mut out = vec![0.0; units];
-        columns::gru_cell(&ih, &hh, &x, &h, &mut out);
+        columns::gru_cell(&ih, &hh, &case.x, &case.h, &mut out);
         for u in 0..units {
             prop_assert!((out[u] - reference[u]).abs() <= TOLERANCE, "unit {}: {} vs {}", u, out[u], reference[u]);
         }
@@ -146,12 +121,7 @@ fn columns_take_the_recorded_actions_of_the_trained_agent() {
     assert_eq!(fast.f32_kernels(), Some(F32Kernels::Columns));
     let pair =
         common::replay_firmware_episode(fast, policy.with_f32_kernels(F32Kernels::Reference));
-    assert!(pair.max_dq <= TOLERANCE, "max |dQ| {}", pair.max_dq);
-    assert!(pair.max_dh <= TOLERANCE, "max |dh| {}", pair.max_dh);
-    println!(
-        "trained 3m agent, {} recorded decisions: identical actions, max |dQ| = {:e}, max |dh| = {:e}",
-        pair.decisions, pair.max_dq, pair.max_dh
-    );
+    common::assert_within(&pair, TOLERANCE, "trained 3m agent, recorded episode");
 }
 
 /// Random models (3m-sized, bigger, odd, small), closed loop: identical actions, Q and h
@@ -165,8 +135,7 @@ fn columns_take_the_reference_actions_on_random_models() {
         let fast = with_columns(policy, &mut storage);
         let reference = policy.with_f32_kernels(F32Kernels::Reference);
         let pair = common::closed_loop(&s, fast, reference, 2026 + k as u64);
-        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
-        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+        common::assert_within(&pair, TOLERANCE, &format!("{s:?}"));
     }
 }
 
@@ -193,8 +162,7 @@ fn columns_follow_every_input_layout() {
         let fast = with_columns(policy, &mut storage);
         let reference = policy.with_f32_kernels(F32Kernels::Reference);
         let pair = common::closed_loop(&s, fast, reference, 99 + k as u64);
-        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
-        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+        common::assert_within(&pair, TOLERANCE, &format!("{s:?}"));
     }
 }
 
@@ -312,4 +280,46 @@ fn column_storage_is_checked() {
     let mut none: Vec<f32> = Vec::new();
     let int8 = int8.with_column_storage(&mut none).unwrap();
     assert_eq!(int8.f32_kernels(), None);
+}
+
+/// Storage filled by `fill_column_storage` and handed back shared runs exactly as
+/// `with_column_storage`; a changed or foreign storage is refused with the first difference.
+#[test]
+fn filled_storage_is_checked_before_use() {
+    let s = spec(30, 9, 3, 33, 17);
+    let bytes = random_model(&s, 12).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let mut filled = vec![0.0f32; policy.column_storage_len()];
+    policy.fill_column_storage(&mut filled).unwrap();
+    let mut direct = Vec::new();
+    let a = with_columns(policy, &mut direct);
+    let b = policy.with_filled_column_storage(&filled).unwrap();
+    assert_eq!(b.f32_kernels(), Some(F32Kernels::Columns));
+    let pair = common::closed_loop(&s, b, a, 5);
+    assert_eq!((pair.max_dq, pair.max_dh), (0.0, 0.0), "bit-identical");
+    drop(pair);
+    assert_eq!(filled, direct);
+
+    let mut changed = filled.clone();
+    changed[1234] = f32::from_bits(changed[1234].to_bits() ^ 1);
+    match policy.with_filled_column_storage(&changed) {
+        Err(LoadError::ColumnStorageMismatch { index }) => assert_eq!(index, 1234),
+        other => panic!("expected ColumnStorageMismatch, got {other:?}"),
+    }
+    let other = random_model(&s, 13).unwrap();
+    let other = Policy::from_bytes(&other).unwrap();
+    assert!(matches!(
+        other.with_filled_column_storage(&filled),
+        Err(LoadError::ColumnStorageMismatch { index: 0 })
+    ));
+    assert!(matches!(
+        policy.with_filled_column_storage(&filled[..10]),
+        Err(LoadError::ColumnStorageTooShort { .. })
+    ));
+    let mut short = vec![0.0f32; 3];
+    assert!(matches!(
+        policy.fill_column_storage(&mut short),
+        Err(LoadError::ColumnStorageTooShort { .. })
+    ));
+    assert_eq!(short, [0.0; 3], "nothing written");
 }

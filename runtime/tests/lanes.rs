@@ -6,35 +6,18 @@
 
 mod common;
 
-use common::spec;
+use common::{layer, le, spec, GruCase};
 use proptest::prelude::*;
 use runtime::float::F32Kernels;
-use runtime::kernels::{self, F32Le, GruParams, MatrixLe};
+use runtime::kernels::{self, F32Le, MatrixLe};
 use runtime::lanes;
 use runtime::testing::random_model;
 use runtime::Policy;
 
 const TOLERANCE: f32 = 1e-5;
 
-fn le(values: &[f32]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
-
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|f| f.to_bits()).collect()
-}
-
-/// A `rows × cols` layer and an input, weights in `±1/√cols` (the trained range) and inputs in
-/// ±4 (activations after ReLU and observations stay well inside).
-fn layer(seed: u64, rows: usize, cols: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let mut rng = runtime::testing::SplitMix64::new(seed);
-    let bound = 1.0 / (cols.max(1) as f32).sqrt();
-    let w = (0..rows * cols)
-        .map(|_| rng.next_signed_unit() * bound)
-        .collect();
-    let b = (0..rows).map(|_| rng.next_signed_unit() * bound).collect();
-    let x = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
-    (w, b, x)
 }
 
 #[test]
@@ -135,19 +118,11 @@ proptest! {
         units in 1usize..70,
         input in 1usize..90,
     ) {
-        let (w_ih, b_ih, x) = layer(seed, 3 * units, input);
-        let (w_hh, b_hh, h4) = layer(seed ^ 0x5555, 3 * units, units);
-        let h: Vec<f32> = h4.iter().map(|v| v / 4.0).collect();
-        let bytes = [le(&w_ih), le(&b_ih), le(&w_hh), le(&b_hh)];
-        let p = GruParams {
-            w_ih: MatrixLe::new(&bytes[0], 3 * units, input).unwrap(),
-            b_ih: F32Le::new(&bytes[1]).unwrap(),
-            w_hh: MatrixLe::new(&bytes[2], 3 * units, units).unwrap(),
-            b_hh: F32Le::new(&bytes[3]).unwrap(),
-        };
+        let case = GruCase::new(seed, units, input);
+        let (p, x, h) = (case.params(units, input), &case.x, &case.h);
         let (mut fast, mut slow) = (vec![0.0; units], vec![0.0; units]);
-        lanes::gru_cell(&p, &x, &h, &mut fast);
-        kernels::gru_cell(&p, &x, &h, &mut slow);
+        lanes::gru_cell(&p, x, h, &mut fast);
+        kernels::gru_cell(&p, x, h, &mut slow);
         for u in 0..units {
             prop_assert!((fast[u] - slow[u]).abs() <= TOLERANCE, "unit {}: {} vs {}", u, fast[u], slow[u]);
         }
@@ -218,12 +193,7 @@ fn lanes_take_the_recorded_actions_of_the_trained_agent() {
     let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
     let pair =
         common::replay_firmware_episode(lanes, policy.with_f32_kernels(F32Kernels::Reference));
-    assert!(pair.max_dq <= TOLERANCE, "max |dQ| {}", pair.max_dq);
-    assert!(pair.max_dh <= TOLERANCE, "max |dh| {}", pair.max_dh);
-    println!(
-        "trained 3m agent, {} recorded decisions: identical actions, max |dQ| = {:e}, max |dh| = {:e}",
-        pair.decisions, pair.max_dq, pair.max_dh
-    );
+    common::assert_within(&pair, TOLERANCE, "trained 3m agent, recorded episode");
 }
 
 /// Random models of several shapes (3m-sized included), closed loop over random observations
@@ -240,7 +210,6 @@ fn lanes_take_the_reference_actions_on_random_models() {
             policy.with_f32_kernels(F32Kernels::Reference),
             2026 + k as u64,
         );
-        assert!(pair.max_dq <= TOLERANCE, "{s:?}: max |dQ| {}", pair.max_dq);
-        assert!(pair.max_dh <= TOLERANCE, "{s:?}: max |dh| {}", pair.max_dh);
+        common::assert_within(&pair, TOLERANCE, &format!("{s:?}"));
     }
 }

@@ -133,6 +133,16 @@ impl<'p> Pair<'p> {
     }
 }
 
+/// Asserts the pair stayed within `tolerance` (Q and h) and prints its figures.
+pub fn assert_within(pair: &Pair<'_>, tolerance: f32, what: &str) {
+    assert!(pair.max_dq <= tolerance, "{what}: max |dQ| {}", pair.max_dq);
+    assert!(pair.max_dh <= tolerance, "{what}: max |dh| {}", pair.max_dh);
+    println!(
+        "{what}, {} decisions: identical actions, max |dQ| = {:e}, max |dh| = {:e}",
+        pair.decisions, pair.max_dq, pair.max_dh
+    );
+}
+
 fn u32_at(b: &[u8], at: usize) -> usize {
     u32::from_le_bytes(b[at..at + 4].try_into().unwrap()) as usize
 }
@@ -219,4 +229,64 @@ pub fn closed_loop<'p>(
         }
     }
     pair
+}
+
+/// f32 values as little-endian bytes (a weights-file tensor).
+pub fn le(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// A `rows × cols` layer and an input, weights in `±1/√cols` (the trained range) and inputs in
+/// ±4 (activations after ReLU and observations stay well inside).
+pub fn layer(seed: u64, rows: usize, cols: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = runtime::testing::SplitMix64::new(seed);
+    let bound = 1.0 / (cols.max(1) as f32).sqrt();
+    let w = (0..rows * cols)
+        .map(|_| rng.next_signed_unit() * bound)
+        .collect();
+    let b = (0..rows).map(|_| rng.next_signed_unit() * bound).collect();
+    let x = (0..cols).map(|_| rng.next_signed_unit() * 4.0).collect();
+    (w, b, x)
+}
+
+/// A random GRU cell case: `(w_ih, b_ih, w_hh, b_hh)` row-major, the input `x` and a state `h`
+/// in ±1.
+pub struct GruCase {
+    pub w_ih: Vec<f32>,
+    pub b_ih: Vec<f32>,
+    pub w_hh: Vec<f32>,
+    pub b_hh: Vec<f32>,
+    pub x: Vec<f32>,
+    pub h: Vec<f32>,
+    /// The weights as file bytes, in the order above.
+    pub bytes: [Vec<u8>; 4],
+}
+
+impl GruCase {
+    pub fn new(seed: u64, units: usize, input: usize) -> Self {
+        let (w_ih, b_ih, x) = layer(seed, 3 * units, input);
+        let (w_hh, b_hh, h4) = layer(seed ^ 0x5555, 3 * units, units);
+        let h = h4.iter().map(|v| v / 4.0).collect();
+        let bytes = [le(&w_ih), le(&b_ih), le(&w_hh), le(&b_hh)];
+        GruCase {
+            w_ih,
+            b_ih,
+            w_hh,
+            b_hh,
+            x,
+            h,
+            bytes,
+        }
+    }
+
+    /// The reference cell's parameters over `bytes`.
+    pub fn params(&self, units: usize, input: usize) -> runtime::kernels::GruParams<'_> {
+        use runtime::kernels::{F32Le, MatrixLe};
+        runtime::kernels::GruParams {
+            w_ih: MatrixLe::new(&self.bytes[0], 3 * units, input).unwrap(),
+            b_ih: F32Le::new(&self.bytes[1]).unwrap(),
+            w_hh: MatrixLe::new(&self.bytes[2], 3 * units, units).unwrap(),
+            b_hh: F32Le::new(&self.bytes[3]).unwrap(),
+        }
+    }
 }
