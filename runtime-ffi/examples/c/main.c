@@ -7,7 +7,9 @@
  * Output lines: "<step> <agent> <action> <q...>" with f32 Q-values as their 8 hex bit digits
  * or Q.12 integers, the same format as `cargo run -p aps-runtime-ffi --example expected`.
  * With f32 observations it then replays the episode again through aps_act_batch (all agents
- * of a step in one call) and checks that every action and Q-value bit equals the first pass.
+ * of a step in one call) and checks that every action and Q-value bit equals the first pass,
+ * and a third time on the column kernels (aps_policy_use_columns): the same actions, Q within
+ * 1e-5.
  *
  *   gcc -std=c99 -Wall -Wextra -Werror -I runtime-ffi/include runtime-ffi/examples/c/main.c \
  *       target/release/libaps_runtime.a -lpthread -ldl -lm -o aps_demo
@@ -179,6 +181,55 @@ int main(int argc, char **argv) {
         fprintf(stderr, "aps_act_batch: %u steps of %u agents, %u differences from aps_act\n",
                 steps, agents, batch_diffs);
         if (batch_diffs) return 1;
+
+        /* Once more on the column kernels (a transposed copy of the weights in storage we
+         * own): the same actions, Q within 1e-5 of the first pass. */
+        size_t clen = 0;
+        st = aps_policy_column_storage_len(&policy, &clen);
+        float *storage = malloc(clen * sizeof(float));
+        if (st != APS_STATUS_OK || !storage) { fprintf(stderr, "column storage: %s\n", aps_status_str(st)); return 2; }
+        st = aps_policy_use_columns(&policy, storage, clen);
+        if (st != APS_STATUS_OK) { fprintf(stderr, "aps_policy_use_columns: %s\n", aps_status_str(st)); return 2; }
+        unsigned column_diffs = 0;
+        float max_dq = 0.0f;
+        for (uint32_t a = 0; a < agents; a++) {
+            aps_agent_state_reset(&states[a]);
+            last[a] = -1;
+        }
+        rec = ep + 20;
+        for (uint32_t t = 0; t < steps; t++) {
+            for (uint32_t a = 0; a < agents; a++, rec += record) {
+                for (uint32_t k = 0; k < obs_dim; k++) {
+                    uint32_t bits = u32_le(rec + 4 * k);
+                    memcpy(&obs[a * obs_dim + k], &bits, 4);
+                }
+                memcpy(&avail[a * n_actions], rec + obs_dim * 4, n_actions);
+            }
+            size_t failed = 0;
+            st = aps_act_batch(&policy, states, agents, ids, obs, (size_t)agents * obs_dim, avail,
+                               (size_t)agents * n_actions, last, q, (size_t)agents * n_actions,
+                               actions, &failed);
+            if (st != APS_STATUS_OK) {
+                fprintf(stderr, "step %u: columns: %s (agent %zu)\n", t, aps_status_str(st), failed);
+                return 2;
+            }
+            for (uint32_t a = 0; a < agents; a++) {
+                if (actions[a] != seen_actions[(size_t)t * agents + a]) column_diffs++;
+                for (uint32_t k = 0; k < n_actions; k++) {
+                    float first;
+                    uint32_t bits = seen_q[((size_t)t * agents + a) * n_actions + k];
+                    memcpy(&first, &bits, 4);
+                    float d = q[a * n_actions + k] - first;
+                    if (d < 0) d = -d;
+                    if (d > max_dq) max_dq = d;
+                }
+                last[a] = (int32_t)actions[a];
+            }
+        }
+        fprintf(stderr, "column kernels: %u action differences from aps_act, max |dQ| %.2e\n",
+                column_diffs, (double)max_dq);
+        if (column_diffs || max_dq > 1e-5f) return 1;
+        free(storage);
     }
 
     /* A refused call reports a status and leaves the state alone. */
