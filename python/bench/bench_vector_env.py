@@ -35,19 +35,27 @@ def bench_vector_env(map_name, num_envs, seconds):
             "env_steps_per_s": round(calls * num_envs / wall), "calls": calls}
 
 
-def bench_act_batch(weights, batch, seconds):
-    policy = aps_rl.Policy.load(weights)
+def bench_act_batch(weights, batch, seconds, kernels=("columns", "lanes")):
+    """Decisions/s of `Policy.act_batch` for each f32 kernel choice, their calls alternating
+    (one round of each per 0.1 s) so that a change of machine load hits all alike."""
+    policies = {k: aps_rl.Policy.load(weights, kernels=k) for k in kernels}
+    first = next(iter(policies.values()))
     rng = np.random.default_rng(0)
-    obs = rng.random((batch, policy.obs_dim), dtype=np.float32)
-    masks = np.ones((batch, policy.n_actions), dtype=bool)
-    ids = (np.arange(batch) % policy.n_agents).astype(np.int64)
-    calls, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        policy.act_batch(obs, masks, ids)
-        calls += 1
-    wall = time.perf_counter() - start
+    obs = rng.random((batch, first.obs_dim), dtype=np.float32)
+    masks = np.ones((batch, first.n_actions), dtype=bool)
+    ids = (np.arange(batch) % first.n_agents).astype(np.int64)
+    calls = {k: 0 for k in policies}
+    busy = {k: 0.0 for k in policies}
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds * len(policies):
+        for k, policy in policies.items():
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < 0.1:
+                policy.act_batch(obs, masks, ids)
+                calls[k] += 1
+            busy[k] += time.perf_counter() - t0
     return {"bench": "Policy.act_batch", "weights": str(weights), "batch": batch,
-            "decisions_per_s": round(calls * batch / wall)}
+            "decisions_per_s": {k: round(calls[k] * batch / busy[k]) for k in policies}}
 
 
 def main():

@@ -25,6 +25,7 @@ use envs::{EnvInfo, EnvOptions, MultiAgentEnv};
 
 mod pettingzoo;
 mod training;
+use runtime::float::F32Kernels;
 use runtime::AgentState;
 
 /// Largest GRU width (`d_h`, and `d_e`) a [`Policy`] serves.
@@ -415,10 +416,17 @@ impl VectorEnv {
     }
 }
 
+/// A weights file and, for an f32 file, the transposed copy of its weights that the runtime's
+/// column kernels run on (`runtime::columns`, the fastest f32 path on hosts).
+struct PolicyFiles {
+    bytes: Vec<u8>,
+    columns: Vec<f32>,
+}
+
 self_cell::self_cell!(
     /// A weights file and the policy parsed from it.
     struct OwnedPolicy {
-        owner: Vec<u8>,
+        owner: PolicyFiles,
         #[covariant]
         dependent: RuntimePolicy,
     }
@@ -432,7 +440,9 @@ struct Slot {
     last: Option<usize>,
 }
 
-/// A `weights.bin` run by the no_std runtime (`aps-runtime`), exactly as on a robot.
+/// A `weights.bin` run by the no_std runtime (`aps-runtime`), as on a robot: f32 files on the
+/// host's fastest kernels (`runtime::columns`: the robot's sums bit for bit, polynomial
+/// activations, Q within 1e-5 and the same actions), int8 files on the integer path.
 #[pyclass(module = "aps_rl._core")]
 struct Policy {
     policy: OwnedPolicy,
@@ -442,10 +452,39 @@ struct Policy {
     batch: Vec<Slot>,
 }
 
+/// The f32 kernels a Python `Policy` runs, from its `kernels=` argument.
+fn parse_kernels(name: &str) -> PyResult<F32Kernels> {
+    match name {
+        "columns" => Ok(F32Kernels::Columns),
+        "lanes" => Ok(F32Kernels::Lanes),
+        "reference" => Ok(F32Kernels::Reference),
+        other => Err(value_error(format!(
+            "kernels={other:?}: expected \"columns\", \"lanes\" or \"reference\""
+        ))),
+    }
+}
+
 impl Policy {
-    fn from_bytes(bytes: Vec<u8>) -> PyResult<Self> {
-        let policy = OwnedPolicy::try_new(bytes, |bytes| runtime::Policy::from_bytes(bytes))
-            .map_err(value_error)?;
+    fn from_bytes(bytes: Vec<u8>, kernels: &str) -> PyResult<Self> {
+        let kernels = parse_kernels(kernels)?;
+        let columns = if kernels == F32Kernels::Columns {
+            let policy = runtime::Policy::from_bytes(&bytes).map_err(value_error)?;
+            let mut columns = vec![0.0f32; policy.column_storage_len()];
+            policy
+                .fill_column_storage(&mut columns)
+                .map_err(value_error)?;
+            columns
+        } else {
+            Vec::new()
+        };
+        let policy = OwnedPolicy::try_new(PolicyFiles { bytes, columns }, |files| {
+            let policy = runtime::Policy::from_bytes(&files.bytes)?;
+            match kernels {
+                F32Kernels::Columns => policy.with_filled_column_storage(&files.columns),
+                other => Ok(policy.with_f32_kernels(other)),
+            }
+        })
+        .map_err(value_error)?;
         let me = Self {
             policy,
             agents: Vec::new(),
@@ -486,21 +525,38 @@ impl Policy {
 
 #[pymethods]
 impl Policy {
-    /// `Policy(data)`: the bytes of a weights file (f32 or int8), checked (magic, version,
-    /// CRC, shapes); a malformed file is a `ValueError`.
+    /// `Policy(data, kernels="columns")`: the bytes of a weights file (f32 or int8), checked
+    /// (magic, version, CRC, shapes); a malformed file is a `ValueError`. `kernels` picks the
+    /// f32 kernels: `"columns"` (the fastest), `"lanes"`, or `"reference"` (a Cortex-M's bits
+    /// exactly); int8 files ignore it.
     #[new]
-    fn new(data: &Bound<'_, PyBytes>) -> PyResult<Self> {
-        Self::from_bytes(data.as_bytes().to_vec())
+    #[pyo3(signature = (data, kernels = "columns"))]
+    fn new(data: &Bound<'_, PyBytes>, kernels: &str) -> PyResult<Self> {
+        Self::from_bytes(data.as_bytes().to_vec(), kernels)
     }
 
-    /// `Policy.load(path)`: reads and checks a weights file (an unreadable file is an
-    /// `OSError`, a malformed one a `ValueError`).
+    /// `Policy.load(path, kernels="columns")`: reads and checks a weights file (an unreadable
+    /// file is an `OSError`, a malformed one a `ValueError`).
     #[staticmethod]
-    fn load(path: std::path::PathBuf) -> PyResult<Self> {
+    #[pyo3(signature = (path, kernels = "columns"))]
+    fn load(path: std::path::PathBuf, kernels: &str) -> PyResult<Self> {
         let bytes = std::fs::read(&path).map_err(|e| {
             pyo3::exceptions::PyOSError::new_err(format!("{}: {e}", path.display()))
         })?;
-        Self::from_bytes(bytes)
+        Self::from_bytes(bytes, kernels)
+    }
+
+    /// The f32 kernels running (`"columns"`, `"lanes"`, `"reference"`), `None` for int8.
+    #[getter]
+    fn kernels(&self) -> Option<&'static str> {
+        self.policy
+            .borrow_dependent()
+            .f32_kernels()
+            .map(|k| match k {
+                F32Kernels::Columns => "columns",
+                F32Kernels::Lanes => "lanes",
+                _ => "reference",
+            })
     }
 
     #[getter]

@@ -112,6 +112,23 @@ def test_policy_reproduces_the_trainers_recording():
         assert np.max(np.abs(q - np.asarray(line["q"], dtype=np.float32))) < 1e-5
 
 
+def test_every_f32_kernel_choice_reproduces_the_recording():
+    lines = recording()
+    policies = {k: aps_rl.Policy.load(FIRMWARE_DATA / "weights.bin", kernels=k)
+                for k in ("columns", "lanes", "reference")}
+    assert aps_rl.Policy.load(FIRMWARE_DATA / "weights.bin").kernels == "columns"
+    assert {k: p.kernels for k, p in policies.items()} == {k: k for k in policies}
+    assert aps_rl.Policy.load(FIRMWARE_DATA / "weights_int8.bin").kernels is None
+    for line in lines:
+        obs = np.asarray(line["obs"], dtype=np.float32)
+        mask = np.asarray(line["avail"], dtype=bool)
+        qs = {k: p.act_q(obs, mask, line["agent"]) for k, p in policies.items()}
+        assert {a for a, _ in qs.values()} == {line["action"]}
+        assert np.max(np.abs(qs["columns"][1] - qs["reference"][1])) < 1e-5
+    with pytest.raises(ValueError, match="kernels"):
+        aps_rl.Policy.load(FIRMWARE_DATA / "weights.bin", kernels="fast")
+
+
 def test_act_batch_equals_one_act_per_agent_and_int8_agrees():
     lines = recording()
     n = 1 + max(line["agent"] for line in lines)
