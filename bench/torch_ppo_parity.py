@@ -2,13 +2,15 @@
 """Redoes the trainer's MAPPO / IPPO updates in PyTorch on identical inputs and compares.
 
     trainer bench --dump-update dump.json --algo mappo      (or --algo ippo)
+    trainer bench --dump-update dump.json --algo mappo --set ppo_chunk_length=3   (chunked BPTT)
     python3 bench/torch_ppo_parity.py dump.json [--tol 1e-5]
 
 The dump holds the initial actor and critic, a synthetic rollout (one episode cut by the time
 limit, one terminated early, padding), and after each of two updates (3 epochs x 2 minibatches,
 the trainer's episode order recorded) the trainer's statistics and networks. This script is an
 independent PyTorch implementation of the same update: recurrent actor and critic (nn.GRUCell,
-whole-episode unroll), GAE with time-limit bootstrap, MAPPO's ValueNorm, standardised
+whole-episode unroll, or chunks of ppo_chunk_length steps started from the no-grad rollout
+pass's hidden states), GAE with time-limit bootstrap, MAPPO's ValueNorm, standardised
 advantages, clipped surrogate with entropy bonus, clipped Huber value loss,
 clip_grad_norm_ per network, one Adam. It prints the largest differences (relative for losses and norms, absolute for
 parameters and for the near-zero surrogate, KL and clip fraction) as JSON and
@@ -34,14 +36,28 @@ class RnnAgent(nn.Module):
         self.rnn = nn.GRUCell(hidden, hidden)
         self.fc2 = nn.Linear(hidden, d_out)
 
-    def unroll(self, x):
-        """x: [T+1, R, d] -> outputs [T+1, R, d_out]."""
-        h = torch.zeros(x.shape[1], self.rnn.hidden_size)
-        out = []
+    def unroll(self, x, h0=None, hidden=False):
+        """x: [S, R, d] -> outputs [S, R, d_out] (and the hidden states [S, R, H]), from h0
+        [R, H] (zeros by default)."""
+        h = torch.zeros(x.shape[1], self.rnn.hidden_size) if h0 is None else h0
+        out, hs = [], []
         for step in range(x.shape[0]):
             h = self.rnn(torch.relu(self.fc1(x[step])), h)
             out.append(self.fc2(h))
-        return torch.stack(out)
+            hs.append(h)
+        return (torch.stack(out), torch.stack(hs)) if hidden else torch.stack(out)
+
+
+def gather_chunks(x, chunks, part, length, limit):
+    """Rows of time-major x [T_, B, n, ...] for the chunks `part` (indices into `chunks`, each
+    (episode, first step)): [length, k, n, ...], zeros where first + s >= limit."""
+    out = torch.zeros((length, len(part)) + tuple(x.shape[2:]), dtype=x.dtype)
+    for j, c in enumerate(part):
+        e, first = chunks[c]
+        for step in range(length):
+            if first + step < limit:
+                out[step, j] = x[first + step, e]
+    return out
 
 
 def load(agent, p):
@@ -146,10 +162,14 @@ def main():
         worst[name] = max(worst.get(name, 0.0), float(diff))
 
     all_eps = list(range(b))
+    chunk_len, chunks = cfg.get("chunk_length", 0), [tuple(c) for c in d.get("chunks", [])]
     for upd in d["updates"]:
         with torch.no_grad():
             old_logp = log_probs(actor_x, all_eps).gather(-1, act_tm.unsqueeze(-1)).squeeze(-1)
-            v_raw = critic.unroll(critic_x.reshape(t + 1, b * n, -1)).reshape(t + 1, b, n)
+            v_raw, hc = critic.unroll(critic_x.reshape(t + 1, b * n, -1), hidden=True)
+            v_raw = v_raw.reshape(t + 1, b, n)
+            _, ha = actor.unroll(actor_x.reshape(t + 1, b * n, -1), hidden=True)
+            ha, hc = ha.reshape(t + 1, b, n, hidden), hc.reshape(t + 1, b, n, hidden)
         if cfg["value_norm"]:
             m, s = vnorm.mean_std()
             values = v_raw.numpy() * s + m
@@ -187,16 +207,35 @@ def main():
         sums = {k: 0.0 for k in ["pg_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction",
                                  "actor_grad_norm", "critic_grad_norm"]}
         passes = 0
+        def h0_of(h_all, part):
+            """Each chunk's initial state [k·n, H]: the rollout's after step first − 1."""
+            rows = [torch.zeros(n, hidden) if chunks[c][1] == 0 else h_all[chunks[c][1] - 1, chunks[c][0]]
+                    for c in part]
+            return torch.cat(rows, 0)
+
         for epoch in upd["plan"]:
             for part in epoch:
-                mk = mask[:, part]
+                if chunk_len > 0:
+                    L = chunk_len
+                    g = lambda x, limit=t: gather_chunks(x, chunks, part, L, limit)  # noqa: E731
+                    mk, act_p, old_p, A = g(mask), g(act_tm), g(old_logp), g(adv_n)
+                    xa, xc = g(actor_x, t + 1), g(critic_x, t + 1)
+                    logits = actor.unroll(xa.reshape(L, -1, xa.shape[-1]), h0_of(ha, part))
+                    logits = logits.reshape(L, len(part), n, a).masked_fill(g(unavail), -1e10)
+                    logp_all = torch.log_softmax(logits, -1)
+                    v = critic.unroll(xc.reshape(L, -1, xc.shape[-1]), h0_of(hc, part)).reshape(L, len(part), n)
+                    ov, tg = g(old_values), g(targets)
+                else:
+                    mk, act_p, old_p, A = mask[:, part], act_tm[:, part], old_logp[:, part], adv_n[:, part]
+                    logp_all = log_probs(actor_x, part)
+                    v = critic.unroll(critic_x[:, part].reshape(t + 1, len(part) * n, -1))[:t]
+                    v = v.reshape(t, len(part), n)
+                    ov, tg = old_values[:, part], targets[:, part]
                 msum = max(float(mk.sum()), 1.0)
-                logp_all = log_probs(actor_x, part)
-                logp = logp_all.gather(-1, act_tm[:, part].unsqueeze(-1)).squeeze(-1)
+                logp = logp_all.gather(-1, act_p.unsqueeze(-1)).squeeze(-1)
                 ent = -(logp_all.exp() * logp_all).sum(-1)
-                log_ratio = logp - old_logp[:, part]
+                log_ratio = logp - old_p
                 ratio = log_ratio.exp()
-                A = adv_n[:, part]
                 surr = torch.min(ratio * A, ratio.clamp(1 - clip, 1 + clip) * A)
                 pg = -(surr * mk).sum() / msum
                 ent_mean = (ent * mk).sum() / msum
@@ -204,11 +243,7 @@ def main():
                 opt.zero_grad()
                 actor_loss.backward()
                 agn = torch.nn.utils.clip_grad_norm_(list(actor.parameters()), cfg["grad_norm_clip"])
-                v = critic.unroll(critic_x[:, part].reshape(t + 1, len(part) * n, -1))[:t]
-                v = v.reshape(t, len(part), n)
-                ov = old_values[:, part]
                 vc = ov + (v - ov).clamp(-clip, clip)
-                tg = targets[:, part]
                 vl = torch.max(huber(tg - vc, cfg["huber_delta"]), huber(tg - v, cfg["huber_delta"]))
                 vloss = (vl * mk).sum() / msum
                 (vloss * cfg["value_loss_coef"]).backward()
@@ -231,7 +266,7 @@ def main():
         compare("actor_params", flat_json(upd["networks"]["actor"]), flat(actor), absolute=True)
         compare("critic_params", flat_json(upd["networks"]["critic"]), flat(critic), absolute=True)
 
-    print(json.dumps({"critic_input": d["critic_input"], "torch": torch.__version__,
+    print(json.dumps({"critic_input": d["critic_input"], "chunk_length": chunk_len, "torch": torch.__version__,
                       "max_abs_param": float(max(np.abs(flat(actor)).max(), np.abs(flat(critic)).max())),
                       "max_diff": worst}, indent=1))
     bad = {k: v for k, v in worst.items() if v > args.tol}

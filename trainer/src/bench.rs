@@ -206,12 +206,24 @@ fn rnn_json(a: &crate::agents::RnnAgent) -> serde_json::Value {
 /// `trainer bench --dump-update --algo mappo|ippo`: the initial actor and critic, a synthetic
 /// rollout with a time-limited and an early-terminated episode, each update's minibatch plan,
 /// statistics and networks after it (two updates of 3 epochs × 2 minibatches), as JSON for
-/// `bench/torch_ppo_parity.py`.
-pub fn ppo_parity_dump(device: &Device, critic: crate::learners::CriticInput) -> serde_json::Value {
+/// `bench/torch_ppo_parity.py`; with `chunk_length > 0` the update runs chunked BPTT and the
+/// dump lists the chunks (`(episode, first step)`) its plans index.
+pub fn ppo_parity_dump(
+    device: &Device,
+    critic: crate::learners::CriticInput,
+    chunk_length: usize,
+) -> serde_json::Value {
     let c = PARITY_SHAPES;
     let hidden = PARITY_NETS.0;
     let mut learner = crate::test_support::bench_ppo_learner(&c, hidden, critic, (3, 2), device);
+    learner.cfg.chunk_length = chunk_length;
     let batch = crate::test_support::synthetic_rollout(&c, 1);
+    let chunks = crate::learners::ppo_chunks(&batch, chunk_length);
+    let units = if chunk_length > 0 {
+        chunks.len()
+    } else {
+        batch.b
+    };
     let nets_json = |l: &crate::learners::PpoLearner| {
         let n = l.networks();
         serde_json::json!({"actor": rnn_json(&n.actor), "critic": rnn_json(&n.critic)})
@@ -219,7 +231,7 @@ pub fn ppo_parity_dump(device: &Device, critic: crate::learners::CriticInput) ->
     let initial = nets_json(&learner);
     let updates: Vec<serde_json::Value> = (0..2)
         .map(|_| {
-            let plan = learner.minibatch_plan(batch.b);
+            let plan = learner.minibatch_plan(units);
             let s = learner.train(&batch);
             serde_json::json!({
                 "plan": plan,
@@ -243,6 +255,7 @@ pub fn ppo_parity_dump(device: &Device, critic: crate::learners::CriticInput) ->
             "avail": batch.avail, "actions": batch.actions, "reward": batch.reward,
             "terminated": batch.terminated, "filled": batch.filled,
         },
+        "chunks": chunks,
         "initial": initial,
         "updates": updates,
     })

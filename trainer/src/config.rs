@@ -226,8 +226,13 @@ pub struct Config {
     pub ppo_rollout_episodes: usize,
     /// MAPPO / IPPO: passes over each rollout (MAPPO's `ppo_epoch`, 15 in its SMAC runs).
     pub ppo_epochs: usize,
-    /// MAPPO / IPPO: minibatches per pass, split by episode (MAPPO's `num_mini_batch`, 1).
+    /// MAPPO / IPPO: minibatches per pass, split by episode (MAPPO's `num_mini_batch`, 1);
+    /// by chunk with `ppo_chunk_length`.
     pub ppo_minibatches: usize,
+    /// MAPPO / IPPO: BPTT over chunks of this many steps (MAPPO's `data_chunk_length`, 10),
+    /// each starting from the hidden state the rollout's forward pass reached there; 0 (the
+    /// default): whole episodes.
+    pub ppo_chunk_length: usize,
     /// MAPPO / IPPO: Adam learning rate of actor and critic (MAPPO: 5e-4).
     pub ppo_lr: f64,
     /// MAPPO / IPPO: Adam ε (MAPPO's `opti_eps`: 1e-5).
@@ -335,6 +340,7 @@ impl Default for Config {
             ppo_rollout_episodes: 32,
             ppo_epochs: 15,
             ppo_minibatches: 1,
+            ppo_chunk_length: 0,
             ppo_lr: 5e-4,
             ppo_optim_eps: 1e-5,
             ppo_clip: 0.2,

@@ -97,8 +97,9 @@ enum Command {
         /// --loop: seconds to time.
         #[arg(long, default_value_t = 30.0, requires = "whole_loop")]
         seconds: f64,
-        /// --loop: config overrides on top of `trainer run`'s defaults (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE", requires = "whole_loop")]
+        /// --loop: config overrides on top of `trainer run`'s defaults (repeatable); with
+        /// --dump-update --algo mappo|ippo, `ppo_chunk_length` is read from them.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
         /// Backend: flex or ndarray.
         #[arg(long, default_value = "flex")]
@@ -586,10 +587,19 @@ fn main() -> anyhow::Result<()> {
             autodiff_unroll,
             learner_threads,
             dump_update,
+            set,
             ..
         } => {
             let mut cfg = Config::default();
             cfg.set(&format!("backend={backend}"))?;
+            // The PPO dump reads `ppo_chunk_length` from the overrides.
+            let chunk_length = {
+                let mut c = Config::default();
+                for s in &set {
+                    c.set(s)?;
+                }
+                c.ppo_chunk_length
+            };
             let device = cfg.backend.device()?;
             let algo = Algo::parse(&algo)?;
             if let Some(path) = dump_update {
@@ -597,10 +607,14 @@ fn main() -> anyhow::Result<()> {
                 let dump = match algo {
                     Algo::Qmix => trainer::bench::update_parity_dump(&device, false),
                     Algo::Qplex => trainer::bench::update_parity_dump(&device, true),
-                    Algo::Mappo => {
-                        trainer::bench::ppo_parity_dump(&device, CriticInput::GlobalState)
+                    Algo::Mappo => trainer::bench::ppo_parity_dump(
+                        &device,
+                        CriticInput::GlobalState,
+                        chunk_length,
+                    ),
+                    Algo::Ippo => {
+                        trainer::bench::ppo_parity_dump(&device, CriticInput::Local, chunk_length)
                     }
-                    Algo::Ippo => trainer::bench::ppo_parity_dump(&device, CriticInput::Local),
                     other => anyhow::bail!(
                         "--dump-update writes qmix, qplex, mappo or ippo updates, not {}",
                         other.name()

@@ -223,6 +223,7 @@ pub fn bench_ppo_learner(
         value_norm: true,
         epochs,
         minibatches,
+        chunk_length: 0,
         lr: 5e-4,
         optim_eps: 1e-5,
         grad_norm_clip: 10.0,

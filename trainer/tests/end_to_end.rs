@@ -190,6 +190,19 @@ fn mappo_solves_the_two_step_game_and_ippo_reaches_an_equilibrium() {
     }
 }
 
+/// Chunked BPTT with one-step chunks (every step but the first starts from the rollout's
+/// hidden state) still solves the two-step game with MAPPO.
+#[test]
+fn chunked_mappo_solves_the_two_step_game() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("run");
+    let mut cfg = two_step_ppo(0, Algo::Mappo);
+    cfg.ppo_chunk_length = 1;
+    training::train_at(cfg, &root, &mut quiet).unwrap();
+    let test_returns = series(&metrics(&root), "test_return_mean");
+    assert_eq!(test_returns.last().copied(), Some(8.0), "{test_returns:?}");
+}
+
 /// A run killed mid-rollout (the checkpoint holds no rollout) and resumed writes the same
 /// metrics and checkpoint: collection is a function of the seed, parameters and episode
 /// counter, so the dropped episodes are collected again exactly.

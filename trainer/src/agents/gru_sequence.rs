@@ -74,12 +74,32 @@ pub fn forward(
     record: bool,
     threads: usize,
 ) -> GruTape {
+    forward_from(gi, w_hh, b_hh, rows, steps, record, threads, None)
+}
+
+/// [`forward`] from the initial state `h0` (`[R, H]`; `None`: zeros), e.g. a sequence chunk
+/// that starts inside an episode. [`backward`] then treats `h0` as a constant.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_from(
+    gi: &[f32],
+    w_hh: &Tensor<2>,
+    b_hh: &[f32],
+    rows: usize,
+    steps: usize,
+    record: bool,
+    threads: usize,
+    h0: Option<&[f32]>,
+) -> GruTape {
     let [hidden, three_h] = w_hh.dims();
     assert_eq!(three_h, 3 * hidden, "W_hh must be [H, 3H]");
     assert_eq!(gi.len(), steps * rows * three_h, "gi must be [S, R, 3H]");
     assert_eq!(b_hh.len(), three_h, "b_hh must be [3H]");
     let step_len = rows * hidden;
     let mut h = vec![0.0f32; (steps + 1) * step_len];
+    if let Some(h0) = h0 {
+        assert_eq!(h0.len(), step_len, "h0 must be [R, H]");
+        h[..step_len].copy_from_slice(h0);
+    }
     let cap = if record { steps * step_len } else { 0 };
     let (mut r, mut z, mut n, mut gh_n) = (
         vec![0.0f32; cap],
@@ -465,6 +485,20 @@ impl Recurrence {
         threads: usize,
         ad: &Device,
     ) -> Self {
+        Self::forward_from(agent, gi_all, rows, steps, threads, ad, None)
+    }
+
+    /// [`forward`](Self::forward) from the initial hidden state `h0` (`[rows, H]`, a constant:
+    /// no gradient flows into it; `None`: zeros).
+    pub fn forward_from(
+        agent: &RnnAgent,
+        gi_all: Tensor<2>,
+        rows: usize,
+        steps: usize,
+        threads: usize,
+        ad: &Device,
+        h0: Option<&[f32]>,
+    ) -> Self {
         let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
         let gi = gi_all
             .clone()
@@ -473,7 +507,7 @@ impl Recurrence {
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 tensor");
-        let tape = forward(&gi, &w_hh, &b_hh, rows, steps, true, threads);
+        let tape = forward_from(&gi, &w_hh, &b_hh, rows, steps, true, threads, h0);
         let h_leaf = Tensor::<2>::from_data(
             TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
             ad,

@@ -22,6 +22,6 @@ pub mod q_learner;
 pub mod td_lambda;
 
 pub use learner::{Learner, LearnerCounters, ParameterCounts};
-pub use ppo_learner::{CriticInput, PpoConfig, PpoLearner, PpoNetworks};
+pub use ppo_learner::{ppo_chunks, CriticInput, PpoConfig, PpoLearner, PpoNetworks};
 pub use q_learner::{LearnerConfig, QLearner, QNetworks, UpdateStats};
 pub use td_lambda::{td_lambda_targets, td_lambda_targets_time_major};

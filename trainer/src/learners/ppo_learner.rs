@@ -19,8 +19,13 @@
 //! the agent id, the MAPPO paper's agent-specific state), IPPO's the actor's own input. Both
 //! GRUs unroll over whole episodes with the hand-written BPTT ([`Recurrence`]).
 //!
+//! Chunked BPTT (`ppo_chunk_length`, MAPPO's `data_chunk_length`): each episode is cut into
+//! chunks of L steps, each chunk unrolled from the hidden state the rollout's no-grad forward
+//! pass had reached there (a constant), and minibatches are made of chunks; it bounds the
+//! padding to L − 1 steps per episode instead of the rollout's longest episode.
+//!
 //! Deviations from the MAPPO code, each for the whole-episode data the runners collect: BPTT
-//! over whole episodes instead of 10-step chunks; the value normaliser is updated once per
+//! over whole episodes by default (MAPPO: 10-step chunks); the value normaliser is updated once per
 //! rollout (MAPPO: once per minibatch, with the same returns); PyTorch's default init instead of
 //! orthogonal, and no input LayerNorm. `bench/torch_ppo_parity.py` redoes one update in PyTorch.
 
@@ -73,8 +78,11 @@ pub struct PpoConfig {
     pub value_norm: bool,
     /// Passes over each rollout [`ppo_epoch`].
     pub epochs: usize,
-    /// Minibatches per pass, split by episode [`num_mini_batch`].
+    /// Minibatches per pass, split by episode (by chunk with `chunk_length`) [`num_mini_batch`].
     pub minibatches: usize,
+    /// BPTT chunk length, 0 for whole episodes [`data_chunk_length`].
+    #[serde(default)]
+    pub chunk_length: usize,
     /// Adam learning rate of both networks [`lr`, `critic_lr`].
     pub lr: f64,
     /// Adam ε [`opti_eps`].
@@ -152,12 +160,25 @@ struct Rollout {
     /// units, `[T·B·n]`.
     targets: Vec<f32>,
     old_values: Vec<f32>,
+    /// Filled steps of every episode, `[B]`.
+    lengths: Vec<usize>,
+    /// Hidden size of both GRUs.
+    hidden: usize,
+    /// The no-grad forward pass's hidden states after every step, `[(T+1)·B·n, H]` each
+    /// (chunked BPTT starts each chunk from them); empty for whole-episode BPTT.
+    actor_h: Vec<f32>,
+    critic_h: Vec<f32>,
 }
 
 /// One minibatch as tensors on the autodiff device (constants) and the plain device.
 struct MiniBatch {
     rows: usize,
     steps: usize,
+    /// Decision rows `[decisions]` of the outputs (the first `decisions` of `steps·rows`).
+    decisions: usize,
+    /// Initial hidden states `[rows, H]` of actor and critic (chunks; `None`: zeros).
+    actor_h0: Option<Vec<f32>>,
+    critic_h0: Option<Vec<f32>>,
     actor_x: Tensor<2>,
     critic_x: Tensor<2>,
     actions: Tensor<2, Int>,
@@ -199,6 +220,9 @@ impl Rollout {
         MiniBatch {
             rows: bm * n,
             steps,
+            decisions,
+            actor_h0: None,
+            critic_h0: None,
             actor_x: Tensor::from_data(
                 TensorData::new(
                     pick(&self.actor_x, self.d_actor, steps),
@@ -225,6 +249,130 @@ impl Rollout {
     }
 }
 
+/// Filled steps of every episode of `batch`.
+fn episode_lengths(batch: &EpisodeBatch) -> Vec<usize> {
+    let t = batch.t;
+    (0..batch.b)
+        .map(|e| {
+            batch.filled[e * t..(e + 1) * t]
+                .iter()
+                .filter(|&&f| f)
+                .count()
+        })
+        .collect()
+}
+
+/// The chunks `(episode, first step)` of `len` steps that cover every filled step, episode
+/// by episode (MAPPO's `data_chunk_length` split); none for `len = 0` (whole episodes).
+fn chunks_of(lengths: &[usize], len: usize) -> Vec<(usize, usize)> {
+    if len == 0 {
+        return Vec::new();
+    }
+    lengths
+        .iter()
+        .enumerate()
+        .flat_map(|(e, &l)| (0..l).step_by(len).map(move |c| (e, c)))
+        .collect()
+}
+
+/// The chunks of `len` steps chunked BPTT trains `batch` on (see [`PpoConfig::chunk_length`]);
+/// `minibatch_plan` indexes them.
+pub fn ppo_chunks(batch: &EpisodeBatch, len: usize) -> Vec<(usize, usize)> {
+    chunks_of(&episode_lengths(batch), len)
+}
+
+impl Rollout {
+    /// The chunks of `len` steps of this rollout ([`ppo_chunks`]).
+    fn chunks(&self, len: usize) -> Vec<(usize, usize)> {
+        chunks_of(&self.lengths, len)
+    }
+
+    /// `chunks` (`(episode, first step)`, `len` steps each) as one minibatch, time-major over
+    /// `(step, chunk, agent)`; steps past the rollout's end are zero rows with mask 0. Each
+    /// chunk starts from the hidden states the rollout's forward pass had after its step
+    /// `first − 1` (zeros at an episode's start).
+    fn gather_chunks(&self, chunks: &[(usize, usize)], len: usize, ad: &Device) -> MiniBatch {
+        let (b, n, a, hd) = (self.b, self.n, self.n_actions, self.hidden);
+        let k = chunks.len();
+        let rows = k * n;
+        let decisions = len * rows;
+        // Source row of (step s, chunk j, agent i) in the rollout, if inside it.
+        let source = |s: usize, j: usize, i: usize, limit: usize| -> Option<usize> {
+            let (e, c) = chunks[j];
+            (c + s < limit).then_some(((c + s) * b + e) * n + i)
+        };
+        let layout = |limit: usize| {
+            (0..len).flat_map(move |s| {
+                (0..k).flat_map(move |j| (0..n).map(move |i| source(s, j, i, limit)))
+            })
+        };
+        let pick = |src: &[f32], width: usize, limit: usize| -> Vec<f32> {
+            layout(limit)
+                .flat_map(|r| match r {
+                    Some(r) => src[r * width..(r + 1) * width].to_vec(),
+                    None => vec![0.0; width],
+                })
+                .collect()
+        };
+        let h0 = |h: &[f32]| -> Vec<f32> {
+            chunks
+                .iter()
+                .flat_map(|&(e, c)| {
+                    (0..n).flat_map(move |i| match c {
+                        0 => vec![0.0; hd],
+                        c => {
+                            let r = ((c - 1) * b + e) * n + i;
+                            h[r * hd..(r + 1) * hd].to_vec()
+                        }
+                    })
+                })
+                .collect()
+        };
+        let t = self.t;
+        let tensor1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [decisions]), ad);
+        let mask = pick(&self.mask, 1, t);
+        let mask_sum = mask.iter().sum::<f32>().max(1.0);
+        let actions: Vec<i64> = layout(t)
+            .map(|r| r.map_or(0, |r| self.actions[r]))
+            .collect();
+        let unavail: Vec<bool> = layout(t)
+            .flat_map(|r| match r {
+                Some(r) => self.unavail[r * a..(r + 1) * a].to_vec(),
+                None => vec![false; a],
+            })
+            .collect();
+        MiniBatch {
+            rows,
+            steps: len,
+            decisions,
+            actor_h0: Some(h0(&self.actor_h)),
+            critic_h0: Some(h0(&self.critic_h)),
+            actor_x: Tensor::from_data(
+                TensorData::new(
+                    pick(&self.actor_x, self.d_actor, t + 1),
+                    [decisions, self.d_actor],
+                ),
+                ad,
+            ),
+            critic_x: Tensor::from_data(
+                TensorData::new(
+                    pick(&self.critic_x, self.d_critic, t + 1),
+                    [decisions, self.d_critic],
+                ),
+                ad,
+            ),
+            actions: Tensor::from_data(TensorData::new(actions, [decisions, 1]), ad),
+            unavail: Tensor::from_data(TensorData::new(unavail, [decisions, a]), ad),
+            mask: tensor1(mask),
+            mask_sum,
+            old_logp: tensor1(pick(&self.old_logp, 1, t)),
+            advantages: tensor1(pick(&self.advantages, 1, t)),
+            targets: tensor1(pick(&self.targets, 1, t)),
+            old_values: tensor1(pick(&self.old_values, 1, t)),
+        }
+    }
+}
+
 /// Huber loss of `e` with threshold δ: `0.5 q² + δ(|e| − q)`, `q = min(|e|, δ)`.
 fn huber(e: Tensor<1>, delta: f32) -> Tensor<1> {
     let a = e.abs();
@@ -241,22 +389,25 @@ fn masked_log_probs(logits: Tensor<2>, unavail: Tensor<2, Bool>) -> Tensor<2> {
     log_softmax(logits.mask_fill(unavail, -1e10), 1)
 }
 
-/// Runs `net` over all `steps` of `x` (`[steps·rows, d]`) on the plain device: its outputs
-/// `[steps·rows, out]`.
+/// Runs `net` over all `steps` of `x` (`[steps·rows, d]`) on the plain device: its hidden
+/// states `[steps·rows, H]` and outputs `[steps·rows, out]`.
 fn unroll_plain(
     net: &RnnAgent,
     x: Tensor<2>,
     rows: usize,
     steps: usize,
     threads: usize,
-) -> Vec<f32> {
+) -> (Vec<f32>, Vec<f32>) {
     let gi = net.rnn.ih.forward(relu(net.fc1.forward(x))); // [steps·rows, 3H]
     let h = gru_sequence::hidden_states(net, gi, rows, steps, threads); // [steps·rows, H]
-    net.fc2
-        .forward(h)
+    let out = net
+        .fc2
+        .forward(h.clone())
         .into_data()
         .try_into_vec::<f32>()
-        .expect("f32 tensor")
+        .expect("f32 tensor");
+    let h = h.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    (h, out)
 }
 
 /// What one pass (one minibatch) of the update measured.
@@ -352,12 +503,13 @@ impl PpoLearner {
         let nets = self.networks();
         let (actor, critic) = (nets.actor.valid(), nets.critic.valid());
         let rows = b * n;
-        let logits = unroll_plain(&actor, bt.inputs_all.clone(), rows, t + 1, self.threads); // [(T+1)·B·n, A]
+        let (actor_h, logits) =
+            unroll_plain(&actor, bt.inputs_all.clone(), rows, t + 1, self.threads); // [(T+1)·B·n, H], [(T+1)·B·n, A]
         let critic_in = Tensor::<2>::from_data(
             TensorData::new(critic_x.clone(), [(t + 1) * rows, d_critic]),
             &self.plain,
         );
-        let values_raw = unroll_plain(&critic, critic_in, rows, t + 1, self.threads); // [(T+1)·B·n]
+        let (critic_h, values_raw) = unroll_plain(&critic, critic_in, rows, t + 1, self.threads); // [(T+1)·B·n, H], [(T+1)·B·n]
 
         let decisions = t * rows;
         let actions: Vec<i64> = bt
@@ -458,7 +610,13 @@ impl PpoLearner {
                 0.0
             };
         }
+        let chunked = self.cfg.chunk_length > 0;
+        let lengths = episode_lengths(batch);
         let rollout = Rollout {
+            lengths,
+            hidden: actor.hidden_dim,
+            actor_h: if chunked { actor_h } else { Vec::new() },
+            critic_h: if chunked { critic_h } else { Vec::new() },
             b,
             t,
             n,
@@ -482,8 +640,7 @@ impl PpoLearner {
     fn pass(&mut self, mb: &MiniBatch) -> PassStats {
         let nets = self.nets.take().expect("networks present");
         let cfg = self.cfg;
-        let (rows, steps) = (mb.rows, mb.steps);
-        let decisions = (steps - 1) * rows;
+        let (rows, steps, decisions) = (mb.rows, mb.steps, mb.decisions);
         let masked_mean = |x: Tensor<1>| (x * mb.mask.clone()).sum() / mb.mask_sum; // [1]
 
         // Actor: clipped surrogate and entropy bonus.
@@ -492,7 +649,8 @@ impl PpoLearner {
             .rnn
             .ih
             .forward(relu(actor.fc1.forward(mb.actor_x.clone()))); // [steps·rows, 3H]
-        let rec = Recurrence::forward(actor, gi, rows, steps, self.threads, &self.ad);
+        let h0 = mb.actor_h0.as_deref();
+        let rec = Recurrence::forward_from(actor, gi, rows, steps, self.threads, &self.ad, h0);
         let logits = actor.fc2.forward(rec.hidden()).narrow(0, 0, decisions); // [T·rows, A]
         let logp_all = masked_log_probs(logits, mb.unavail.clone()); // [T·rows, A]
         let logp = logp_all
@@ -522,7 +680,8 @@ impl PpoLearner {
             .rnn
             .ih
             .forward(relu(critic.fc1.forward(mb.critic_x.clone()))); // [steps·rows, 3H]
-        let rec = Recurrence::forward(critic, gi, rows, steps, self.threads, &self.ad);
+        let h0 = mb.critic_h0.as_deref();
+        let rec = Recurrence::forward_from(critic, gi, rows, steps, self.threads, &self.ad, h0);
         let values = critic
             .fc2
             .forward(rec.hidden())
@@ -559,9 +718,10 @@ impl PpoLearner {
         stats
     }
 
-    /// The episodes of every minibatch of the next update, epoch by epoch, for a rollout of
-    /// `b` episodes: with one minibatch all episodes in order, else a fresh shuffle per epoch
-    /// (drawn from the seed and the update count, so a resumed run redraws the same).
+    /// The units (episodes, or chunks with chunked BPTT) of every minibatch of the next
+    /// update, epoch by epoch, for a rollout of `b` units: with one minibatch all units in
+    /// order, else a fresh shuffle per epoch (drawn from the seed and the update count, so a
+    /// resumed run redraws the same).
     pub fn minibatch_plan(&self, b: usize) -> Vec<Vec<Vec<usize>>> {
         let mut order: Vec<usize> = (0..b).collect();
         let mut shuffle = rng_for(self.seed ^ 0x5050_4f5f_4d42, self.updates);
@@ -580,8 +740,15 @@ impl PpoLearner {
 
     /// One update: `epochs × minibatches` passes over the rollout `batch`.
     pub fn train(&mut self, batch: &EpisodeBatch) -> UpdateStats {
-        let plan = self.minibatch_plan(batch.b);
         let (rollout, mut stats) = self.prepare_rollout(batch);
+        // Minibatches are made of episodes, or of chunks with chunked BPTT.
+        let len = self.cfg.chunk_length;
+        let chunks = if len > 0 {
+            rollout.chunks(len)
+        } else {
+            Vec::new()
+        };
+        let plan = self.minibatch_plan(if len > 0 { chunks.len() } else { batch.b });
         let mut sum = PassStats::default();
         let mut passes = 0usize;
         // With one minibatch every epoch trains on the same rows: gathered once.
@@ -589,7 +756,12 @@ impl PpoLearner {
         for epoch in plan {
             for part in epoch {
                 if cached.as_ref().is_none_or(|(rows, _)| *rows != part) {
-                    let mb = rollout.gather(&part, &self.ad);
+                    let mb = if len > 0 {
+                        let picked: Vec<(usize, usize)> = part.iter().map(|&c| chunks[c]).collect();
+                        rollout.gather_chunks(&picked, len, &self.ad)
+                    } else {
+                        rollout.gather(&part, &self.ad)
+                    };
                     cached = Some((part, mb));
                 }
                 let (_, mb) = cached.as_ref().expect("gathered above");
@@ -698,6 +870,58 @@ mod tests {
         let mut f = Flat(vec![]);
         nets.visit(&mut f);
         f.0
+    }
+
+    /// Chunked BPTT: the chunks cover every filled step once, and because each chunk starts
+    /// from the rollout's own hidden state, its first pass sees the rollout's policy and values
+    /// (ρ = 1, the whole-episode pass's losses and entropy within float noise); updates with
+    /// shuffled chunk minibatches are finite and do not depend on the thread count.
+    #[test]
+    fn chunks_start_from_the_rollouts_hidden_states() {
+        let c = BenchConfig {
+            batch: 4,
+            steps: 7,
+            ..PARITY_SHAPES
+        };
+        let batch = synthetic_rollout(&c, 2);
+        let device = Device::flex();
+        for critic in [CriticInput::GlobalState, CriticInput::Local] {
+            let make = |chunk_length, threads, plan| {
+                let c = BenchConfig { threads, ..c };
+                let mut l = bench_ppo_learner(&c, 16, critic, plan, &device);
+                l.cfg.chunk_length = chunk_length;
+                l
+            };
+            let (rollout, _) = make(3, 1, (1, 1)).prepare_rollout(&batch);
+            let chunks = rollout.chunks(3);
+            assert_eq!(rollout.lengths, [7, 4, 7, 2]);
+            assert_eq!(chunks.len(), 3 + 2 + 3 + 1);
+            let mb = rollout.gather_chunks(&chunks, 3, &device.clone().autodiff());
+            let filled: f32 = rollout.mask.iter().sum();
+            assert_eq!(mb.mask_sum, filled, "every filled step once");
+
+            let whole = make(0, 1, (1, 1)).train(&batch);
+            let chunked = make(3, 1, (1, 1)).train(&batch);
+            assert!(chunked.approx_kl.abs() < 1e-6, "{chunked:?}");
+            assert_eq!(chunked.clip_fraction, 0.0);
+            for (x, y) in [
+                (whole.pg_loss, chunked.pg_loss),
+                (whole.entropy, chunked.entropy),
+                (whole.critic_loss, chunked.critic_loss),
+            ] {
+                assert!(
+                    (x - y).abs() <= 1e-5 * x.abs().max(1.0),
+                    "{whole:?} vs {chunked:?}"
+                );
+            }
+
+            let (mut one, mut three) = (make(2, 1, (3, 2)), make(2, 3, (3, 2)));
+            for update in 0..2 {
+                let a = one.train(&batch);
+                assert_eq!(a, three.train(&batch), "{critic:?} update {update}");
+                assert!(a.pg_loss.is_finite() && a.critic_loss.is_finite() && a.grad_norm > 0.0);
+            }
+        }
     }
 
     /// MAPPO and IPPO: several updates (two minibatches, shuffled) give finite statistics,
