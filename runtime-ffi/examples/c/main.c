@@ -43,6 +43,49 @@ static uint32_t u32_le(const uint8_t *p) {
     return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
 }
 
+/* Replays an f32 episode (records of obs, mask, action after a 20-byte header) through
+ * aps_act_batch, one call per step from fresh states; writes every action to
+ * actions_out[t * agents + a] and Q-value to q_out[(t * agents + a) * n_actions + k]. */
+static ApsStatus replay_batched(const ApsPolicy *policy, ApsAgentState *states, const uint8_t *ep,
+                                uint32_t steps, uint32_t agents, uint32_t obs_dim,
+                                uint32_t n_actions, size_t record, uint32_t *actions_out,
+                                float *q_out) {
+    static float obs[MAX_AGENTS * MAX_OBS], q[MAX_AGENTS * MAX_Q];
+    static uint8_t avail[MAX_AGENTS * MAX_Q];
+    uint32_t ids[MAX_AGENTS], actions[MAX_AGENTS];
+    int32_t last[MAX_AGENTS];
+    for (uint32_t a = 0; a < agents; a++) {
+        aps_agent_state_reset(&states[a]);
+        last[a] = -1;
+        ids[a] = a;
+    }
+    const uint8_t *rec = ep + 20;
+    for (uint32_t t = 0; t < steps; t++) {
+        for (uint32_t a = 0; a < agents; a++, rec += record) {
+            for (uint32_t k = 0; k < obs_dim; k++) {
+                uint32_t bits = u32_le(rec + 4 * k);
+                memcpy(&obs[a * obs_dim + k], &bits, 4);
+            }
+            memcpy(&avail[a * n_actions], rec + obs_dim * 4, n_actions);
+        }
+        size_t failed = 0;
+        ApsStatus st = aps_act_batch(policy, states, agents, ids, obs, (size_t)agents * obs_dim,
+                                     avail, (size_t)agents * n_actions, last, q,
+                                     (size_t)agents * n_actions, actions, &failed);
+        if (st != APS_STATUS_OK) {
+            fprintf(stderr, "step %u: aps_act_batch: %s (agent %zu)\n", t, aps_status_str(st), failed);
+            return st;
+        }
+        for (uint32_t a = 0; a < agents; a++) {
+            actions_out[(size_t)t * agents + a] = actions[a];
+            memcpy(&q_out[((size_t)t * agents + a) * n_actions], &q[a * n_actions],
+                   n_actions * sizeof(float));
+            last[a] = (int32_t)actions[a];
+        }
+    }
+    return APS_STATUS_OK;
+}
+
 int main(int argc, char **argv) {
     if (argc != 3) {
         fprintf(stderr, "usage: %s WEIGHTS.bin EPISODE.bin\n", argv[0]);
@@ -140,96 +183,54 @@ int main(int argc, char **argv) {
         }
     }
 
-    /* The same episode through the batched call: one aps_act_batch per step. */
+    /* The same episode through the batched call (one aps_act_batch per step): every action
+     * and Q-value bit equal to the first pass; then once more on the column kernels (a
+     * transposed copy of the weights in storage we own): the same actions, Q within 1e-5. */
     if (!fixed) {
-        static float obs[MAX_AGENTS * MAX_OBS], q[MAX_AGENTS * MAX_Q];
-        static uint8_t avail[MAX_AGENTS * MAX_Q];
-        uint32_t ids[MAX_AGENTS], actions[MAX_AGENTS];
-        unsigned batch_diffs = 0;
-        for (uint32_t a = 0; a < agents; a++) {
-            aps_agent_state_reset(&states[a]);
-            last[a] = -1;
-            ids[a] = a;
-        }
-        rec = ep + 20;
-        for (uint32_t t = 0; t < steps; t++) {
-            for (uint32_t a = 0; a < agents; a++, rec += record) {
-                for (uint32_t k = 0; k < obs_dim; k++) {
-                    uint32_t bits = u32_le(rec + 4 * k);
-                    memcpy(&obs[a * obs_dim + k], &bits, 4);
-                }
-                memcpy(&avail[a * n_actions], rec + obs_dim * 4, n_actions);
+        size_t n = (size_t)steps * agents;
+        uint32_t *batch_actions = malloc(n * sizeof(uint32_t));
+        float *batch_q = malloc(n * n_actions * sizeof(float));
+        if (!batch_actions || !batch_q) { fprintf(stderr, "out of memory\n"); return 2; }
+        for (int pass = 0; pass < 2; pass++) {
+            float *storage = NULL;
+            if (pass == 1) {
+                size_t clen = 0;
+                st = aps_policy_column_storage_len(&policy, &clen);
+                storage = malloc(clen * sizeof(float));
+                if (st != APS_STATUS_OK || !storage) { fprintf(stderr, "column storage: %s\n", aps_status_str(st)); return 2; }
+                st = aps_policy_use_columns(&policy, storage, clen);
+                if (st != APS_STATUS_OK) { fprintf(stderr, "aps_policy_use_columns: %s\n", aps_status_str(st)); return 2; }
             }
-            size_t failed = 0;
-            st = aps_act_batch(&policy, states, agents, ids, obs, (size_t)agents * obs_dim, avail,
-                               (size_t)agents * n_actions, last, q, (size_t)agents * n_actions,
-                               actions, &failed);
-            if (st != APS_STATUS_OK) {
-                fprintf(stderr, "step %u: aps_act_batch: %s (agent %zu)\n", t, aps_status_str(st), failed);
-                return 2;
-            }
-            for (uint32_t a = 0; a < agents; a++) {
-                if (actions[a] != seen_actions[(size_t)t * agents + a]) batch_diffs++;
+            st = replay_batched(&policy, states, ep, steps, agents, obs_dim, n_actions, record,
+                                batch_actions, batch_q);
+            if (st != APS_STATUS_OK) return 2;
+            unsigned action_diffs = 0, bit_diffs = 0;
+            float max_dq = 0.0f;
+            for (size_t r = 0; r < n; r++) {
+                if (batch_actions[r] != seen_actions[r]) action_diffs++;
                 for (uint32_t k = 0; k < n_actions; k++) {
-                    uint32_t bits;
-                    memcpy(&bits, &q[a * n_actions + k], 4);
-                    if (bits != seen_q[((size_t)t * agents + a) * n_actions + k]) batch_diffs++;
-                }
-                last[a] = (int32_t)actions[a];
-            }
-        }
-        fprintf(stderr, "aps_act_batch: %u steps of %u agents, %u differences from aps_act\n",
-                steps, agents, batch_diffs);
-        if (batch_diffs) return 1;
-
-        /* Once more on the column kernels (a transposed copy of the weights in storage we
-         * own): the same actions, Q within 1e-5 of the first pass. */
-        size_t clen = 0;
-        st = aps_policy_column_storage_len(&policy, &clen);
-        float *storage = malloc(clen * sizeof(float));
-        if (st != APS_STATUS_OK || !storage) { fprintf(stderr, "column storage: %s\n", aps_status_str(st)); return 2; }
-        st = aps_policy_use_columns(&policy, storage, clen);
-        if (st != APS_STATUS_OK) { fprintf(stderr, "aps_policy_use_columns: %s\n", aps_status_str(st)); return 2; }
-        unsigned column_diffs = 0;
-        float max_dq = 0.0f;
-        for (uint32_t a = 0; a < agents; a++) {
-            aps_agent_state_reset(&states[a]);
-            last[a] = -1;
-        }
-        rec = ep + 20;
-        for (uint32_t t = 0; t < steps; t++) {
-            for (uint32_t a = 0; a < agents; a++, rec += record) {
-                for (uint32_t k = 0; k < obs_dim; k++) {
-                    uint32_t bits = u32_le(rec + 4 * k);
-                    memcpy(&obs[a * obs_dim + k], &bits, 4);
-                }
-                memcpy(&avail[a * n_actions], rec + obs_dim * 4, n_actions);
-            }
-            size_t failed = 0;
-            st = aps_act_batch(&policy, states, agents, ids, obs, (size_t)agents * obs_dim, avail,
-                               (size_t)agents * n_actions, last, q, (size_t)agents * n_actions,
-                               actions, &failed);
-            if (st != APS_STATUS_OK) {
-                fprintf(stderr, "step %u: columns: %s (agent %zu)\n", t, aps_status_str(st), failed);
-                return 2;
-            }
-            for (uint32_t a = 0; a < agents; a++) {
-                if (actions[a] != seen_actions[(size_t)t * agents + a]) column_diffs++;
-                for (uint32_t k = 0; k < n_actions; k++) {
-                    float first;
-                    uint32_t bits = seen_q[((size_t)t * agents + a) * n_actions + k];
+                    float first, got = batch_q[r * n_actions + k];
+                    uint32_t bits = seen_q[r * n_actions + k], got_bits;
                     memcpy(&first, &bits, 4);
-                    float d = q[a * n_actions + k] - first;
-                    if (d < 0) d = -d;
+                    memcpy(&got_bits, &got, 4);
+                    if (got_bits != bits) bit_diffs++;
+                    float d = got > first ? got - first : first - got;
                     if (d > max_dq) max_dq = d;
                 }
-                last[a] = (int32_t)actions[a];
+            }
+            if (pass == 0) {
+                fprintf(stderr, "aps_act_batch: %u steps of %u agents, %u differences from aps_act\n",
+                        steps, agents, action_diffs + bit_diffs);
+                if (action_diffs + bit_diffs) return 1;
+            } else {
+                fprintf(stderr, "column kernels: %u action differences from aps_act, max |dQ| %.2e\n",
+                        action_diffs, (double)max_dq);
+                if (action_diffs || max_dq > 1e-5f) return 1;
+                free(storage);
             }
         }
-        fprintf(stderr, "column kernels: %u action differences from aps_act, max |dQ| %.2e\n",
-                column_diffs, (double)max_dq);
-        if (column_diffs || max_dq > 1e-5f) return 1;
-        free(storage);
+        free(batch_actions);
+        free(batch_q);
     }
 
     /* A refused call reports a status and leaves the state alone. */
