@@ -233,6 +233,10 @@ pub struct Config {
     /// each starting from the hidden state the rollout's forward pass reached there; 0 (the
     /// default): whole episodes.
     pub ppo_chunk_length: usize,
+    /// MAPPO / IPPO: above 0 initialises the actor's output layer orthogonally with this gain and
+    /// a zero bias (MAPPO: 0.01, an initial policy close to uniform over the available
+    /// actions); 0 (the default): PyTorch's default init, as every other layer.
+    pub ppo_actor_head_gain: f32,
     /// MAPPO / IPPO: Adam learning rate of actor and critic (MAPPO: 5e-4).
     pub ppo_lr: f64,
     /// MAPPO / IPPO: Adam ε (MAPPO's `opti_eps`: 1e-5).
@@ -341,6 +345,7 @@ impl Default for Config {
             ppo_epochs: 15,
             ppo_minibatches: 1,
             ppo_chunk_length: 0,
+            ppo_actor_head_gain: 0.0,
             ppo_lr: 5e-4,
             ppo_optim_eps: 1e-5,
             ppo_clip: 0.2,
@@ -598,6 +603,13 @@ impl Config {
                 "must be finite and > 0",
             );
         }
+        if !(self.ppo_actor_head_gain >= 0.0 && self.ppo_actor_head_gain.is_finite()) {
+            return bad(
+                "ppo_actor_head_gain",
+                self.ppo_actor_head_gain.to_string(),
+                "must be finite and ≥ 0 (0: default init)",
+            );
+        }
         let positive = [
             ("ppo_clip", self.ppo_clip),
             ("ppo_huber_delta", self.ppo_huber_delta),
@@ -798,6 +810,7 @@ mod tests {
             ("ppo_entropy_coef", "-0.1"),
             ("ppo_gae_lambda", "1.5"),
             ("ppo_huber_delta", "nan"),
+            ("ppo_actor_head_gain", "-0.5"),
         ] {
             let mut c = Config {
                 algo: Algo::Mappo,

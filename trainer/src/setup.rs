@@ -155,6 +155,7 @@ pub fn build_ppo_learner(cfg: &Config, info: &envs::EnvInfo, device: &Device) ->
         epochs: cfg.ppo_epochs,
         minibatches: cfg.ppo_minibatches,
         chunk_length: cfg.ppo_chunk_length,
+        actor_head_gain: cfg.ppo_actor_head_gain,
         lr: cfg.ppo_lr,
         optim_eps: cfg.ppo_optim_eps,
         grad_norm_clip: cfg.grad_norm_clip,

@@ -224,6 +224,7 @@ pub fn bench_ppo_learner(
         epochs,
         minibatches,
         chunk_length: 0,
+        actor_head_gain: 0.0,
         lr: 5e-4,
         optim_eps: 1e-5,
         grad_norm_clip: 10.0,

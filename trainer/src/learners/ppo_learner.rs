@@ -83,6 +83,10 @@ pub struct PpoConfig {
     /// BPTT chunk length, 0 for whole episodes [`data_chunk_length`].
     #[serde(default)]
     pub chunk_length: usize,
+    /// Above 0: the actor's output layer is orthogonal × this gain with a zero bias (MAPPO's
+    /// `gain = 0.01`); 0: PyTorch's default init.
+    #[serde(default)]
+    pub actor_head_gain: f32,
     /// Adam learning rate of both networks [`lr`, `critic_lr`].
     pub lr: f64,
     /// Adam ε [`opti_eps`].
@@ -439,6 +443,11 @@ impl PpoLearner {
             CriticInput::Local => spec.dim(),
         };
         let critic = RnnAgent::new(critic_dim, hidden_dim, 1, rng, &ad);
+        let mut actor = actor;
+        if cfg.actor_head_gain > 0.0 {
+            // Drawn after both networks, so the default init's streams are unchanged.
+            crate::init::reinit_orthogonal(&mut actor.fc2, cfg.actor_head_gain, rng);
+        }
         Self {
             cfg,
             spec,
@@ -856,7 +865,9 @@ impl Learner for PpoLearner {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::components::rng_state::rng_for;
     use crate::test_support::{bench_ppo_learner, synthetic_rollout, BenchConfig, PARITY_SHAPES};
+    use burn::nn::Linear;
 
     fn flat(nets: &PpoNetworks) -> Vec<f32> {
         use burn::module::{ModuleVisitor, Param};
@@ -870,6 +881,44 @@ mod tests {
         let mut f = Flat(vec![]);
         nets.visit(&mut f);
         f.0
+    }
+
+    /// `actor_head_gain`: the actor's output layer becomes orthogonal × gain with a zero bias
+    /// (logits near 0: a near-uniform initial policy); everything else keeps the default init.
+    #[test]
+    fn the_actor_head_gain_reinitialises_only_the_output_layer() {
+        let device = Device::flex();
+        let c = PARITY_SHAPES;
+        let base = bench_ppo_learner(&c, 16, CriticInput::GlobalState, (1, 1), &device);
+        let mut cfg = base.cfg;
+        cfg.actor_head_gain = 0.01;
+        let spec = base.spec;
+        let small = PpoLearner::new(cfg, spec, c.state_dim, 16, &mut rng_for(0, 0), &device);
+        let vals = |l: &Linear| -> (Vec<f32>, Vec<f32>) {
+            let w = l.weight.val().into_data().try_into_vec::<f32>().unwrap();
+            let b = l
+                .bias
+                .as_ref()
+                .unwrap()
+                .val()
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap();
+            (w, b)
+        };
+        let (a, b) = (base.networks(), small.networks());
+        assert_eq!(vals(&a.actor.fc1), vals(&b.actor.fc1));
+        assert_eq!(vals(&a.critic.fc2), vals(&b.critic.fc2), "critic unchanged");
+        let (w, bias) = vals(&b.actor.fc2); // [H, A]
+        assert!(bias.iter().all(|&x| x == 0.0));
+        let (h, n_act) = (16, c.n_actions);
+        for i in 0..n_act {
+            for j in 0..n_act {
+                let d: f32 = (0..h).map(|k| w[k * n_act + i] * w[k * n_act + j]).sum();
+                let want = if i == j { 1e-4 } else { 0.0 };
+                assert!((d - want).abs() < 1e-7, "rows {i}, {j}: {d}");
+            }
+        }
     }
 
     /// Chunked BPTT: the chunks cover every filled step once, and because each chunk starts
