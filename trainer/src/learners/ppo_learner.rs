@@ -883,6 +883,73 @@ mod tests {
         f.0
     }
 
+    /// The learner rebuilds exactly what the runner acted on (the on-policy assumption):
+    /// greedy 3m episodes of a random actor, unrolled by the learner's batch path, give
+    /// logits whose masked argmax is the action the runner took at every filled step.
+    #[test]
+    fn the_learner_sees_what_the_runner_acted_on() {
+        use crate::components::EpisodeShape;
+        use crate::runners::{ParallelRunner, RunMode};
+        let device = Device::flex();
+        let envs: Vec<_> = (0..4).map(|_| envs::make("3m").unwrap()).collect();
+        let info = envs[0].info();
+        let spec = crate::setup::input_spec(&crate::Config::default(), &info);
+        let base = bench_ppo_learner(&PARITY_SHAPES, 8, CriticInput::GlobalState, (1, 1), &device);
+        for seed in 0..3 {
+            let l = PpoLearner::new(
+                base.cfg,
+                spec,
+                info.state_dim,
+                32,
+                &mut rng_for(seed, 0),
+                &device,
+            );
+            let actor = l.acting_agent();
+            let mut runner = ParallelRunner::new(
+                envs.iter().map(|_| envs::make("3m").unwrap()).collect(),
+                spec,
+                device.clone(),
+                seed,
+                rng_for(seed, 1),
+            );
+            let eps = runner.run(&actor, RunMode::Test, 0).unwrap();
+            let shape = EpisodeShape {
+                n_agents: info.n_agents,
+                n_actions: info.n_actions,
+                obs_dim: info.obs_dim,
+                state_dim: info.state_dim,
+            };
+            let refs: Vec<&Episode> = eps.iter().collect();
+            let batch = EpisodeBatch::from_episodes(shape, &refs);
+            let (b, t, n, a) = (batch.b, batch.t, info.n_agents, info.n_actions);
+            let bt = BatchTensors::new(&batch, &spec, None, &device, &device);
+            let (_, logits) = unroll_plain(&actor, bt.inputs_all, b * n, t + 1, 1); // [(T+1)·B·n, A]
+            let mut checked = 0;
+            for e in 0..b {
+                for step in 0..batch.lens[e] {
+                    for i in 0..n {
+                        let row = (step * b + e) * n + i;
+                        let q = &logits[row * a..(row + 1) * a];
+                        let av = &batch.avail[((e * (t + 1) + step) * n + i) * a..][..a];
+                        let best = (0..a)
+                            .filter(|&k| av[k])
+                            .map(|k| q[k])
+                            .fold(f32::MIN, f32::max);
+                        let taken = batch.actions[(e * t + step) * n + i] as usize;
+                        assert!(av[taken], "seed {seed}: unavailable action taken");
+                        assert!(
+                            q[taken] >= best - 1e-5,
+                            "seed {seed} episode {e} step {step} agent {i}: took {taken} ({}), best {best}",
+                            q[taken]
+                        );
+                        checked += 1;
+                    }
+                }
+            }
+            assert!(checked > 100, "{checked} decisions");
+        }
+    }
+
     /// `actor_head_gain`: the actor's output layer becomes orthogonal × gain with a zero bias
     /// (logits near 0: a near-uniform initial policy); everything else keeps the default init.
     #[test]
