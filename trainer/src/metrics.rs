@@ -68,6 +68,9 @@ pub struct LogAccum {
     /// Σ entropy (MAPPO / IPPO).
     #[serde(with = "f64_bits", default)]
     pub entropy_sum: f64,
+    /// Σ entropy over agent-steps with a choice (MAPPO / IPPO).
+    #[serde(with = "f64_bits", default)]
+    pub entropy_alive_sum: f64,
     /// Σ approx_kl (MAPPO / IPPO).
     #[serde(with = "f64_bits", default)]
     pub approx_kl_sum: f64,
@@ -131,6 +134,7 @@ impl LogAccum {
         self.pg_loss_sum += f64::from(s.pg_loss);
         self.critic_loss_sum += f64::from(s.critic_loss);
         self.entropy_sum += f64::from(s.entropy);
+        self.entropy_alive_sum += f64::from(s.entropy_alive);
         self.approx_kl_sum += f64::from(s.approx_kl);
         self.clip_fraction_sum += f64::from(s.clip_fraction);
         self.critic_grad_norm_sum += f64::from(s.critic_grad_norm);
@@ -157,6 +161,7 @@ impl LogAccum {
                     ("pg_loss", self.pg_loss_sum),
                     ("critic_loss", self.critic_loss_sum),
                     ("entropy", self.entropy_sum),
+                    ("entropy_alive", self.entropy_alive_sum),
                     ("approx_kl", self.approx_kl_sum),
                     ("clip_fraction", self.clip_fraction_sum),
                     ("agent_grad_norm", self.grad_norm_sum),

@@ -199,8 +199,15 @@ fn chunked_mappo_solves_the_two_step_game() {
     let mut cfg = two_step_ppo(0, Algo::Mappo);
     cfg.ppo_chunk_length = 1;
     training::train_at(cfg, &root, &mut quiet).unwrap();
-    let test_returns = series(&metrics(&root), "test_return_mean");
+    let m = metrics(&root);
+    let test_returns = series(&m, "test_return_mean");
     assert_eq!(test_returns.last().copied(), Some(8.0), "{test_returns:?}");
+    // Every agent always has both actions: the entropy with a choice is the entropy.
+    let (all, alive) = (series(&m, "entropy"), series(&m, "entropy_alive"));
+    assert!(!alive.is_empty() && alive.len() == all.len());
+    for (a, b) in all.iter().zip(&alive) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
 }
 
 /// A run killed mid-rollout (the checkpoint holds no rollout) and resumed writes the same

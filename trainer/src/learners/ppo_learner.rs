@@ -420,6 +420,7 @@ struct PassStats {
     pg_loss: f32,
     value_loss: f32,
     entropy: f32,
+    entropy_alive: f32,
     approx_kl: f32,
     clip_fraction: f32,
     actor_grad_norm: f32,
@@ -674,6 +675,22 @@ impl PpoLearner {
         let surr1 = ratio.clone() * mb.advantages.clone();
         let surr2 = ratio.clone().clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * mb.advantages.clone();
         let pg_loss = -masked_mean(surr1.min_pair(surr2)); // [1]
+                                                           // Entropy over the rows with a choice (≥ 2 available actions), for the log only.
+        let choice = mb
+            .unavail
+            .clone()
+            .bool_not()
+            .int()
+            .sum_dim(1)
+            .reshape([decisions])
+            .greater_elem(1)
+            .float()
+            * mb.mask.clone(); // [T·rows]
+        let choice_sum = choice.clone().sum().into_scalar::<f32>().max(1.0);
+        let entropy_alive = (entropy.clone().detach() * choice)
+            .sum()
+            .into_scalar::<f32>()
+            / choice_sum;
         let entropy_mean = masked_mean(entropy); // [1]
         let actor_loss = pg_loss.clone() - entropy_mean.clone() * cfg.entropy_coef;
         let g = rec.backward(&actor_loss, || None, actor, &actor.rnn.hh, &self.plain);
@@ -717,6 +734,7 @@ impl PpoLearner {
             pg_loss: scalar(pg_loss),
             value_loss: scalar(value_loss),
             entropy: scalar(entropy_mean),
+            entropy_alive,
             // The (k3) estimator E[(ρ − 1) − log ρ] ≥ 0.
             approx_kl: scalar(masked_mean((ratio.detach() - 1.0) - log_ratio.detach())),
             clip_fraction: scalar(masked_mean(outside)),
@@ -778,6 +796,7 @@ impl PpoLearner {
                 sum.pg_loss += p.pg_loss;
                 sum.value_loss += p.value_loss;
                 sum.entropy += p.entropy;
+                sum.entropy_alive += p.entropy_alive;
                 sum.approx_kl += p.approx_kl;
                 sum.clip_fraction += p.clip_fraction;
                 sum.actor_grad_norm += p.actor_grad_norm;
@@ -789,6 +808,7 @@ impl PpoLearner {
         stats.pg_loss = sum.pg_loss / k;
         stats.critic_loss = sum.value_loss / k;
         stats.entropy = sum.entropy / k;
+        stats.entropy_alive = sum.entropy_alive / k;
         stats.approx_kl = sum.approx_kl / k;
         stats.clip_fraction = sum.clip_fraction / k;
         stats.grad_norm = sum.actor_grad_norm / k;

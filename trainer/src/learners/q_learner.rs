@@ -189,6 +189,9 @@ pub struct UpdateStats {
     pub critic_loss: f32,
     /// MAPPO / IPPO: mean policy entropy over the filled steps.
     pub entropy: f32,
+    /// MAPPO / IPPO: mean policy entropy over the filled steps with a choice (≥ 2 available
+    /// actions: SMAC's dead agents, which have only no-op, left out).
+    pub entropy_alive: f32,
     /// MAPPO / IPPO: mean KL(π_old ‖ π) estimate over the passes.
     pub approx_kl: f32,
     /// MAPPO / IPPO: fraction of decisions whose ratio left `1 ± ε`.
