@@ -224,6 +224,11 @@ pub struct Config {
     /// MAPPO / IPPO: episodes per on-policy rollout (collected with the current policy, used
     /// for `ppo_epochs` passes, then dropped). 32 episodes of 3m ≈ 1–2k env steps.
     pub ppo_rollout_episodes: usize,
+    /// MAPPO / IPPO: env steps per rollout, at least (0, the default: no minimum; MAPPO's
+    /// SMAC rollouts are 8 envs × 400 steps = 3 200). A rollout is then the first whole
+    /// batches of `n_envs` episodes with at least `ppo_rollout_episodes` episodes and this
+    /// many steps.
+    pub ppo_rollout_steps: usize,
     /// MAPPO / IPPO: passes over each rollout (MAPPO's `ppo_epoch`, 15 in its SMAC runs).
     pub ppo_epochs: usize,
     /// MAPPO / IPPO: minibatches per pass, split by episode (MAPPO's `num_mini_batch`, 1);
@@ -345,6 +350,7 @@ impl Default for Config {
             ppo_epochs: 15,
             ppo_minibatches: 1,
             ppo_chunk_length: 0,
+            ppo_rollout_steps: 0,
             ppo_actor_head_gain: 0.0,
             ppo_lr: 5e-4,
             ppo_optim_eps: 1e-5,
@@ -486,6 +492,7 @@ impl Config {
         if self.algo.is_on_policy() {
             crate::components::DataPlan::OnPolicy {
                 episodes: self.ppo_rollout_episodes,
+                steps: self.ppo_rollout_steps,
             }
         } else {
             crate::components::DataPlan::Replay {
@@ -826,7 +833,10 @@ mod tests {
         };
         assert_eq!(
             c.data_plan(),
-            crate::components::DataPlan::OnPolicy { episodes: 32 }
+            crate::components::DataPlan::OnPolicy {
+                episodes: 32,
+                steps: 0
+            }
         );
         assert_eq!(Algo::parse("mappo").unwrap().name(), "mappo");
         assert!(Algo::parse("ppo").unwrap_err().to_string().contains("ippo"));

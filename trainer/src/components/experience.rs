@@ -16,11 +16,14 @@ pub enum DataPlan {
         /// Episodes per update.
         batch_size: usize,
     },
-    /// Each update gets the `episodes` most recent episodes, collected with the current
-    /// parameters, and they are then dropped.
+    /// Each update gets the episodes collected with the current parameters since the last
+    /// one — at least `episodes` of them and at least `steps` env steps in all — and they are
+    /// then dropped.
     OnPolicy {
-        /// Episodes per rollout.
+        /// Episodes per rollout (at least).
         episodes: usize,
+        /// Env steps per rollout (at least; 0: no minimum).
+        steps: usize,
     },
 }
 
@@ -49,7 +52,9 @@ impl Experience {
                 buffer: ReplayBuffer::new(shape, capacity),
                 batch_size,
             },
-            DataPlan::OnPolicy { episodes } => Experience::OnPolicy(Rollout::new(shape, episodes)),
+            DataPlan::OnPolicy { episodes, steps } => {
+                Experience::OnPolicy(Rollout::new(shape, episodes, steps))
+            }
         }
     }
 
@@ -65,7 +70,7 @@ impl Experience {
     pub fn ready(&self) -> bool {
         match self {
             Experience::Replay { buffer, batch_size } => buffer.can_sample(*batch_size),
-            Experience::OnPolicy(rollout) => rollout.episodes.len() >= rollout.want,
+            Experience::OnPolicy(rollout) => rollout.is_complete(),
         }
     }
 
@@ -114,17 +119,27 @@ impl Experience {
 pub struct Rollout {
     shape: EpisodeShape,
     want: usize,
+    want_steps: usize,
     episodes: Vec<Episode>,
 }
 
 impl Rollout {
-    /// An empty rollout that is ready at `want` episodes.
-    pub fn new(shape: EpisodeShape, want: usize) -> Self {
+    /// An empty rollout that is ready at `want` episodes and `want_steps` env steps. (The
+    /// training loop asks after each whole batch of environments, so a rollout never ends in
+    /// the middle of one.)
+    pub fn new(shape: EpisodeShape, want: usize, want_steps: usize) -> Self {
         Self {
             shape,
             want: want.max(1),
+            want_steps,
             episodes: Vec::with_capacity(want),
         }
+    }
+
+    /// Whether both minimums are reached.
+    fn is_complete(&self) -> bool {
+        self.episodes.len() >= self.want
+            && self.episodes.iter().map(|e| e.len).sum::<usize>() >= self.want_steps
     }
 
     /// All collected episodes as one padded batch, in collection order; the rollout is empty
@@ -182,7 +197,13 @@ mod tests {
 
     #[test]
     fn on_policy_batches_are_the_whole_rollout_once() {
-        let mut x = Experience::new(DataPlan::OnPolicy { episodes: 2 }, SHAPE);
+        let mut x = Experience::new(
+            DataPlan::OnPolicy {
+                episodes: 2,
+                steps: 0,
+            },
+            SHAPE,
+        );
         assert!(!x.allows_overlap() && x.replay().is_none());
         x.insert(episode(3, 1.0));
         assert!(!x.ready());
@@ -193,5 +214,22 @@ mod tests {
         assert_eq!(batch.lens, vec![3, 2], "collection order");
         assert_eq!(batch.reward[3], 2.0, "episode 1 starts at row 1");
         assert!(x.episodes().is_empty() && !x.ready(), "used once");
+    }
+
+    /// A step minimum (MAPPO's rollouts are 8 × 400 steps) holds the rollout open until the
+    /// episodes add up to it, whatever their count beyond the episode minimum.
+    #[test]
+    fn on_policy_rollouts_wait_for_their_steps() {
+        let plan = DataPlan::OnPolicy {
+            episodes: 2,
+            steps: 7,
+        };
+        let mut x = Experience::new(plan, SHAPE);
+        for (len, ready) in [(3, false), (2, false), (1, false), (4, true)] {
+            x.insert(episode(len, 1.0));
+            assert_eq!(x.ready(), ready, "after an episode of {len}");
+        }
+        assert_eq!(x.next_batch(&mut rng_for(0, 0)).b, 4);
+        assert!(!x.ready());
     }
 }
