@@ -394,13 +394,14 @@ fn masked_log_probs(logits: Tensor<2>, unavail: Tensor<2, Bool>) -> Tensor<2> {
 }
 
 /// Runs `net` over all `steps` of `x` (`[steps·rows, d]`) on the plain device: its hidden
-/// states `[steps·rows, H]` and outputs `[steps·rows, out]`.
+/// states `[steps·rows, H]` (only with `keep_hidden`, else empty) and outputs `[steps·rows, out]`.
 fn unroll_plain(
     net: &RnnAgent,
     x: Tensor<2>,
     rows: usize,
     steps: usize,
     threads: usize,
+    keep_hidden: bool,
 ) -> (Vec<f32>, Vec<f32>) {
     let gi = net.rnn.ih.forward(relu(net.fc1.forward(x))); // [steps·rows, 3H]
     let h = gru_sequence::hidden_states(net, gi, rows, steps, threads); // [steps·rows, H]
@@ -410,7 +411,11 @@ fn unroll_plain(
         .into_data()
         .try_into_vec::<f32>()
         .expect("f32 tensor");
-    let h = h.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    let h = if keep_hidden {
+        h.into_data().try_into_vec::<f32>().expect("f32 tensor")
+    } else {
+        Vec::new()
+    };
     (h, out)
 }
 
@@ -513,13 +518,21 @@ impl PpoLearner {
         let nets = self.networks();
         let (actor, critic) = (nets.actor.valid(), nets.critic.valid());
         let rows = b * n;
-        let (actor_h, logits) =
-            unroll_plain(&actor, bt.inputs_all.clone(), rows, t + 1, self.threads); // [(T+1)·B·n, H], [(T+1)·B·n, A]
+        let chunked = self.cfg.chunk_length > 0; // chunks start from the rollout's hidden states
+        let (actor_h, logits) = unroll_plain(
+            &actor,
+            bt.inputs_all.clone(),
+            rows,
+            t + 1,
+            self.threads,
+            chunked,
+        ); // [(T+1)·B·n, H], [(T+1)·B·n, A]
         let critic_in = Tensor::<2>::from_data(
             TensorData::new(critic_x.clone(), [(t + 1) * rows, d_critic]),
             &self.plain,
         );
-        let (critic_h, values_raw) = unroll_plain(&critic, critic_in, rows, t + 1, self.threads); // [(T+1)·B·n, H], [(T+1)·B·n]
+        let (critic_h, values_raw) =
+            unroll_plain(&critic, critic_in, rows, t + 1, self.threads, chunked); // [(T+1)·B·n, H], [(T+1)·B·n]
 
         let decisions = t * rows;
         let actions: Vec<i64> = bt
@@ -620,13 +633,12 @@ impl PpoLearner {
                 0.0
             };
         }
-        let chunked = self.cfg.chunk_length > 0;
         let lengths = episode_lengths(batch);
         let rollout = Rollout {
             lengths,
             hidden: actor.hidden_dim,
-            actor_h: if chunked { actor_h } else { Vec::new() },
-            critic_h: if chunked { critic_h } else { Vec::new() },
+            actor_h,
+            critic_h,
             b,
             t,
             n,
@@ -943,7 +955,7 @@ mod tests {
             let batch = EpisodeBatch::from_episodes(shape, &refs);
             let (b, t, n, a) = (batch.b, batch.t, info.n_agents, info.n_actions);
             let bt = BatchTensors::new(&batch, &spec, None, &device, &device);
-            let (_, logits) = unroll_plain(&actor, bt.inputs_all, b * n, t + 1, 1); // [(T+1)·B·n, A]
+            let (_, logits) = unroll_plain(&actor, bt.inputs_all, b * n, t + 1, 1, false); // [(T+1)·B·n, A]
             let mut checked = 0;
             for e in 0..b {
                 for step in 0..batch.lens[e] {
