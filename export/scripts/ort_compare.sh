@@ -63,6 +63,10 @@ for key, name in [("batch_f32_columns", "column kernels"), ("batch_f32_lanes", "
     b = rust[key]
     print(f"act_batch, {b['batch']} agents, {name}: {b['decisions_per_s_median']:,.0f} decisions/s "
           f"(median; best {b['decisions_per_s_max']:,.0f})")
+print(f"column kernels by vector unit (detected: {rust['vector_unit']}):")
+for unit, v in rust["columns_by_vector_unit"].items():
+    print(f"  {unit}: {ns(v['single']):.0f} ns/decision, act_batch "
+          f"{v['batch']['decisions_per_s_median']:,.0f} decisions/s")
 print(f"ratio onnxruntime / runtime f32 (columns): {ns(ort) / ns(rust['f32_columns']):.1f}; "
       f"(lanes): {ns(ort) / ns(rust['f32_lanes']):.1f}; columns vs lanes: "
       f"{ns(rust['f32_lanes']) / ns(rust['f32_columns']):.2f}x, vs reference: "

@@ -25,6 +25,7 @@ use envs::{EnvInfo, EnvOptions, MultiAgentEnv};
 
 mod pettingzoo;
 mod training;
+use runtime::columns::VectorUnit;
 use runtime::float::F32Kernels;
 use runtime::AgentState;
 
@@ -556,6 +557,20 @@ impl Policy {
                 F32Kernels::Columns => "columns",
                 F32Kernels::Lanes => "lanes",
                 _ => "reference",
+            })
+    }
+
+    /// The vector unit the column kernels run on (`"avx512"`, `"avx2"`, `"baseline"`: the
+    /// widest this processor has; the same bits on each), `None` on other kernels.
+    #[getter]
+    fn vector_unit(&self) -> Option<&'static str> {
+        self.policy
+            .borrow_dependent()
+            .vector_unit()
+            .map(|u| match u {
+                VectorUnit::Avx512 => "avx512",
+                VectorUnit::Avx2 => "avx2",
+                VectorUnit::Baseline => "baseline",
             })
     }
 

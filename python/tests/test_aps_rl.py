@@ -119,6 +119,8 @@ def test_every_f32_kernel_choice_reproduces_the_recording():
     assert aps_rl.Policy.load(FIRMWARE_DATA / "weights.bin").kernels == "columns"
     assert {k: p.kernels for k, p in policies.items()} == {k: k for k in policies}
     assert aps_rl.Policy.load(FIRMWARE_DATA / "weights_int8.bin").kernels is None
+    assert policies["columns"].vector_unit in ("avx512", "avx2", "baseline")
+    assert policies["lanes"].vector_unit is None
     for line in lines:
         obs = np.asarray(line["obs"], dtype=np.float32)
         mask = np.asarray(line["avail"], dtype=bool)

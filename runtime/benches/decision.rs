@@ -16,6 +16,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use runtime::columns::VectorUnit;
 use runtime::float::F32Kernels;
 use runtime::format::{quantize_int8_file, InputFeatures, ModelSpec, NumericKind};
 use runtime::policy::observation_to_q12;
@@ -59,15 +60,20 @@ fn bench(c: &mut Criterion) {
         let avail = vec![true; spec.n_actions as usize];
         let n_agents = spec.n_agents as usize;
         let mut storage = vec![0.0f32; policy.column_storage_len()];
+        let columns = policy
+            .with_column_storage(&mut storage)
+            .expect("storage of the right length");
+        // `_columns` runs on the widest vector unit; `_columns_baseline` / `_columns_avx2` on
+        // narrower ones (the latter where the processor has AVX2 and something wider).
         let variants = [
             ("", policy.with_f32_kernels(F32Kernels::DEFAULT)),
             ("_reference", policy.with_f32_kernels(F32Kernels::Reference)),
+            ("_columns", columns),
             (
-                "_columns",
-                policy
-                    .with_column_storage(&mut storage)
-                    .expect("storage of the right length"),
+                "_columns_baseline",
+                columns.with_vector_unit(VectorUnit::Baseline),
             ),
+            ("_columns_avx2", columns.with_vector_unit(VectorUnit::Avx2)),
         ];
         for (label, policy) in variants {
             let mut states: Vec<AgentState<64>> = (0..n_agents)

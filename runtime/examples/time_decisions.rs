@@ -13,6 +13,7 @@
 
 use std::time::Instant;
 
+use runtime::columns::VectorUnit;
 use runtime::float::F32Kernels;
 use runtime::format::quantize_int8_file;
 use runtime::{AgentState, Batch, Policy};
@@ -179,9 +180,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
     let mut storage = vec![0.0f32; policy.column_storage_len()];
     let columns = policy.with_column_storage(&mut storage)?;
+    let unit = columns.vector_unit().unwrap_or(VectorUnit::Baseline);
     let singles = time_passes(&[columns, lanes, reference, int8], &rows, repeats)?;
     let batches = time_batch(&[columns, lanes, reference], &rows, batch, repeats)?;
+    // The column kernels on every vector unit this processor has (same bits on each).
+    let mut units = serde_json::Map::new();
+    for u in VectorUnit::ALL.into_iter().filter(|u| u.available() == *u) {
+        let p = columns.with_vector_unit(u);
+        let single = time_passes(&[p], &rows, repeats)?;
+        let batched = time_batch(&[p], &rows, batch, repeats)?;
+        units.insert(
+            format!("{u:?}"),
+            json!({ "single": single[0], "batch": batched[0] }),
+        );
+    }
     let report = json!({
+        "vector_unit": format!("{unit:?}"),
+        "columns_by_vector_unit": units,
         "decisions": rows.len(),
         "repeats": repeats,
         "macs_per_decision": policy.spec().macs_per_decision(),

@@ -8,7 +8,7 @@
 //! of the input bits on every target; they differ from each other by reordered f32 sums.
 
 #[cfg(feature = "columns")]
-use crate::columns::ColumnNet;
+use crate::columns::{ColumnNet, VectorUnit};
 use crate::format::Fc1Layout;
 use crate::kernels::{self, F32Le, GruParams, MatrixLe};
 use crate::lanes;
@@ -168,13 +168,16 @@ pub struct F32Net<'a> {
     /// The column storage written by [`columns::fill`], when the caller gave one (needed by
     /// [`F32Kernels::Columns`]).
     pub columns: Option<&'a [f32]>,
+    /// The vector unit [`F32Kernels::Columns`] runs on.
+    #[cfg(feature = "columns")]
+    pub vector_unit: VectorUnit,
 }
 
 impl<'a> F32Net<'a> {
     /// The column-major view of the layers, when [`F32Kernels::Columns`] runs.
     #[cfg(feature = "columns")]
     #[inline(always)]
-    fn column_net(&self) -> Option<ColumnNet<'a>> {
+    pub(crate) fn column_net(&self) -> Option<ColumnNet<'a>> {
         match (self.kernels, self.columns) {
             (F32Kernels::Columns, Some(storage)) => ColumnNet::view(self, storage),
             _ => None,

@@ -194,6 +194,8 @@ impl<'a> Policy<'a> {
                     fc2: linear(fc2)?,
                     kernels: F32Kernels::DEFAULT,
                     columns: None,
+                    #[cfg(feature = "columns")]
+                    vector_unit: columns::VectorUnit::Baseline,
                 })
             }
         };
@@ -310,6 +312,7 @@ impl<'a> Policy<'a> {
             Net::F32(mut net) => {
                 net.columns = Some(storage);
                 net.kernels = F32Kernels::Columns;
+                net.vector_unit = columns::VectorUnit::detected();
                 Net::F32(net)
             }
             Net::Int8(q) => Net::Int8(q),
@@ -335,6 +338,28 @@ impl<'a> Policy<'a> {
     {
         self.fill_column_storage(storage)?;
         Ok(self.running_columns(storage))
+    }
+
+    #[cfg(feature = "columns")]
+    /// This policy with [`F32Kernels::Columns`] on `unit` instead of the widest one the
+    /// processor has (which [`with_column_storage`](Self::with_column_storage) picks); a unit
+    /// the processor lacks gives the baseline. The bits are the same on every unit, so this
+    /// is for measuring them; int8 policies are unchanged.
+    #[must_use]
+    pub fn with_vector_unit(mut self, unit: columns::VectorUnit) -> Self {
+        if let Net::F32(net) = &mut self.net {
+            net.vector_unit = unit.available();
+        }
+        self
+    }
+
+    #[cfg(feature = "columns")]
+    /// The vector unit of the column kernels, when they run (`None` otherwise).
+    pub fn vector_unit(&self) -> Option<columns::VectorUnit> {
+        match &self.net {
+            Net::F32(net) if net.column_net().is_some() => Some(net.vector_unit),
+            _ => None,
+        }
     }
 
     /// The f32 kernels this policy runs (`None` for an int8 policy).
@@ -429,8 +454,12 @@ impl<'a> Policy<'a> {
             q_values.as_deref().map(<[f32]>::len),
         )?;
         let n_actions = self.n_actions();
-        for (i, (state, ((obs, avail), (&id, &last)))) in
-            states.iter_mut().zip(self.batch_rows(batch)).enumerate()
+        let grouped = self.act_batch_grouped(states, batch, actions, q_values.as_deref_mut())?;
+        for (i, (state, ((obs, avail), (&id, &last)))) in states
+            .iter_mut()
+            .zip(self.batch_rows(batch))
+            .enumerate()
+            .skip(grouped)
         {
             let q = match q_values.as_deref_mut() {
                 Some(q) => QOut::F32(
@@ -450,6 +479,103 @@ impl<'a> Policy<'a> {
             }
         }
         Ok(())
+    }
+
+    /// The leading slots of a checked batch in groups of [`columns::GROUP`] on the column
+    /// kernels with AVX2 or AVX-512F ([`ColumnNet::step_group4`](columns::ColumnNet::step_group4));
+    /// returns how many slots it decided (0 on other kernels and units). Each group's new hidden states are computed
+    /// first and then committed slot by slot with its decision, so an error leaves the states
+    /// exactly as single calls would.
+    #[cfg(feature = "columns")]
+    fn act_batch_grouped<S, const H: usize>(
+        &self,
+        states: &mut [S],
+        batch: &Batch<'_>,
+        actions: &mut [usize],
+        mut q_values: Option<&mut [f32]>,
+    ) -> Result<usize, BatchError>
+    where
+        S: AsMut<AgentState<H>>,
+    {
+        use columns::{StepInput, GROUP};
+        let Net::F32(net) = &self.net else {
+            return Ok(0);
+        };
+        // On the baseline unit (SSE2) a group costs as much as its single steps: not grouped.
+        let Some(column_net) = net
+            .column_net()
+            .filter(|c| c.unit != columns::VectorUnit::Baseline)
+        else {
+            return Ok(0);
+        };
+        let (d_h, n_actions) = (self.d_h(), self.n_actions());
+        let mut done = 0;
+        let mut slots = self.batch_rows(batch);
+        for group in states.chunks_exact_mut(GROUP) {
+            let mut inputs = [StepInput {
+                obs: &[],
+                agent_id: 0,
+                last_action: None,
+            }; GROUP];
+            let mut masks: [&[bool]; GROUP] = [&[]; GROUP];
+            for (k, ((obs, avail), (&agent_id, &last_action))) in
+                slots.by_ref().take(GROUP).enumerate()
+            {
+                inputs[k] = StepInput {
+                    obs,
+                    agent_id,
+                    last_action,
+                };
+                masks[k] = avail;
+            }
+            let mut hs = [[0.0f32; H]; GROUP];
+            for (h, state) in hs.iter_mut().zip(group.iter_mut()) {
+                for (v, &old) in h.iter_mut().zip(state.as_mut().hidden()) {
+                    *v = old;
+                }
+            }
+            column_net.step_group4::<H>(inputs, hs.each_mut().map(|h| &mut h[..d_h.min(H)]));
+            for (k, (state, h)) in group.iter_mut().zip(&hs).enumerate() {
+                let slot = done + k;
+                let hidden = state.as_mut().hidden_mut();
+                for (v, &new) in hidden.iter_mut().zip(h) {
+                    *v = new;
+                }
+                let q = match q_values.as_deref_mut() {
+                    Some(q) => QOut::F32(
+                        q.get_mut(slot * n_actions..(slot + 1) * n_actions)
+                            .unwrap_or(&mut []),
+                    ),
+                    None => QOut::None,
+                };
+                let d = self
+                    .greedy(net, state.as_mut().hidden(), masks[k], q)
+                    .map_err(|error| BatchError {
+                        agent: Some(slot),
+                        error,
+                    })?;
+                if let Some(a) = actions.get_mut(slot) {
+                    *a = d.action;
+                }
+            }
+            done += GROUP;
+        }
+        Ok(done)
+    }
+
+    /// Without the column kernels no slot is grouped.
+    #[cfg(not(feature = "columns"))]
+    fn act_batch_grouped<S, const H: usize>(
+        &self,
+        _: &mut [S],
+        _: &Batch<'_>,
+        _: &mut [usize],
+        _: Option<&mut [f32]>,
+    ) -> Result<usize, BatchError>
+    where
+        S: AsMut<AgentState<H>>,
+    {
+        Ok(0)
     }
 
     /// The checks of [`act_batch`](Self::act_batch) without deciding: nothing changes (the
@@ -766,9 +892,17 @@ impl<'a> Policy<'a> {
         };
         self.check(state, agent_id, obs.len(), avail, last_action, q_len)?;
         net.step::<H>(obs, agent_id, last_action, state.hidden_mut());
+        self.greedy(net, state.hidden(), avail, q_values)
+    }
 
-        // Q = fc2(h'), greedy over the available actions.
-        let h = state.hidden();
+    /// Q = fc2(h'), greedy over the available actions (the end of an f32 decision).
+    fn greedy(
+        &self,
+        net: &F32Net<'_>,
+        h: &[f32],
+        avail: &[bool],
+        q_values: QOut<'_>,
+    ) -> Result<Decision, ActError> {
         let best = match q_values {
             QOut::F32(out) => {
                 let out = out.get_mut(..self.n_actions()).unwrap_or(&mut []);

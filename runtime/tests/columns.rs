@@ -323,3 +323,100 @@ fn filled_storage_is_checked_before_use() {
     ));
     assert_eq!(short, [0.0; 3], "nothing written");
 }
+
+/// One batch of `n` slots of `spec` (ids, observations, masks, previous actions) from `seed`.
+fn batch_inputs(
+    s: &runtime::format::ModelSpec,
+    n: usize,
+    seed: u64,
+) -> (Vec<usize>, Vec<f32>, Vec<bool>, Vec<Option<usize>>) {
+    let (d_o, a) = (s.obs_dim as usize, s.n_actions as usize);
+    let mut rng = SplitMix64::new(seed);
+    let ids = (0..n).map(|i| i % s.n_agents as usize).collect();
+    let obs = (0..n * d_o).map(|_| 2.0 * rng.next_signed_unit()).collect();
+    let avail = (0..n * a).map(|i| i % a != 1 || i % 3 == 0).collect();
+    let last = (0..n).map(|i| (i % 5 != 0).then_some(i % a)).collect();
+    (ids, obs, avail, last)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// On every vector unit this processor has, single decisions and `act_batch` (grouped in
+    /// fours on AVX2 / AVX-512F, with any remainder) give the baseline's bits: Q-values,
+    /// actions and hidden states, over three steps, for shapes whose sizes hit every block
+    /// size (64, 32, 16, 8, 1 outputs) and remainder.
+    #[test]
+    fn every_vector_unit_gives_the_baseline_bits(
+        seed in any::<u64>(),
+        obs in 1u32..90,
+        actions in 2u32..12,
+        agents in 1u32..5,
+        d_h in 1u32..70,
+        d_e in 1u32..40,
+        n in 1usize..23,
+    ) {
+        let s = spec(obs, actions, agents, d_h, d_e);
+        let bytes = random_model(&s, seed).unwrap();
+        let mut storage = Vec::new();
+        let columns = with_columns(Policy::from_bytes(&bytes).unwrap(), &mut storage);
+        let a = actions as usize;
+        let baseline = columns.with_vector_unit(columns::VectorUnit::Baseline);
+        let (ids, obs_all, avail, last) = batch_inputs(&s, n, seed ^ 1);
+        let batch = Batch { agent_ids: &ids, obs: &obs_all, avail: &avail, last_actions: &last };
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        let mut want_states: Vec<AgentState<128>> =
+            (0..n).map(|_| AgentState::new(&baseline).unwrap()).collect();
+        let mut want_q = vec![vec![0.0; a]; n];
+        let mut want_actions = vec![vec![0; n]; 3];
+        for step in 0..3 {
+            for i in 0..n {
+                let d = baseline
+                    .act_with_q_values(
+                        &mut want_states[i], ids[i], &obs_all[i * obs as usize..(i + 1) * obs as usize],
+                        &avail[i * a..(i + 1) * a], last[i], &mut want_q[i],
+                    )
+                    .unwrap();
+                want_actions[step][i] = d.action;
+            }
+        }
+        for unit in columns::VectorUnit::ALL.into_iter().filter(|u| u.available() == *u) {
+            let policy = columns.with_vector_unit(unit);
+            prop_assert_eq!(policy.vector_unit(), Some(unit));
+            let mut states: Vec<AgentState<128>> =
+                (0..n).map(|_| AgentState::new(&policy).unwrap()).collect();
+            let (mut got_actions, mut q) = (vec![0; n], vec![0.0; n * a]);
+            for step in 0..3 {
+                policy.act_batch(&mut states, &batch, &mut got_actions, Some(&mut q)).unwrap();
+                prop_assert_eq!(&got_actions, &want_actions[step], "{:?} step {}", unit, step);
+            }
+            for i in 0..n {
+                prop_assert_eq!(bits(&q[i * a..(i + 1) * a]), bits(&want_q[i]), "{:?} slot {}", unit, i);
+                prop_assert_eq!(bits(states[i].hidden()), bits(want_states[i].hidden()));
+            }
+        }
+    }
+}
+
+/// `with_vector_unit` reports what runs: the detected unit after `with_column_storage`, the
+/// baseline for a unit the processor lacks, and `None` off the column kernels.
+#[test]
+fn the_vector_unit_is_reported() {
+    let s = spec(12, 4, 2, 16, 8);
+    let bytes = random_model(&s, 2).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.vector_unit(), None);
+    let mut storage = Vec::new();
+    let columns = with_columns(policy, &mut storage);
+    assert_eq!(columns.vector_unit(), Some(columns::VectorUnit::detected()));
+    for unit in columns::VectorUnit::ALL {
+        assert_eq!(
+            columns.with_vector_unit(unit).vector_unit(),
+            Some(unit.available())
+        );
+    }
+    assert_eq!(
+        columns.with_f32_kernels(F32Kernels::Lanes).vector_unit(),
+        None
+    );
+}

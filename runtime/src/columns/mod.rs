@@ -26,6 +26,10 @@
 //! intention encoder; then `fc1`, `W_ih`, `W_hh`, `fc2`): `wᵀ` (`cols × rows`) then the bias
 //! (`rows`). [`storage_len`] gives its length; [`fill`] writes it from the file's layers.
 
+mod vector_unit;
+
+pub use vector_unit::VectorUnit;
+
 use crate::float::{F32Net, LinearLe};
 use crate::format::Fc1Layout;
 use crate::kernels;
@@ -69,19 +73,52 @@ impl<'a> ColumnLinear<'a> {
     /// order; the bias is not added). Rows or columns out of range contribute nothing.
     #[inline(always)]
     fn block_sums<const B: usize>(&self, row0: usize, col0: usize, x: &[f32]) -> [f32; B] {
-        let mut acc = [0.0f32; B];
+        let [acc] = self.group_sums::<B, 1>(row0, col0, [x]);
+        acc
+    }
+
+    /// [`block_sums`](Self::block_sums) of `K` inputs at once (`acc[a]` from `xs[a]`, each in
+    /// the reference's order): every weight block is loaded once for all `K`. The inputs are
+    /// read up to the shortest one's length.
+    #[inline(always)]
+    fn group_sums<const B: usize, const K: usize>(
+        &self,
+        row0: usize,
+        col0: usize,
+        xs: [&[f32]; K],
+    ) -> [[f32; B]; K] {
+        let mut acc = [[0.0f32; B]; K];
         if self.rows == 0 {
             return acc;
         }
+        let len = xs.iter().map(|x| x.len()).min().unwrap_or(0);
+        let xs = xs.map(|x| x.get(..len).unwrap_or(&[]));
         let columns = self
             .wt
             .get(col0.saturating_mul(self.rows)..)
             .unwrap_or(&[])
-            .chunks_exact(self.rows);
-        for (column, &xj) in columns.zip(x) {
+            .chunks_exact(self.rows)
+            .take(len);
+        if K == 1 {
+            // One input (a single decision): zipped, so no per-column index check.
+            if let (Some(x), Some(acc)) = (xs.first(), acc.first_mut()) {
+                for (column, &xj) in columns.zip(*x) {
+                    if let Some(w) = column.get(row0..).and_then(|c| c.first_chunk::<B>()) {
+                        for k in 0..B {
+                            acc[k] += w[k] * xj;
+                        }
+                    }
+                }
+            }
+            return acc;
+        }
+        for (j, column) in columns.enumerate() {
             if let Some(w) = column.get(row0..).and_then(|c| c.first_chunk::<B>()) {
-                for k in 0..B {
-                    acc[k] += w[k] * xj;
+                let xj: [f32; K] = core::array::from_fn(|a| xs[a].get(j).copied().unwrap_or(0.0));
+                for a in 0..K {
+                    for k in 0..B {
+                        acc[a][k] += w[k] * xj[a];
+                    }
                 }
             }
         }
@@ -111,25 +148,23 @@ impl<'a> ColumnLinear<'a> {
     /// `out[r] = Σ_j W[r][j]·x[j] + b[r]` for every `r` in range of `out` (the reference's
     /// `linear`, bit for bit).
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
-        let rows = out.len().min(self.rows);
-        for_blocks(rows, &mut |row0, len| {
-            let dst = out.get_mut(row0..row0 + len).unwrap_or(&mut []);
-            match len {
-                BLOCK => write(dst, self.linear_block::<BLOCK>(row0, x)),
-                8 => write(dst, self.linear_block::<8>(row0, x)),
-                _ => write(dst, self.linear_block::<1>(row0, x)),
-            }
-        });
+        self.forward_group::<BLOCK, 1>([x], [out]);
     }
 
+    /// [`forward`](Self::forward) of `K` inputs, `B` outputs per block.
     #[inline(always)]
-    fn linear_block<const B: usize>(&self, row0: usize, x: &[f32]) -> [f32; B] {
-        let mut s = self.block_sums::<B>(row0, 0, x);
-        let b = self.bias_block::<B>(row0);
-        for k in 0..B {
-            s[k] += b[k];
-        }
-        s
+    fn forward_group<const B: usize, const K: usize>(
+        &self,
+        xs: [&[f32]; K],
+        outs: [&mut [f32]; K],
+    ) {
+        let rows = outs
+            .iter()
+            .map(|o| o.len())
+            .min()
+            .unwrap_or(0)
+            .min(self.rows);
+        run_blocks::<B, K, _>(&LinearGroup { layer: self, xs }, rows, outs);
     }
 
     /// `Σ_j W[r][j]·x[j] + b[r]` for one row `r` (0 out of range), strided over the columns.
@@ -142,23 +177,64 @@ impl<'a> ColumnLinear<'a> {
     }
 }
 
-/// Copies `src` into the front of `dst` (common prefix).
+/// One block of `N` outputs of a layer-like computation for `K` agents at once.
+trait Blocks<const K: usize> {
+    /// Outputs `row0..row0 + N` for every agent.
+    fn block<const N: usize>(&self, row0: usize) -> [[f32; N]; K];
+}
+
+/// Fills `outs[a][..rows]` with blocks of `B`, then 8, then 1 outputs of `f`.
 #[inline(always)]
-fn write<const B: usize>(dst: &mut [f32], src: [f32; B]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = s;
+fn run_blocks<const B: usize, const K: usize, F: Blocks<K>>(
+    f: &F,
+    rows: usize,
+    mut outs: [&mut [f32]; K],
+) {
+    #[inline(always)]
+    fn put<const N: usize, const K: usize>(
+        outs: &mut [&mut [f32]; K],
+        row0: usize,
+        block: [[f32; N]; K],
+    ) {
+        for (out, src) in outs.iter_mut().zip(block) {
+            let dst = out.get_mut(row0..).unwrap_or(&mut []);
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = s;
+            }
+        }
+    }
+    let mut row0 = 0;
+    while row0 + B <= rows {
+        put(&mut outs, row0, f.block::<B>(row0));
+        row0 += B;
+    }
+    while row0 + 8 <= rows {
+        put(&mut outs, row0, f.block::<8>(row0));
+        row0 += 8;
+    }
+    while row0 < rows {
+        put(&mut outs, row0, f.block::<1>(row0));
+        row0 += 1;
     }
 }
 
-/// Splits `0..rows` into blocks of [`BLOCK`], then 8, then 1 outputs, calling `f(row0, len)`.
-#[inline(always)]
-fn for_blocks(rows: usize, f: &mut impl FnMut(usize, usize)) {
-    let mut row0 = 0;
-    for len in [BLOCK, 8, 1] {
-        while row0 + len <= rows {
-            f(row0, len);
-            row0 += len;
+/// A plain layer `W x + b` for `K` inputs.
+struct LinearGroup<'s, 'a, const K: usize> {
+    layer: &'s ColumnLinear<'a>,
+    xs: [&'s [f32]; K],
+}
+
+impl<const K: usize> Blocks<K> for LinearGroup<'_, '_, K> {
+    #[inline(always)]
+    fn block<const N: usize>(&self, row0: usize) -> [[f32; N]; K] {
+        let mut s = self.layer.group_sums::<N, K>(row0, 0, self.xs);
+        let b = self.layer.bias_block::<N>(row0);
+        for s in s.iter_mut() {
+            for k in 0..N {
+                s[k] += b[k];
+            }
         }
+        s
     }
 }
 
@@ -177,6 +253,8 @@ pub struct ColumnNet<'a> {
     pub gru_hh: ColumnLinear<'a>,
     /// `fc2`, `n_actions` outputs.
     pub fc2: ColumnLinear<'a>,
+    /// The vector unit the steps run on (the same bits on every one).
+    pub unit: VectorUnit,
 }
 
 /// The row-major layers of `net` in storage order.
@@ -286,9 +364,24 @@ impl<'a> ColumnNet<'a> {
             gru_ih,
             gru_hh,
             fc2,
+            unit: net.vector_unit,
         })
     }
 }
+
+/// One agent's inputs to a step: its observation, id and previous action.
+#[derive(Debug, Clone, Copy)]
+pub struct StepInput<'s> {
+    /// The observation `[d_o]`.
+    pub obs: &'s [f32],
+    /// The agent id (its one-hot column in `fc1`).
+    pub agent_id: usize,
+    /// The previous action (`None` at the first step).
+    pub last_action: Option<usize>,
+}
+
+/// Agents stepped together by [`ColumnNet::step_group`] in [`crate::Policy::act_batch`].
+pub const GROUP: usize = 4;
 
 impl ColumnNet<'_> {
     /// One step up to the new hidden state, as [`F32Net::step`] (same inputs and contract).
@@ -299,49 +392,91 @@ impl ColumnNet<'_> {
         last_action: Option<usize>,
         h: &mut [f32],
     ) {
-        // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
-        let mut embed = [0.0f32; H]; // [d_e]
-        let mut intention = [0.0f32; H]; // [d_e]
-        let intention = match &self.encoder {
-            Some((f_xi, f_phi)) => {
-                let d_e = f_xi.rows();
-                let embed = embed.get_mut(..d_e).unwrap_or(&mut []);
-                f_xi.forward(obs, embed);
-                kernels::relu_in_place(embed);
-                let l = intention.get_mut(..d_e).unwrap_or(&mut []);
-                f_phi.forward(embed, l);
-                &*l
-            }
-            None => &[][..],
+        let input = StepInput {
+            obs,
+            agent_id,
+            last_action,
         };
+        match self.unit {
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            VectorUnit::Avx512 => vector_unit::step_avx512::<H>(self, input, h),
+            // One agent on AVX2 measured slower than on SSE2 (4.6 against 3.6 µs per 3m
+            // decision): its 16 `ymm` registers spill at every block size tried.
+            _ => self.step_group::<H, 1, BLOCK>([input], [h]),
+        }
+    }
+
+    /// [`GROUP`] agents' steps at once, each equal in bits to [`step`](Self::step): every
+    /// weight block is read once for all of them, so the step is bound by arithmetic rather
+    /// than by streaming the weights, on the widest [`VectorUnit`] (multiplies and adds stay
+    /// separate, so the bits do not change).
+    pub fn step_group4<const H: usize>(
+        &self,
+        inputs: [StepInput<'_>; GROUP],
+        hs: [&mut [f32]; GROUP],
+    ) {
+        match self.unit {
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            VectorUnit::Avx512 => vector_unit::group4_avx512::<H>(self, inputs, hs),
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            VectorUnit::Avx2 => vector_unit::group4_avx2::<H>(self, inputs, hs),
+            // SSE2 / NEON: 8 outputs × 4 agents in 8 of the 16 vector registers.
+            _ => self.step_group::<H, GROUP, 8>(inputs, hs),
+        }
+    }
+
+    /// `K` agents' steps, `B` outputs per block (`hs[a]` is read and overwritten with `h'`).
+    #[inline(always)]
+    pub(crate) fn step_group<const H: usize, const K: usize, const B: usize>(
+        &self,
+        inputs: [StepInput<'_>; K],
+        mut hs: [&mut [f32]; K],
+    ) {
+        // Intention encoder: l = f_φ(ReLU(f_ξ(o))).
+        let mut embed = [[0.0f32; H]; K]; // [K, d_e]
+        let mut intention = [[0.0f32; H]; K]; // [K, d_e]
+        let d_e = match &self.encoder {
+            Some((f_xi, f_phi)) => {
+                let d_e = f_xi.rows().min(H);
+                let mut embed = embed.each_mut().map(|e| &mut e[..d_e]);
+                f_xi.forward_group::<B, K>(
+                    inputs.map(|i| i.obs),
+                    embed.each_mut().map(|e| &mut **e),
+                );
+                embed.iter_mut().for_each(|e| kernels::relu_in_place(e));
+                let embed = embed.map(|e| &*e);
+                f_phi.forward_group::<B, K>(embed, intention.each_mut().map(|l| &mut l[..d_e]));
+                d_e
+            }
+            None => 0,
+        };
+        let intention = intention.each_ref().map(|l| &l[..d_e]);
 
         // y = ReLU(fc1([o, onehot(a_prev), onehot(i), l])) without building x.
-        let d_h = self.fc1.rows();
-        let mut y = [0.0f32; H]; // [d_h]
-        let y = y.get_mut(..d_h).unwrap_or(&mut []);
-        let fc1 = Fc1Step {
+        let d_h = self.fc1.rows().min(H);
+        let mut y = [[0.0f32; H]; K]; // [K, d_h]
+        let fc1 = Fc1Group {
             fc1: &self.fc1,
             layout: &self.fc1_layout,
-            action_col: self.fc1_layout.action_col(last_action),
-            agent_col: self.fc1_layout.agent_col(agent_id),
-            obs,
+            inputs,
             intention,
         };
-        for_blocks(d_h, &mut |row0, len| {
-            let dst = y.get_mut(row0..row0 + len).unwrap_or(&mut []);
-            match len {
-                BLOCK => write(dst, fc1.block::<BLOCK>(row0)),
-                8 => write(dst, fc1.block::<8>(row0)),
-                _ => write(dst, fc1.block::<1>(row0)),
-            }
-        });
+        run_blocks::<B, K, _>(&fc1, d_h, y.each_mut().map(|y| &mut y[..d_h]));
 
         // h' = GRUCell(y, h).
-        let mut h_new = [0.0f32; H]; // [d_h]
-        let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
-        gru_cell(&self.gru_ih, &self.gru_hh, y, h, h_new);
-        for (v, &n) in h.iter_mut().zip(h_new.iter()) {
-            *v = n;
+        let mut h_new = [[0.0f32; H]; K]; // [K, d_h]
+        let cell = GruGroup {
+            ih: &self.gru_ih,
+            hh: &self.gru_hh,
+            units: d_h,
+            xs: y.each_ref().map(|y| &y[..d_h]),
+            hs: hs.each_ref().map(|h| &**h),
+        };
+        run_blocks::<B, K, _>(&cell, d_h, h_new.each_mut().map(|h| &mut h[..d_h]));
+        for (h, new) in hs.iter_mut().zip(&h_new) {
+            for (v, &n) in h.iter_mut().zip(&new[..d_h]) {
+                *v = n;
+            }
         }
     }
 
@@ -356,40 +491,48 @@ impl ColumnNet<'_> {
     }
 }
 
-/// `fc1` of one step: its inputs and which one-hot columns are set.
-struct Fc1Step<'s, 'a> {
+/// `fc1` of one step for `K` agents: their inputs and intentions.
+struct Fc1Group<'s, 'a, const K: usize> {
     fc1: &'s ColumnLinear<'a>,
     layout: &'s Fc1Layout,
-    action_col: Option<usize>,
-    agent_col: Option<usize>,
-    obs: &'s [f32],
-    intention: &'s [f32],
+    inputs: [StepInput<'s>; K],
+    intention: [&'s [f32]; K],
 }
 
-impl Fc1Step<'_, '_> {
+impl<const K: usize> Blocks<K> for Fc1Group<'_, '_, K> {
     /// `y[row0 + k]`, summed as the reference's `fc1`: the observation sum, then the action's
     /// and the agent's one-hot column, then the intention sum, then the bias, then ReLU.
     #[inline(always)]
-    fn block<const B: usize>(&self, row0: usize) -> [f32; B] {
-        let obs = self.obs.get(..self.layout.obs_end).unwrap_or(self.obs);
-        let mut acc = self.fc1.block_sums::<B>(row0, 0, obs);
-        for col in [self.action_col, self.agent_col].into_iter().flatten() {
-            let w = self.fc1.column_block::<B>(row0, col);
-            for k in 0..B {
-                acc[k] += w[k];
+    fn block<const N: usize>(&self, row0: usize) -> [[f32; N]; K] {
+        let obs_end = self.layout.obs_end;
+        let obs = self.inputs.map(|i| i.obs.get(..obs_end).unwrap_or(i.obs));
+        let mut acc = self.fc1.group_sums::<N, K>(row0, 0, obs);
+        for (acc, input) in acc.iter_mut().zip(&self.inputs) {
+            let cols = [
+                self.layout.action_col(input.last_action),
+                self.layout.agent_col(input.agent_id),
+            ];
+            for col in cols.into_iter().flatten() {
+                let w = self.fc1.column_block::<N>(row0, col);
+                for k in 0..N {
+                    acc[k] += w[k];
+                }
             }
         }
-        if !self.intention.is_empty() {
-            let l = self
-                .fc1
-                .block_sums::<B>(row0, self.layout.intention_start(), self.intention);
-            for k in 0..B {
-                acc[k] += l[k];
+        if self.intention.iter().all(|l| !l.is_empty()) {
+            let start = self.layout.intention_start();
+            let l = self.fc1.group_sums::<N, K>(row0, start, self.intention);
+            for (acc, l) in acc.iter_mut().zip(l) {
+                for k in 0..N {
+                    acc[k] += l[k];
+                }
             }
         }
-        let b = self.fc1.bias_block::<B>(row0);
-        for k in 0..B {
-            acc[k] = kernels::relu(acc[k] + b[k]);
+        let b = self.fc1.bias_block::<N>(row0);
+        for acc in acc.iter_mut() {
+            for k in 0..N {
+                acc[k] = kernels::relu(acc[k] + b[k]);
+            }
         }
         acc
     }
@@ -407,63 +550,98 @@ pub fn gru_cell(
     h_new: &mut [f32],
 ) {
     let units = h_new.len();
-    let cell = GruStep {
+    let cell = GruGroup {
         ih,
         hh,
         units,
-        x,
-        h,
+        xs: [x],
+        hs: [h],
     };
-    for_blocks(units, &mut |u0, len| {
-        let dst = h_new.get_mut(u0..u0 + len).unwrap_or(&mut []);
-        match len {
-            BLOCK => write(dst, cell.block::<BLOCK>(u0)),
-            8 => write(dst, cell.block::<8>(u0)),
-            _ => write(dst, cell.block::<1>(u0)),
-        }
-    });
+    run_blocks::<BLOCK, 1, _>(&cell, units, [h_new]);
 }
 
-/// The GRU cell of one step.
-struct GruStep<'s, 'a> {
+/// The GRU cell of one step for `K` agents.
+struct GruGroup<'s, 'a, const K: usize> {
     ih: &'s ColumnLinear<'a>,
     hh: &'s ColumnLinear<'a>,
     units: usize,
-    x: &'s [f32],
-    h: &'s [f32],
+    xs: [&'s [f32]; K],
+    hs: [&'s [f32]; K],
 }
 
-impl GruStep<'_, '_> {
-    /// `h'[u0 + k]` with the reference's gate formulas ([`kernels::gru_cell`]) and the same
-    /// pre-activation bits; [`sigmoid`]/[`tanh`] replace `libm`'s.
+impl<const K: usize> GruGroup<'_, '_, K> {
+    /// Gate `g`'s input and hidden pre-activations (biases added) for units `u0..u0 + N`.
+    ///
+    /// The baseline's single-agent blocks ([`BLOCK`] outputs, one agent) call it out of line:
+    /// inlined, its 16 SSE registers of sums and the other gates' spill into each other
+    /// (3.83 against 3.64 µs per 3m decision, criterion). Every other shape must inline it so
+    /// that it is compiled for the caller's vector unit.
     #[inline(always)]
-    fn block<const B: usize>(&self, u0: usize) -> [f32; B] {
-        let gate = |g: usize| -> ([f32; B], [f32; B]) {
-            let row0 = g * self.units + u0;
-            let mut i = self.ih.block_sums::<B>(row0, 0, self.x);
-            let mut h = self.hh.block_sums::<B>(row0, 0, self.h);
-            let (bi, bh) = (self.ih.bias_block::<B>(row0), self.hh.bias_block::<B>(row0));
-            for k in 0..B {
+    fn gate<const N: usize>(&self, g: usize, u0: usize) -> ([[f32; N]; K], [[f32; N]; K]) {
+        if K == 1 && N == BLOCK {
+            self.gate_out_of_line::<N>(g, u0)
+        } else {
+            self.gate_sums::<N>(g, u0)
+        }
+    }
+
+    #[inline(never)]
+    fn gate_out_of_line<const N: usize>(
+        &self,
+        g: usize,
+        u0: usize,
+    ) -> ([[f32; N]; K], [[f32; N]; K]) {
+        self.gate_sums::<N>(g, u0)
+    }
+
+    #[inline(always)]
+    fn gate_sums<const N: usize>(&self, g: usize, u0: usize) -> ([[f32; N]; K], [[f32; N]; K]) {
+        let row0 = g * self.units + u0;
+        let mut i = self.ih.group_sums::<N, K>(row0, 0, self.xs);
+        let mut h = self.hh.group_sums::<N, K>(row0, 0, self.hs);
+        let (bi, bh) = (self.ih.bias_block::<N>(row0), self.hh.bias_block::<N>(row0));
+        for (i, h) in i.iter_mut().zip(h.iter_mut()) {
+            for k in 0..N {
                 i[k] += bi[k];
                 h[k] += bh[k];
             }
-            (i, h)
-        };
-        let (ir, hr) = gate(0);
-        let (iz, hz) = gate(1);
-        let (in_, hn) = gate(2);
-        let h_old: [f32; B] = self
-            .h
-            .get(u0..)
-            .and_then(|c| c.first_chunk::<B>())
-            .copied()
-            .unwrap_or([0.0; B]);
-        let mut out = [0.0f32; B];
-        for k in 0..B {
-            let r = sigmoid(ir[k] + hr[k]);
-            let z = sigmoid(iz[k] + hz[k]);
-            let n = tanh(in_[k] + r * hn[k]);
-            out[k] = (1.0 - z) * n + z * h_old[k];
+        }
+        (i, h)
+    }
+}
+
+impl<const K: usize> Blocks<K> for GruGroup<'_, '_, K> {
+    /// `h'[u0 + k]` with the reference's gate formulas ([`kernels::gru_cell`]) and the same
+    /// pre-activation bits; [`sigmoid`]/[`tanh`] replace `libm`'s.
+    #[inline(always)]
+    fn block<const N: usize>(&self, u0: usize) -> [[f32; N]; K] {
+        // Gate by gate, so that only two blocks of sums are live at a time.
+        let (ir, hr) = self.gate::<N>(0, u0);
+        let mut r = [[0.0f32; N]; K];
+        for a in 0..K {
+            for k in 0..N {
+                r[a][k] = sigmoid(ir[a][k] + hr[a][k]);
+            }
+        }
+        let (iz, hz) = self.gate::<N>(1, u0);
+        let mut z = [[0.0f32; N]; K];
+        for a in 0..K {
+            for k in 0..N {
+                z[a][k] = sigmoid(iz[a][k] + hz[a][k]);
+            }
+        }
+        let (in_, hn) = self.gate::<N>(2, u0);
+        let mut out = [[0.0f32; N]; K];
+        for a in 0..K {
+            let h_old: [f32; N] = self.hs[a]
+                .get(u0..)
+                .and_then(|c| c.first_chunk::<N>())
+                .copied()
+                .unwrap_or([0.0; N]);
+            for k in 0..N {
+                let n = tanh(in_[a][k] + r[a][k] * hn[a][k]);
+                out[a][k] = (1.0 - z[a][k]) * n + z[a][k] * h_old[k];
+            }
         }
         out
     }
