@@ -108,6 +108,19 @@ enum QOut<'b> {
     F32(&'b mut [f32]),
 }
 
+impl<'q> QOut<'q> {
+    /// Slot `slot`'s `n_actions` Q-values of a batch's output array (`None`: not asked for).
+    fn slot(q_values: Option<&'q mut [f32]>, slot: usize, n_actions: usize) -> Self {
+        match q_values {
+            Some(q) => QOut::F32(
+                q.get_mut(slot * n_actions..(slot + 1) * n_actions)
+                    .unwrap_or(&mut []),
+            ),
+            None => QOut::None,
+        }
+    }
+}
+
 impl<'a> Policy<'a> {
     /// Validates a weights file of either numeric kind (see [`LoadError`] for the checks) and
     /// borrows its tensors.
@@ -461,13 +474,7 @@ impl<'a> Policy<'a> {
             .enumerate()
             .skip(grouped)
         {
-            let q = match q_values.as_deref_mut() {
-                Some(q) => QOut::F32(
-                    q.get_mut(i * n_actions..(i + 1) * n_actions)
-                        .unwrap_or(&mut []),
-                ),
-                None => QOut::None,
-            };
+            let q = QOut::slot(q_values.as_deref_mut(), i, n_actions);
             let d = self
                 .decide(state.as_mut(), id, obs, avail, last, q)
                 .map_err(|error| BatchError {
@@ -541,13 +548,7 @@ impl<'a> Policy<'a> {
                 for (v, &new) in hidden.iter_mut().zip(h) {
                     *v = new;
                 }
-                let q = match q_values.as_deref_mut() {
-                    Some(q) => QOut::F32(
-                        q.get_mut(slot * n_actions..(slot + 1) * n_actions)
-                            .unwrap_or(&mut []),
-                    ),
-                    None => QOut::None,
-                };
+                let q = QOut::slot(q_values.as_deref_mut(), slot, n_actions);
                 let d = self
                     .greedy(net, state.as_mut().hidden(), masks[k], q)
                     .map_err(|error| BatchError {

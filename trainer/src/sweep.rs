@@ -827,6 +827,27 @@ pub fn submit_slurm_job(job: &SlurmJob) -> Result<String, SweepError> {
 mod tests {
     use super::*;
 
+    /// Every spec committed under `sweeps/` parses and resolves into runs (known maps,
+    /// algorithms and config keys), so a README command never starts on a broken file.
+    #[test]
+    fn every_committed_sweep_resolves() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sweeps");
+        let mut specs = 0;
+        for entry in std::fs::read_dir(&dir).expect("sweeps/ exists") {
+            let path = entry.expect("readable entry").path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let spec = SweepSpec::from_file(&path)
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                let runs = spec
+                    .runs()
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert!(!runs.is_empty(), "{}: no runs", path.display());
+                specs += 1;
+            }
+        }
+        assert!(specs >= 10, "only {specs} specs found in {}", dir.display());
+    }
+
     const SPEC: &str = r#"
 out = "runs/x"
 maps = ["3m", "2s3z"]
