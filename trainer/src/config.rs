@@ -270,14 +270,14 @@ pub struct Config {
 }
 
 impl Config {
-    /// What `trainer run` trains when no preset is given: APS on 3m for 200k env steps with
-    /// batch 32 (a clearly good policy in a few minutes on 2 cores); every other key keeps
-    /// pymarl2's defaults. `--algo`, `--map`, `--t-max` and `--set` change it as usual.
+    /// What `trainer run` trains when no preset is given: APS on 3m for 1M env steps with
+    /// batch 32 (final evaluation 0.90 for seed 0 in ≈ 3.5 min on 2 cores,
+    /// `docs/results.md` session 11); every other key keeps pymarl2's defaults. `--algo`, `--map`, `--t-max` and `--set` change it as usual.
     pub fn quickstart() -> Self {
         Self {
             algo: Algo::Aps,
             map: "3m".into(),
-            t_max: 200_000,
+            t_max: 1_000_000,
             batch_size: 32,
             ..Self::default()
         }

@@ -180,7 +180,7 @@ enum SweepAction {
 #[derive(clap::Args, Debug)]
 struct RunArgs {
     /// TOML preset (keys of the Config struct; missing keys keep pymarl2 defaults). Without a
-    /// preset: APS on 3m, 200k steps, batch 32 (`Config::quickstart`), plus the map's preset
+    /// preset: APS on 3m, 1M steps, batch 32 (`Config::quickstart`), plus the map's preset
     /// from `trainer/presets/maps/` where one ships (the resolved config's `preset` names it).
     #[arg(long)]
     config: Option<PathBuf>,
