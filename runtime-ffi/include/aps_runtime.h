@@ -21,6 +21,18 @@
 // Size of [`ApsAgentState`] in `u64` words (552 bytes).
 #define APS_AGENT_STATE_WORDS 69
 
+// [`aps_policy_vector_unit`]: the column kernels are off (lane or reference kernels, int8).
+#define APS_VECTOR_UNIT_NONE 0
+
+// [`aps_policy_vector_unit`]: the target's baseline vector unit (SSE2 on x86-64).
+#define APS_VECTOR_UNIT_BASELINE 1
+
+// [`aps_policy_vector_unit`]: AVX2.
+#define APS_VECTOR_UNIT_AVX2 2
+
+// [`aps_policy_vector_unit`]: AVX-512F.
+#define APS_VECTOR_UNIT_AVX512 3
+
 // Result of every function: `APS_STATUS_OK` (0) or the reason for refusing. Codes 10–29 are
 // the runtime's load errors, 30–49 its decision errors (same names as `LoadError` /
 // `ActError` in the Rust API).
@@ -153,6 +165,14 @@ enum ApsStatus aps_policy_column_storage_len(const struct ApsPolicy *policy, siz
 // `policy` points to loaded `ApsPolicy` storage not used elsewhere during the call; `storage`
 // to `len` writable floats that nothing else writes while the policy is used.
 enum ApsStatus aps_policy_use_columns(struct ApsPolicy *policy, float *storage, size_t len);
+
+// Writes to `out` the vector unit the column kernels run on (`APS_VECTOR_UNIT_*`: the widest
+// the processor has, picked by `aps_policy_use_columns`; every unit gives the same bits), or
+// `APS_VECTOR_UNIT_NONE` when they are off.
+//
+// # Safety
+// `policy` points to `ApsPolicy` storage; `out` to a writable `uint32_t`.
+enum ApsStatus aps_policy_vector_unit(const struct ApsPolicy *policy, uint32_t *out);
 
 // Writes the policy's dimensions to `out`.
 //

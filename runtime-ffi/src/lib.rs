@@ -23,6 +23,7 @@ use std::ffi::c_char;
 use std::mem::{align_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+use runtime::columns::VectorUnit;
 use runtime::format::NumericKind;
 use runtime::{ActError, AgentState, Batch, BatchError, LoadError, Policy};
 
@@ -419,6 +420,41 @@ pub unsafe extern "C" fn aps_policy_use_columns(
         // SAFETY: `policy` points to a loaded `PolicyCell` (checked by `policy_ref`), which
         // this call replaces as a whole.
         unsafe { std::ptr::write(policy.cast::<PolicyCell>(), cell) };
+        Ok(())
+    })
+}
+
+/// [`aps_policy_vector_unit`]: the column kernels are off (lane or reference kernels, int8).
+pub const APS_VECTOR_UNIT_NONE: u32 = 0;
+/// [`aps_policy_vector_unit`]: the target's baseline vector unit (SSE2 on x86-64).
+pub const APS_VECTOR_UNIT_BASELINE: u32 = 1;
+/// [`aps_policy_vector_unit`]: AVX2.
+pub const APS_VECTOR_UNIT_AVX2: u32 = 2;
+/// [`aps_policy_vector_unit`]: AVX-512F.
+pub const APS_VECTOR_UNIT_AVX512: u32 = 3;
+
+/// Writes to `out` the vector unit the column kernels run on (`APS_VECTOR_UNIT_*`: the widest
+/// the processor has, picked by `aps_policy_use_columns`; every unit gives the same bits), or
+/// `APS_VECTOR_UNIT_NONE` when they are off.
+///
+/// # Safety
+/// `policy` points to `ApsPolicy` storage; `out` to a writable `uint32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn aps_policy_vector_unit(
+    policy: *const ApsPolicy,
+    out: *mut u32,
+) -> ApsStatus {
+    guarded(|| {
+        // SAFETY: contract of this function.
+        let p = unsafe { policy_ref(policy)? };
+        // SAFETY: contract of this function.
+        let out = unsafe { slice_out(out, 1)? }.ok_or(ApsStatus::NullPointer)?;
+        out[0] = match p.vector_unit() {
+            None => APS_VECTOR_UNIT_NONE,
+            Some(VectorUnit::Baseline) => APS_VECTOR_UNIT_BASELINE,
+            Some(VectorUnit::Avx2) => APS_VECTOR_UNIT_AVX2,
+            Some(VectorUnit::Avx512) => APS_VECTOR_UNIT_AVX512,
+        };
         Ok(())
     })
 }

@@ -104,6 +104,13 @@ fn same_decisions(file: &[u8], fixed: bool, columns: bool) {
             aps_policy_load(file.as_ptr(), file.len(), &mut p),
             ApsStatus::Ok
         );
+        let mut unit = u32::MAX;
+        assert_eq!(aps_policy_vector_unit(&p, &mut unit), ApsStatus::Ok);
+        assert_eq!(unit, APS_VECTOR_UNIT_NONE);
+        assert_eq!(
+            aps_policy_vector_unit(&p, std::ptr::null_mut()),
+            ApsStatus::NullPointer
+        );
         if columns {
             let mut len = usize::MAX;
             assert_eq!(aps_policy_column_storage_len(&p, &mut len), ApsStatus::Ok);
@@ -119,6 +126,15 @@ fn same_decisions(file: &[u8], fixed: bool, columns: bool) {
                 aps_policy_use_columns(&mut p, c_storage.as_mut_ptr(), len),
                 ApsStatus::Ok
             );
+            // An f32 policy now reports the detected unit, an int8 one stays without.
+            assert_eq!(aps_policy_vector_unit(&p, &mut unit), ApsStatus::Ok);
+            let want = match (fixed, runtime::columns::VectorUnit::detected()) {
+                (true, _) => APS_VECTOR_UNIT_NONE,
+                (false, runtime::columns::VectorUnit::Baseline) => APS_VECTOR_UNIT_BASELINE,
+                (false, runtime::columns::VectorUnit::Avx2) => APS_VECTOR_UNIT_AVX2,
+                (false, runtime::columns::VectorUnit::Avx512) => APS_VECTOR_UNIT_AVX512,
+            };
+            assert_eq!(unit, want);
         }
         assert_eq!(aps_agent_state_init(&p, &mut s), ApsStatus::Ok);
         let mut info = ApsPolicyInfo::default();
