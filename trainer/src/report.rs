@@ -176,7 +176,14 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
         .iter()
         .map(|((map, label), v)| {
             let tasks = vec![v.clone()];
-            let qmix = groups.get(&(map.clone(), "qmix".to_string()));
+            // QMIX with the same override set (`aps/checkpoints` against `qmix/checkpoints`)
+            // when those runs exist, else plain `qmix`.
+            let same_set = label
+                .split_once('/')
+                .map(|(_, set)| (map.clone(), format!("qmix/{set}")))
+                .filter(|key| groups.contains_key(key));
+            let baseline = same_set.unwrap_or_else(|| (map.clone(), "qmix".to_string()));
+            let qmix = groups.get(&baseline);
             ReportRow {
                 map: map.clone(),
                 label: label.clone(),
@@ -185,7 +192,7 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
                 iqm: iqm(&tasks),
                 iqm_ci: stratified_bootstrap_ci(&tasks, iqm, reps, 0.95, 0),
                 p_improve_over_qmix: qmix
-                    .filter(|_| label != "qmix")
+                    .filter(|_| *label != baseline.1)
                     .map(|q| probability_of_improvement(&tasks, std::slice::from_ref(q))),
                 attention_entropy: entropies
                     .get(&(map.clone(), label.clone()))
@@ -372,6 +379,25 @@ mod tests {
             .p_improve_over_qmix
             .is_none());
         assert_eq!(aps3m.attention_entropy, Some(0.9));
+        // A set is compared with QMIX of the same set when there is one.
+        let sets = [
+            run("3m", "qmix", 0.9),
+            run("3m", "qmix/ck", 0.1),
+            run("3m", "aps/ck", 0.2),
+            run("3m", "aps/other", 0.2),
+        ];
+        let by_set = rows(&sets, 500);
+        let p = |label: &str| {
+            by_set
+                .iter()
+                .find(|x| x.label == label)
+                .unwrap()
+                .p_improve_over_qmix
+        };
+        assert_eq!(p("aps/ck"), Some(1.0));
+        assert_eq!(p("aps/other"), Some(0.0));
+        assert_eq!(p("qmix/ck"), None);
+        assert_eq!(p("qmix"), None);
         assert!(markdown(&r, "final win").contains("| 3m | aps | 2 | 0.750 |"));
         assert!(markdown(&r, "final win").contains("| 0.900 |"));
     }
