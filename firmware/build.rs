@@ -11,4 +11,6 @@ fn main() {
     println!("cargo:rerun-if-changed=data/episode.bin");
     println!("cargo:rerun-if-changed=data/weights_int8.bin");
     println!("cargo:rerun-if-changed=data/episode_int8.bin");
+    println!("cargo:rerun-if-changed=data/weights_int8_compact.bin");
+    println!("cargo:rerun-if-changed=data/episode_int8_compact.bin");
 }

@@ -4,6 +4,7 @@
 #
 #   firmware/run-qemu.sh         f32 variant (data/weights.bin)
 #   firmware/run-qemu.sh int8    integer variant (data/weights_int8.bin, feature `int8`)
+#   firmware/run-qemu.sh int8-compact   W_hh in i8 too (data/weights_int8_compact.bin)
 #
 # Installs nothing. Needs:
 #   rustup target add thumbv7em-none-eabihf
@@ -26,7 +27,8 @@ fi
 case "${1:-f32}" in
   f32) features=() ;;
   int8) features=(--features int8) ;;
-  *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32 or int8)" >&2; exit 2 ;;
+  int8-compact) features=(--features int8-compact) ;;
+  *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32, int8 or int8-compact)" >&2; exit 2 ;;
 esac
 echo "run-qemu.sh: variant ${1:-f32}"
 cargo build --release "${features[@]}"
@@ -46,7 +48,7 @@ if [ -n "$size_tool" ]; then
 fi
 
 # The integer firmware must contain no floating-point instruction at all (not only in act).
-if [ "${1:-f32}" = int8 ] && command -v arm-none-eabi-objdump >/dev/null 2>&1; then
+if [ "${1:-f32}" != f32 ] && command -v arm-none-eabi-objdump >/dev/null 2>&1; then
   vfp=$(arm-none-eabi-objdump -d "$elf" | grep -cE $'\tv[a-z]' || true)
   echo "int8 firmware: $vfp floating-point (VFP) instructions in the whole binary"
   if [ "$vfp" -ne 0 ]; then

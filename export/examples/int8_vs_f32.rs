@@ -93,6 +93,8 @@ fn main() -> Result<(), Box<dyn Error>> {
         for a in &args {
             if skip {
                 skip = false;
+            } else if a == "--compact" {
+                // a flag: takes no value
             } else if a.starts_with("--") {
                 skip = true;
             } else {
@@ -104,13 +106,16 @@ fn main() -> Result<(), Box<dyn Error>> {
     let [weights_path, recording_path] = positional[..] else {
         return Err(
             "usage: int8_vs_f32 WEIGHTS_F32 RECORDING.jsonl [--int8 FILE] \
-                    [--recurrent-bits N] [--write-int8 OUT] [--time REPEATS]"
+                    [--recurrent-bits N] [--compact] [--write-int8 OUT] [--time REPEATS]"
                 .into(),
         );
     };
     let f32_file = std::fs::read(weights_path)?;
+    let compact = args.iter().any(|a| a == "--compact");
     let options = QuantizeOptions {
-        recurrent_bits: arg_value(&args, "--recurrent-bits").map_or(Ok(16), |v| v.parse())?,
+        recurrent_bits: arg_value(&args, "--recurrent-bits")
+            .map_or(Ok(if compact { 8 } else { 16 }), |v| v.parse())?,
+        compact_recurrent: compact,
     };
     let int_file = match arg_value(&args, "--int8") {
         Some(path) => std::fs::read(path)?,

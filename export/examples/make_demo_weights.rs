@@ -27,6 +27,8 @@
 //! - `episode_int8.bin`: the same layout with magic `b"APSQ"`, observations as `i16` Q3.12
 //!   (the same values through `runtime::policy::observation_to_q12`), the same masks,
 //!   the int8 policy's own actions (its closed loop), then a CRC-32 of every Q.12 `i32`.
+//! - `weights_int8_compact.bin` and `episode_int8_compact.bin`: the same for numeric kind 2
+//!   (`QuantizeOptions::COMPACT`, `W_hh` in `i8` too).
 
 use std::path::PathBuf;
 
@@ -129,34 +131,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The firmware runs the reference summation order (the Cortex-M default), so the recorded
     // Q bits must be of that order, not of the host's default lane kernels.
     let policy = Policy::from_bytes(&weights)?.with_f32_kernels(F32Kernels::Reference);
-    let weights_int8 = quantize_int8_file(&weights, &QuantizeOptions::default())?;
-    let policy_int8 = Policy::from_bytes(&weights_int8)?;
     let spec = policy.spec();
     let (n_agents, n_actions) = (inputs[0].len(), spec.n_actions as usize);
     let steps = u32::try_from(inputs.len())?;
-
-    let mut episode = b"APSE".to_vec();
-    let mut episode_int8 = b"APSQ".to_vec();
-    for v in [
+    let header = [
         steps,
         u32::try_from(n_agents)?,
         spec.obs_dim,
         spec.n_actions,
-    ] {
+    ];
+
+    let mut episode = b"APSE".to_vec();
+    for v in header {
         episode.extend_from_slice(&v.to_le_bytes());
-        episode_int8.extend_from_slice(&v.to_le_bytes());
     }
-    let mut states_int8: Vec<AgentState<64>> = (0..n_agents)
-        .map(|_| AgentState::new(&policy_int8))
-        .collect::<Result<_, _>>()?;
-    let mut last_int8 = vec![None; n_agents];
-    let mut crc_int8 = Crc32::new();
-    let mut actions_int8 = String::new();
-    let mut int8_same = 0usize;
     let mut states: Vec<AgentState<64>> = (0..n_agents)
         .map(|_| AgentState::new(&policy))
         .collect::<Result<_, _>>()?;
     let mut last = vec![None; n_agents];
+    let mut f32_actions = vec![vec![0usize; n_agents]; inputs.len()];
     let mut crc = Crc32::new();
     let mut actions = String::new();
     for (step, row) in inputs.iter().enumerate() {
@@ -183,48 +176,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
             }
             last[agent] = Some(d.action);
+            f32_actions[step][agent] = d.action;
             for v in obs {
                 episode.extend_from_slice(&v.to_le_bytes());
             }
             episode.extend(avail.iter().map(|&a| u8::from(a)));
             episode.push(u8::try_from(d.action)?);
             actions += &d.action.to_string();
-
-            let obs_q: Vec<i16> = obs.iter().map(|&v| observation_to_q12(v)).collect();
-            let mut q = vec![0i32; n_actions];
-            let d = policy_int8.act_fixed_with_q_values(
-                &mut states_int8[agent],
-                agent,
-                &obs_q,
-                avail,
-                last_int8[agent],
-                &mut q,
-            )?;
-            for v in &q {
-                crc_int8.update(&v.to_le_bytes());
-            }
-            int8_same += usize::from(Some(d.action) == last[agent]);
-            last_int8[agent] = Some(d.action);
-            for v in &obs_q {
-                episode_int8.extend_from_slice(&v.to_le_bytes());
-            }
-            episode_int8.extend(avail.iter().map(|&a| u8::from(a)));
-            episode_int8.push(u8::try_from(d.action)?);
-            actions_int8 += &d.action.to_string();
         }
         actions.push(' ');
-        actions_int8.push(' ');
     }
     let q_crc = crc.finish();
     episode.extend_from_slice(&q_crc.to_le_bytes());
-    let q_crc_int8 = crc_int8.finish();
-    episode_int8.extend_from_slice(&q_crc_int8.to_le_bytes());
 
     std::fs::create_dir_all(&out)?;
     std::fs::write(out.join("weights.bin"), &weights)?;
     std::fs::write(out.join("episode.bin"), &episode)?;
-    std::fs::write(out.join("weights_int8.bin"), &weights_int8)?;
-    std::fs::write(out.join("episode_int8.bin"), &episode_int8)?;
     println!(
         "wrote {} ({} bytes, {} of weights, {} MACs per decision) and {} ({} bytes)",
         out.join("weights.bin").display(),
@@ -242,20 +209,101 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     println!("host actions per step (agents 0..{n_agents}): {actions}");
     println!("host Q-bits CRC-32: {q_crc:#010x}");
-    println!(
-        "int8: wrote {} ({} bytes, {} of weights) and {}",
-        out.join("weights_int8.bin").display(),
-        weights_int8.len(),
-        policy_int8.weight_bytes(),
-        out.join("episode_int8.bin").display()
-    );
-    println!("int8 host actions per step: {actions_int8}");
-    let decisions = inputs.len() * n_agents;
-    println!("int8 actions equal to f32 on {int8_same} of {decisions} decisions");
-    println!("int8 host Q.12 CRC-32: {q_crc_int8:#010x}");
+
+    // The integer variants: kind 1 (W_hh in i16) and kind 2 (W_hh in i8).
+    for (name, options) in [
+        ("int8", QuantizeOptions::default()),
+        ("int8_compact", QuantizeOptions::COMPACT),
+    ] {
+        let weights_int = quantize_int8_file(&weights, &options)?;
+        let policy_int = Policy::from_bytes(&weights_int)?;
+        let run = integer_episode(&policy_int, header, &inputs, &f32_actions)?;
+        let (weights_path, episode_path) = (
+            out.join(format!("weights_{name}.bin")),
+            out.join(format!("episode_{name}.bin")),
+        );
+        std::fs::write(&weights_path, &weights_int)?;
+        std::fs::write(&episode_path, &run.episode)?;
+        println!(
+            "{name}: wrote {} ({} bytes, {} of weights) and {}",
+            weights_path.display(),
+            weights_int.len(),
+            policy_int.weight_bytes(),
+            episode_path.display()
+        );
+        println!("{name} host actions per step: {}", run.actions);
+        let decisions = inputs.len() * n_agents;
+        println!(
+            "{name} actions equal to f32 on {} of {decisions} decisions",
+            run.same_as_f32
+        );
+        println!("{name} host Q.12 CRC-32: {:#010x}", run.q_crc);
+    }
     println!(
         "per-agent state: {} bytes (AgentState<64> on this host)",
         std::mem::size_of::<AgentState<64>>()
     );
     Ok(())
+}
+
+/// An integer policy's closed loop over the inputs: the `APSQ` episode file and its summary.
+struct IntegerEpisode {
+    episode: Vec<u8>,
+    q_crc: u32,
+    actions: String,
+    same_as_f32: usize,
+}
+
+fn integer_episode(
+    policy: &Policy<'_>,
+    header: [u32; 4],
+    inputs: &Inputs,
+    f32_actions: &[Vec<usize>],
+) -> Result<IntegerEpisode, Box<dyn std::error::Error>> {
+    let n_agents = header[1] as usize;
+    let n_actions = header[3] as usize;
+    let mut episode = b"APSQ".to_vec();
+    for v in header {
+        episode.extend_from_slice(&v.to_le_bytes());
+    }
+    let mut states: Vec<AgentState<64>> = (0..n_agents)
+        .map(|_| AgentState::new(policy))
+        .collect::<Result<_, _>>()?;
+    let mut last = vec![None; n_agents];
+    let mut crc = Crc32::new();
+    let (mut actions, mut same_as_f32) = (String::new(), 0usize);
+    for (row, f32_row) in inputs.iter().zip(f32_actions) {
+        for (agent, (obs, avail)) in row.iter().enumerate() {
+            let obs_q: Vec<i16> = obs.iter().map(|&v| observation_to_q12(v)).collect();
+            let mut q = vec![0i32; n_actions];
+            let d = policy.act_fixed_with_q_values(
+                &mut states[agent],
+                agent,
+                &obs_q,
+                avail,
+                last[agent],
+                &mut q,
+            )?;
+            for v in &q {
+                crc.update(&v.to_le_bytes());
+            }
+            same_as_f32 += usize::from(d.action == f32_row[agent]);
+            last[agent] = Some(d.action);
+            for v in &obs_q {
+                episode.extend_from_slice(&v.to_le_bytes());
+            }
+            episode.extend(avail.iter().map(|&a| u8::from(a)));
+            episode.push(u8::try_from(d.action)?);
+            actions += &d.action.to_string();
+        }
+        actions.push(' ');
+    }
+    let q_crc = crc.finish();
+    episode.extend_from_slice(&q_crc.to_le_bytes());
+    Ok(IntegerEpisode {
+        episode,
+        q_crc,
+        actions,
+        same_as_f32,
+    })
 }

@@ -46,14 +46,15 @@ struct ConvertArgs {
     /// Output format.
     #[arg(long, value_enum, default_value = "bin")]
     format: Format,
-    /// Numeric kind of the weights.bin written: f32 (as trained) or int8 (the runtime's
-    /// integer path: i8 weights with per-row requantisation, no floating point at run time).
+    /// Numeric kind of the weights.bin written: f32 (as trained), int8 (the runtime's
+    /// integer path: i8 weights with per-row requantisation, W_hh in i16, no floating point at
+    /// run time) or int8-compact (W_hh in i8 too: smaller and faster on a microcontroller).
     #[arg(long, value_enum, default_value = "f32")]
     quantize: Quantize,
-    /// int8: bits of the recurrent weights W_hh (stored as i16; 16 keeps the full range, 8
-    /// gives an all-8-bit model).
-    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u32).range(2..=16))]
-    recurrent_bits: u32,
+    /// int8: bits of the recurrent weights W_hh (default 16 for int8, in i16; 8 gives an
+    /// all-8-bit model; int8-compact takes 2 to 8, default 8).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(2..=16))]
+    recurrent_bits: Option<u32>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -62,6 +63,8 @@ enum Quantize {
     F32,
     /// Quantise to int8 (numeric kind 1).
     Int8,
+    /// Quantise to int8 with W_hh in i8 too (numeric kind 2).
+    Int8Compact,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -163,12 +166,27 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
         (Format::Bin, Quantize::F32) => model.to_weights_bin()?,
         (Format::Bin, Quantize::Int8) => {
             let options = QuantizeOptions {
-                recurrent_bits: args.recurrent_bits,
+                recurrent_bits: args.recurrent_bits.unwrap_or(16),
+                compact_recurrent: false,
+            };
+            export::quantize_int8(&model, &options)?
+        }
+        (Format::Bin, Quantize::Int8Compact) => {
+            let recurrent_bits = args.recurrent_bits.unwrap_or(8);
+            if recurrent_bits > 8 {
+                anyhow::bail!(
+                    "--quantize int8-compact stores W_hh in i8: --recurrent-bits must be 2 to 8 \
+                     (got {recurrent_bits}; use --quantize int8 for more)"
+                );
+            }
+            let options = QuantizeOptions {
+                recurrent_bits,
+                compact_recurrent: true,
             };
             export::quantize_int8(&model, &options)?
         }
         (Format::Onnx, Quantize::F32) => onnx::to_onnx_bytes(&model)?,
-        (Format::Onnx, Quantize::Int8) => {
+        (Format::Onnx, Quantize::Int8 | Quantize::Int8Compact) => {
             anyhow::bail!("ONNX export is f32 only: drop --quantize int8 or write --format bin")
         }
     };

@@ -2,10 +2,12 @@
 //! prints the actions and instruction counts over semihosting, compares them (and a CRC-32 of
 //! every Q-value's bits) with the host's, and exits 0 on agreement, 1 otherwise.
 //!
-//! Two variants: the default runs the f32 `data/weights.bin` on `data/episode.bin`; feature
+//! Three variants: the default runs the f32 `data/weights.bin` on `data/episode.bin`; feature
 //! `int8` runs the integer path (`data/weights_int8.bin`, numeric kind 1) on
 //! `data/episode_int8.bin` (Q3.12 observations) through `Policy::act_fixed_with_q_values`, so
-//! no floating point runs in a decision, and checks a CRC-32 of every Q.12 value.
+//! no floating point runs in a decision, and checks a CRC-32 of every Q.12 value; feature
+//! `int8-compact` does the same with `W_hh` in `i8` too (`data/weights_int8_compact.bin`,
+//! numeric kind 2, on `data/episode_int8_compact.bin`).
 //!
 //! Instruction counts: QEMU runs with `-icount shift=5`, so SysTick (core clock) advances a fixed
 //! number of ticks per instruction; the ratio is calibrated against `cortex_m::asm::delay(n)`,
@@ -72,9 +74,19 @@ mod variant {
     use super::Aligned;
     use runtime::{ActError, AgentState, Policy};
 
+    #[cfg(not(feature = "int8-compact"))]
     pub const NAME: &str = "int8";
+    #[cfg(not(feature = "int8-compact"))]
     pub static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights_int8.bin"));
+    #[cfg(not(feature = "int8-compact"))]
     pub static EPISODE: &[u8] = include_bytes!("../data/episode_int8.bin");
+    #[cfg(feature = "int8-compact")]
+    pub const NAME: &str = "int8-compact";
+    #[cfg(feature = "int8-compact")]
+    pub static WEIGHTS: &Aligned<[u8]> =
+        &Aligned(*include_bytes!("../data/weights_int8_compact.bin"));
+    #[cfg(feature = "int8-compact")]
+    pub static EPISODE: &[u8] = include_bytes!("../data/episode_int8_compact.bin");
     pub const MAGIC: &[u8; 4] = b"APSQ";
     pub const OBS_BYTES: usize = 2;
     pub type Obs = i16;

@@ -586,11 +586,12 @@ impl Policy {
     fn n_agents(&self) -> usize {
         self.spec().n_agents as usize
     }
-    /// `"f32"` or `"int8"`.
+    /// `"f32"`, `"int8"` (`W_hh` in `i16`) or `"int8_compact"` (`W_hh` in `i8` too).
     #[getter]
     fn numeric_kind(&self) -> &'static str {
         match self.spec().numeric_kind {
             runtime::format::NumericKind::F32 => "f32",
+            runtime::format::NumericKind::Int8Compact => "int8_compact",
             _ => "int8",
         }
     }

@@ -24,7 +24,6 @@ use std::mem::{align_of, size_of};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use runtime::columns::VectorUnit;
-use runtime::format::NumericKind;
 use runtime::{ActError, AgentState, Batch, BatchError, LoadError, Policy};
 
 /// Largest `d_h` and `d_e` an [`ApsAgentState`] serves (its capacity `H`).
@@ -93,7 +92,7 @@ impl AsMut<AgentState<APS_MAX_HIDDEN>> for StateSlot {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ApsPolicyInfo {
-    /// 0 = f32, 1 = int8 (integer path).
+    /// 0 = f32, 1 = int8 (integer path, `W_hh` in `i16`), 2 = int8 compact (`W_hh` in `i8`).
     pub numeric_kind: u32,
     /// Observation length `d_o`.
     pub obs_dim: u32,
@@ -635,7 +634,7 @@ pub unsafe extern "C" fn aps_act_fixed(
         let avail = mask(avail, &mut buf)?;
         let agent = agent_id as usize;
         let last = last_action(last_action_or_negative);
-        if p.numeric_kind() != NumericKind::Int8 {
+        if !p.numeric_kind().is_integer() {
             return Err(ApsStatus::NumericKindMismatch);
         }
         let d = match q {

@@ -104,7 +104,18 @@ pub fn tanh_q15(x: i32) -> i32 {
 
 /// `round(acc · m / 2^shift)`, half towards +∞, saturated to `i32`, for an `i8` layer's `i32`
 /// sum. `shift` outside `1..=62` (refused on load) gives 0.
+///
+/// Every trained row has `shift ≥ 33` (`m / 2^shift` is far below `2^−1`), where the result
+/// comes from the product's high word alone: with `acc · m = hi · 2^32 + lo`, `0 ≤ lo < 2^32`,
+/// `⌊(acc · m + 2^(s−1)) / 2^s⌋ = ⌊(hi + 2^(s−33)) / 2^(s−32)⌋` exactly, and it fits `i32`
+/// without saturation (one `SMULL`, an add and a shift on the Cortex-M4; `tests/fixed.rs`
+/// checks it against the 128-bit reference).
 pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
+    if (33..=62).contains(&shift) {
+        // |acc · m| < 2^62, so |hi| ≤ 2^30 and hi + 2^29 cannot overflow.
+        let hi = ((i64::from(acc) * i64::from(m)) >> 32) as i32;
+        return (hi + (1 << (shift - 33))) >> (shift - 32);
+    }
     if !(1..=62).contains(&shift) {
         return 0;
     }
@@ -120,10 +131,20 @@ pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
 /// (nested floor divisions by powers of two), 5× fewer instructions on the Cortex-M4 than the
 /// 128-bit reference [`requantize_wide_reference`], to which it is bit-identical
 /// (`tests/fixed.rs`).
+///
+/// For `shift ≥ 33` (every trained recurrent row) it needs only `T = ⌊acc · m / 2^32⌋`, which
+/// splits `acc = a_hi · 2^32 + a_lo` instead: `T = a_hi · m + ⌊a_lo · m / 2^32⌋` (one `SMULL`,
+/// one `UMULL`), then `⌊(T + 2^(s−33)) / 2^(s−32)⌋` as in [`requantize`].
 pub fn requantize_wide(acc: i64, m: i32, shift: u32) -> i32 {
     const LIMIT: i64 = 1 << 46;
     if !(16..=62).contains(&shift) || !(-LIMIT..LIMIT).contains(&acc) || m < 0 {
         return requantize_wide_reference(acc, m, shift);
+    }
+    if shift >= 33 {
+        // |a_hi| ≤ 2^14 and 0 ≤ m < 2^31: |T| < 2^46, and the rounding term is ≤ 2^29.
+        let (a_hi, a_lo) = (acc >> 32, acc as u32);
+        let t = a_hi * i64::from(m) + ((u64::from(a_lo) * m as u64) >> 32) as i64;
+        return saturate_i32((t + (1i64 << (shift - 33))) >> (shift - 32));
     }
     let m = i64::from(m);
     let (m_hi, m_lo) = (m >> 16, m & 0xFFFF);
@@ -357,17 +378,6 @@ impl<'a> I16Le<'a> {
     }
 }
 
-/// Little-endian `i32` number `i` of `bytes` (0 when out of range). One 32-bit load on the
-/// Cortex-M4: `first_chunk` proves the length, so no byte loads or bounds checks remain.
-#[inline]
-fn i32_at(bytes: &[u8], i: usize) -> i32 {
-    let word = i
-        .checked_mul(4)
-        .and_then(|at| bytes.get(at..))
-        .and_then(|b| b.first_chunk::<4>());
-    word.map_or(0, |b| i32::from_le_bytes(*b))
-}
-
 /// Bytes of one stored row of `cols` elements of `elem_bytes` each: padded to 4.
 pub const fn row_stride(cols: usize, elem_bytes: usize) -> usize {
     (cols * elem_bytes).div_ceil(4) * 4
@@ -381,9 +391,11 @@ pub struct QLinear<'a> {
     rows: usize,
     cols: usize,
     elem_bytes: usize,
-    requant: &'a [u8],
+    /// `(m, shift)` of each row, as stored (two little-endian `i32`).
+    requant: &'a [[u8; 8]],
     weights: &'a [u8],
-    bias: &'a [u8],
+    /// Each row's `i32` bias.
+    bias: &'a [[u8; 4]],
 }
 
 impl<'a> QLinear<'a> {
@@ -410,9 +422,9 @@ impl<'a> QLinear<'a> {
             rows,
             cols,
             elem_bytes,
-            requant,
+            requant: requant.as_chunks::<8>().0,
             weights,
-            bias,
+            bias: bias.as_chunks::<4>().0,
         })
     }
 
@@ -426,13 +438,21 @@ impl<'a> QLinear<'a> {
         self.cols
     }
 
+    /// Bytes per stored element: 1 (`i8`) or 2 (`i16`).
+    pub fn elem_bytes(&self) -> usize {
+        self.elem_bytes
+    }
+
+    /// Row `r`'s element bytes (empty when out of range). `r · stride` cannot overflow for
+    /// `r < rows` (`new` checked `rows · stride`), so one comparison and one slice check remain.
     #[inline]
     fn row_bytes(&self, r: usize) -> &'a [u8] {
-        let stride = row_stride(self.cols, self.elem_bytes);
-        let start = r.saturating_mul(stride);
-        self.weights
-            .get(start..start.saturating_add(self.cols.saturating_mul(self.elem_bytes)))
-            .unwrap_or(&[])
+        if r >= self.rows {
+            return &[];
+        }
+        let len = self.cols * self.elem_bytes;
+        let start = r * ((len + 3) & !3);
+        self.weights.get(start..start + len).unwrap_or(&[])
     }
 
     /// Row `r` of an `i8` layer (empty when out of range).
@@ -447,18 +467,25 @@ impl<'a> QLinear<'a> {
         I16Le::new(self.row_bytes(r), self.cols)
     }
 
-    /// Row `r`'s requantisation pair `(m, shift)`.
+    /// Row `r`'s requantisation pair `(m, shift)` (`(0, 0)`, which requantises to 0, when out
+    /// of range).
     #[inline]
     pub fn requant(&self, r: usize) -> (i32, u32) {
-        let m = i32_at(self.requant, 2 * r);
-        let shift = u32::try_from(i32_at(self.requant, 2 * r + 1)).unwrap_or(0);
-        (m, shift)
+        self.requant
+            .get(r)
+            .map_or((0, 0), |&[m0, m1, m2, m3, s0, s1, s2, s3]| {
+                let shift = i32::from_le_bytes([s0, s1, s2, s3]);
+                (
+                    i32::from_le_bytes([m0, m1, m2, m3]),
+                    u32::try_from(shift).unwrap_or(0),
+                )
+            })
     }
 
     /// Row `r`'s bias in Q.12.
     #[inline]
     pub fn bias(&self, r: usize) -> i32 {
-        i32_at(self.bias, r)
+        self.bias.get(r).map_or(0, |b| i32::from_le_bytes(*b))
     }
 
     /// Row `r`'s requantised `i8` sum `acc` plus its bias, in Q.12.
@@ -603,18 +630,27 @@ impl<'a> QNet<'a> {
         let mut y_words = [0u32; H];
         let y = Operand::new(y, &mut y_words);
         let (ih, hh) = (&self.gru_ih, &self.gru_hh);
+        // W_hh in i8 (numeric kind 2): h is one more operand of the i8 kernels, packed once.
+        let narrow_hh = hh.elem_bytes() == 1;
+        let mut h_words = [0u32; H];
+        let h_op = Operand::new(if narrow_hh { h } else { &[] }, &mut h_words);
         for (j, out) in h_new.iter_mut().enumerate() {
             let rows = [j, d_h + j, 2 * d_h + j];
             let gi = y.dot3(rows.map(|r| ih.row_i8(r)));
-            let gh = dot3_i16_fast(rows.map(|r| hh.row_i16(r)), h);
-            let i_part = |k: usize| ih.finish(rows[k], gi[k]);
-            let h_part = |k: usize| {
-                let (m, shift) = hh.requant(rows[k]);
-                requantize_wide(gh[k], m, shift).saturating_add(hh.bias(rows[k]))
+            let gh: [i32; 3] = if narrow_hh {
+                let sums = h_op.dot3(rows.map(|r| hh.row_i8(r)));
+                [0, 1, 2].map(|k| hh.finish(rows[k], sums[k]))
+            } else {
+                let sums = dot3_i16_fast(rows.map(|r| hh.row_i16(r)), h);
+                [0, 1, 2].map(|k| {
+                    let (m, shift) = hh.requant(rows[k]);
+                    requantize_wide(sums[k], m, shift).saturating_add(hh.bias(rows[k]))
+                })
             };
-            let r = sigmoid_q15(i_part(0).saturating_add(h_part(0)));
-            let z = sigmoid_q15(i_part(1).saturating_add(h_part(1)));
-            let n = tanh_q15(i_part(2).saturating_add(mul_q15(r, h_part(2))));
+            let i_part = |k: usize| ih.finish(rows[k], gi[k]);
+            let r = sigmoid_q15(i_part(0).saturating_add(gh[0]));
+            let z = sigmoid_q15(i_part(1).saturating_add(gh[1]));
+            let n = tanh_q15(i_part(2).saturating_add(mul_q15(r, gh[2])));
             let h_j = i32::from(h.get(j).copied().unwrap_or(0));
             *out = saturate_i16(n.saturating_add(mul_q15(z, h_j - n)));
         }

@@ -23,6 +23,9 @@
 //! `W_hh`, id 8), each zero-padded to a multiple of 4 bytes; a bias is `rows` `i32` in Q.12.
 //! Every tensor is a multiple of 4 bytes, so rows stay word aligned.
 //!
+//! Numeric kind 2 ([`NumericKind::Int8Compact`]) is the same layout with `W_hh` in `i8` too:
+//! 12 KB less for a 3m-sized agent, and the recurrent rows run on the `i8` kernels.
+//!
 //! # Tensors (row-major `[out][in]`, as PyTorch's `nn.Linear.weight` / `nn.GRUCell`)
 //!
 //! The table must list exactly these, in this order (the first four only when the intention
@@ -74,6 +77,9 @@ pub enum NumericKind {
     /// 1: integer path ([`crate::fixed`]): `i8` weights with per-row requantisation pairs
     /// (`i16` for the recurrent `W_hh`), `i32` Q.12 biases; Q3.12 activations, Q0.15 state.
     Int8,
+    /// 2: the integer path of kind 1 with `W_hh` in `i8` as well (smaller and faster on a
+    /// microcontroller; decisions bit-identical to kind 1 quantised with 8 recurrent bits).
+    Int8Compact,
 }
 
 impl NumericKind {
@@ -82,7 +88,13 @@ impl NumericKind {
         match self {
             NumericKind::F32 => 0,
             NumericKind::Int8 => 1,
+            NumericKind::Int8Compact => 2,
         }
+    }
+
+    /// Whether the tensors are integers (kinds 1 and 2: the integer path of [`crate::fixed`]).
+    pub const fn is_integer(self) -> bool {
+        matches!(self, NumericKind::Int8 | NumericKind::Int8Compact)
     }
 
     /// The kind for a header byte, if this build knows it.
@@ -90,6 +102,7 @@ impl NumericKind {
         match raw {
             0 => Some(NumericKind::F32),
             1 => Some(NumericKind::Int8),
+            2 => Some(NumericKind::Int8Compact),
             _ => None,
         }
     }
@@ -98,9 +111,9 @@ impl NumericKind {
     pub const fn element_bytes(self, id: TensorId) -> usize {
         match (self, id) {
             (NumericKind::F32, _) => 4,
-            (NumericKind::Int8, id) if (id as u8) % 2 == 1 => 4,
+            (NumericKind::Int8 | NumericKind::Int8Compact, id) if (id as u8) % 2 == 1 => 4,
             (NumericKind::Int8, TensorId::GruWeightHh) => 2,
-            (NumericKind::Int8, _) => 1,
+            (NumericKind::Int8 | NumericKind::Int8Compact, _) => 1,
         }
     }
 
@@ -111,8 +124,8 @@ impl NumericKind {
         let elem = self.element_bytes(id) as u64;
         match self {
             NumericKind::F32 => shape.len() * 4,
-            NumericKind::Int8 if id.is_bias() => shape.len() * 4,
-            NumericKind::Int8 => {
+            NumericKind::Int8 | NumericKind::Int8Compact if id.is_bias() => shape.len() * 4,
+            NumericKind::Int8 | NumericKind::Int8Compact => {
                 let stride = (u64::from(shape.cols) * elem).div_ceil(4) * 4;
                 u64::from(shape.rows) * (8 + stride)
             }
@@ -687,7 +700,9 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
                     return Err(LoadError::NonFiniteWeight { tensor: id, index });
                 }
             }
-            NumericKind::Int8 => check_int8_tensor(id, shape, data)?,
+            NumericKind::Int8 | NumericKind::Int8Compact => {
+                check_int8_tensor(numeric_kind, id, shape, data)?
+            }
         }
         if let Some(slot) = tensors.get_mut(id as usize) {
             *slot = data;
@@ -699,13 +714,18 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
 
 /// Checks an int8 weight tensor: columns within [`fixed::MAX_INT8_COLS`] (for `i8` rows),
 /// every requantisation pair valid (`0 ≤ m`, `1 ≤ shift ≤ 62`) and the row padding zero.
-fn check_int8_tensor(id: TensorId, shape: Shape, data: &[u8]) -> Result<(), LoadError> {
+fn check_int8_tensor(
+    kind: NumericKind,
+    id: TensorId,
+    shape: Shape,
+    data: &[u8],
+) -> Result<(), LoadError> {
     if id.is_bias() {
         return Ok(());
     }
     let rows = shape.rows as usize; // <= 3 * MAX_DIM
     let cols = shape.cols as usize;
-    let elem = NumericKind::Int8.element_bytes(id);
+    let elem = kind.element_bytes(id);
     if elem == 1 && cols > fixed::MAX_INT8_COLS {
         return Err(LoadError::IntegerRange {
             tensor: id,

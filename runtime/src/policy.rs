@@ -162,10 +162,11 @@ impl<'a> Policy<'a> {
             (TensorId::Fc2Weight, TensorId::Fc2Bias, n_actions, d_h),
         ];
         let fc1_layout = Fc1Layout::new(&spec);
-        let net = match spec.numeric_kind {
-            NumericKind::Int8 => {
+        let kind = spec.numeric_kind;
+        let net = match kind {
+            NumericKind::Int8 | NumericKind::Int8Compact => {
                 let q = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
-                    let elem = NumericKind::Int8.element_bytes(w);
+                    let elem = kind.element_bytes(w);
                     QLinear::new(bytes_of(w), bytes_of(b), rows, cols, elem).ok_or(internal)
                 };
                 let encoder = if spec.features.intention_encoder {

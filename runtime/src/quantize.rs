@@ -22,16 +22,32 @@ use crate::LoadError;
 /// Choices of the quantiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct QuantizeOptions {
-    /// Bits of the recurrent weights `W_hh` (stored as `i16` in every case), clamped to
-    /// `2..=16`. 16 (the default) uses the full `i16` range; 8 reproduces an all-`i8` model
-    /// (levels `q · 256`) for comparison.
+    /// Bits of the recurrent weights `W_hh`, clamped to `2..=16` (`2..=8` when
+    /// `compact_recurrent`). 16 (the default) uses the full `i16` range; fewer bits space the
+    /// levels `2^(16 − bits)` apart (`2^(8 − bits)` in `i8`), e.g. 8 reproduces an all-`i8`
+    /// model in the `i16` layout for comparison.
     pub recurrent_bits: u32,
+    /// Store `W_hh` in `i8` as well: numeric kind 2 ([`NumericKind::Int8Compact`]), half the
+    /// recurrent bytes and the `i8` kernels for it. Its decisions are bit-identical to kind 1
+    /// with the same `recurrent_bits` (≤ 8).
+    pub compact_recurrent: bool,
 }
 
 impl Default for QuantizeOptions {
     fn default() -> Self {
-        QuantizeOptions { recurrent_bits: 16 }
+        QuantizeOptions {
+            recurrent_bits: 16,
+            compact_recurrent: false,
+        }
     }
+}
+
+impl QuantizeOptions {
+    /// Numeric kind 2: every weight in `i8`, `W_hh` included.
+    pub const COMPACT: QuantizeOptions = QuantizeOptions {
+        recurrent_bits: 8,
+        compact_recurrent: true,
+    };
 }
 
 /// Quantises an f32 model to the int8 kind with the default options ([`quantize_int8_with`]).
@@ -60,11 +76,15 @@ pub fn quantize_int8_with(
     };
     // Every length, presence and finiteness check of the f32 writer.
     format::write_f32(&f32_spec, weights)?;
+    let (kind, recurrent_bits) = if options.compact_recurrent {
+        (NumericKind::Int8Compact, options.recurrent_bits.clamp(2, 8))
+    } else {
+        (NumericKind::Int8, options.recurrent_bits.clamp(2, 16))
+    };
     let int_spec = ModelSpec {
-        numeric_kind: NumericKind::Int8,
+        numeric_kind: kind,
         ..*spec
     };
-    let recurrent_bits = options.recurrent_bits.clamp(2, 16);
     let mut data = Vec::new();
     for &(id, shape) in &int_spec.tensor_table() {
         let tensor = weights.tensor(id).unwrap_or(&[]);
@@ -79,7 +99,7 @@ pub fn quantize_int8_with(
             continue;
         }
         let (rows, cols) = (shape.rows as usize, shape.cols as usize);
-        let elem = NumericKind::Int8.element_bytes(id);
+        let elem = kind.element_bytes(id);
         if elem == 1 && cols > fixed::MAX_INT8_COLS {
             return Err(WriteError::Spec(LoadError::IntegerRange {
                 tensor: id,
@@ -91,10 +111,14 @@ pub fn quantize_int8_with(
             TensorId::GruWeightHh | TensorId::Fc2Weight => STATE_FRAC_BITS,
             _ => ACT_FRAC_BITS,
         };
-        let bits = if elem == 2 { recurrent_bits } else { 8 };
+        let bits = if id == TensorId::GruWeightHh {
+            recurrent_bits
+        } else {
+            8
+        };
         let levels = f64::from((1u32 << (bits - 1)) - 1);
-        // i16 storage of fewer bits: levels spaced 2^(16 - bits) apart.
-        let spread = if elem == 2 { 1i32 << (16 - bits) } else { 1 };
+        // Storage wider than the bits: levels spaced 2^(8 · elem − bits) apart.
+        let spread = 1i32 << (8 * elem as u32 - bits);
         let mut pairs = Vec::with_capacity(rows * 8);
         let mut body = Vec::with_capacity(rows * fixed::row_stride(cols, elem));
         for r in 0..rows {
@@ -117,7 +141,7 @@ pub fn quantize_int8_with(
                     0
                 };
                 if elem == 1 {
-                    body.push(q as i8 as u8);
+                    body.push((q * spread) as i8 as u8);
                 } else {
                     body.extend_from_slice(&((q * spread) as i16).to_le_bytes());
                 }

@@ -72,7 +72,7 @@ impl<const H: usize> AgentState<H> {
 
     /// The Q0.15 hidden state of an int8 state, `d_h` values (empty for an f32 state).
     pub fn hidden_q15(&self) -> &[i16] {
-        if self.kind != NumericKind::Int8 {
+        if !self.kind.is_integer() {
             return &[];
         }
         let all: &[i16] = bytemuck::cast_slice(&self.words);
@@ -98,7 +98,7 @@ impl<const H: usize> AgentState<H> {
     }
 
     pub(crate) fn hidden_q15_mut(&mut self) -> &mut [i16] {
-        if self.kind != NumericKind::Int8 {
+        if !self.kind.is_integer() {
             return &mut [];
         }
         let all: &mut [i16] = bytemuck::cast_slice_mut(&mut self.words);

@@ -100,12 +100,22 @@ fn host_replay_of_the_firmware_episode_matches_the_recording() {
 /// recorded CRC-32 of every Q.12 value (what `firmware/run-qemu.sh int8` checks on the M4F).
 #[test]
 fn host_replay_of_the_int8_firmware_episode_matches_the_recording() {
-    let weights = data("weights_int8.bin");
+    replay_integer("int8", runtime::format::NumericKind::Int8);
+}
+
+/// The same for the compact int8 firmware (`W_hh` in `i8`, `run-qemu.sh int8-compact`).
+#[test]
+fn host_replay_of_the_int8_compact_firmware_episode_matches_the_recording() {
+    replay_integer("int8_compact", runtime::format::NumericKind::Int8Compact);
+}
+
+fn replay_integer(name: &str, kind: runtime::format::NumericKind) {
+    let weights = data(&format!("weights_{name}.bin"));
     let policy = Policy::from_bytes(&weights).unwrap();
-    assert_eq!(policy.numeric_kind(), runtime::format::NumericKind::Int8);
+    assert_eq!(policy.numeric_kind(), kind);
     replay(
         &policy,
-        &data("episode_int8.bin"),
+        &data(&format!("episode_{name}.bin")),
         b"APSQ",
         2,
         |c| i16::from_le_bytes([c[0], c[1]]),
@@ -119,10 +129,14 @@ fn host_replay_of_the_int8_firmware_episode_matches_the_recording() {
     );
 }
 
-/// The committed int8 weights are exactly the quantiser's output for the committed f32 ones.
+/// The committed int8 weights (both kinds) are exactly the quantiser's output for the
+/// committed f32 ones.
 #[cfg(feature = "std")]
 #[test]
 fn committed_int8_weights_are_the_quantised_f32_weights() {
-    let q = runtime::format::quantize_int8_file(&data("weights.bin"), &Default::default()).unwrap();
+    use runtime::format::{quantize_int8_file, QuantizeOptions};
+    let q = quantize_int8_file(&data("weights.bin"), &Default::default()).unwrap();
     assert_eq!(q, data("weights_int8.bin"));
+    let c = quantize_int8_file(&data("weights.bin"), &QuantizeOptions::COMPACT).unwrap();
+    assert_eq!(c, data("weights_int8_compact.bin"));
 }

@@ -164,6 +164,22 @@ proptest! {
     }
 }
 
+proptest! {
+    /// The `i8` rows' requantisation (its high-word path for `shift ≥ 33` and the 64-bit path
+    /// below) equals the 128-bit reference for every shift.
+    #[test]
+    fn requantize_equals_the_128_bit_reference(
+        acc in prop_oneof![any::<i32>(), Just(i32::MAX), Just(i32::MIN), -4096i32..4096],
+        m in prop_oneof![0i32..=i32::MAX, any::<i32>(), Just(i32::MAX), Just(i32::MIN), Just(1 << 30)],
+        shift in 0u32..=64,
+    ) {
+        prop_assert_eq!(
+            fixed::requantize(acc, m, shift),
+            fixed::requantize_wide_reference(i64::from(acc), m, shift)
+        );
+    }
+}
+
 /// Synthetic episode inputs: smooth per-agent signals in [-1, 1] plus noise, random masks.
 fn synthetic_step(
     rng: &mut SplitMix64,
@@ -280,6 +296,7 @@ fn int16_recurrent_weights_drift_less_than_int8_ones() {
             &f32_file,
             &QuantizeOptions {
                 recurrent_bits: bits,
+                compact_recurrent: false,
             },
         )
         .unwrap();
@@ -288,6 +305,88 @@ fn int16_recurrent_weights_drift_less_than_int8_ones() {
     let (d16, d8) = (drift(16), drift(8));
     println!("max |Δh|: i16 W_hh {d16:.5}, i8 W_hh {d8:.5}");
     assert!(d16 < d8, "i16 {d16} vs i8 {d8}");
+}
+
+/// Numeric kind 2 (`W_hh` in `i8`) is kind 1 with 8 recurrent bits in half the recurrent
+/// bytes: the same actions, Q.12 values and Q0.15 states, bit for bit, on the portable kernels
+/// (and on the M4's, `firmware/run-qemu.sh int8-compact`).
+#[test]
+fn compact_kind_decides_like_eight_recurrent_bits_in_i16() {
+    // (d_o, n_actions, n_agents, d_h, d_e), seed
+    type Case = ((usize, usize, usize, usize, usize), u64);
+    let cases: [Case; 3] = [
+        ((75, 8, 3, 64, 64), 5),
+        ((9, 4, 3, 7, 6), 2),
+        ((80, 14, 8, 33, 16), 8),
+    ];
+    for (dims, seed) in cases {
+        let d = |v: usize| u32::try_from(v).unwrap();
+        let spec = common::spec(d(dims.0), d(dims.1), d(dims.2), d(dims.3), d(dims.4));
+        let f32_file = random_model(&spec, seed).unwrap();
+        let wide = quantize_int8_file(
+            &f32_file,
+            &QuantizeOptions {
+                recurrent_bits: 8,
+                compact_recurrent: false,
+            },
+        )
+        .unwrap();
+        let compact = quantize_int8_file(&f32_file, &QuantizeOptions::COMPACT).unwrap();
+        let d_h = dims.3;
+        let saved = 3 * d_h * (fixed::row_stride(d_h, 2) - fixed::row_stride(d_h, 1));
+        assert_eq!(wide.len() - compact.len(), saved, "{dims:?}");
+        let (pw, pc) = (
+            Policy::from_bytes(&wide).unwrap(),
+            Policy::from_bytes(&compact).unwrap(),
+        );
+        assert_eq!(pc.numeric_kind(), runtime::format::NumericKind::Int8Compact);
+        let n_agents = dims.2;
+        let mut sw: Vec<AgentState<64>> = (0..n_agents)
+            .map(|_| AgentState::new(&pw).unwrap())
+            .collect();
+        let mut sc: Vec<AgentState<64>> = (0..n_agents)
+            .map(|_| AgentState::new(&pc).unwrap())
+            .collect();
+        let mut rng = SplitMix64::new(seed);
+        let mut last = vec![None; n_agents];
+        for t in 0..40 {
+            for agent in 0..n_agents {
+                let (obs, avail) = synthetic_step(&mut rng, dims.0, dims.1, agent, t);
+                let obs_q: Vec<i16> = obs
+                    .iter()
+                    .map(|&v| runtime::policy::observation_to_q12(v))
+                    .collect();
+                let (mut qw, mut qc) = (vec![0i32; dims.1], vec![0i32; dims.1]);
+                let dw = pw
+                    .act_fixed_with_q_values(
+                        &mut sw[agent],
+                        agent,
+                        &obs_q,
+                        &avail,
+                        last[agent],
+                        &mut qw,
+                    )
+                    .unwrap();
+                let dc = pc
+                    .act_fixed_with_q_values(
+                        &mut sc[agent],
+                        agent,
+                        &obs_q,
+                        &avail,
+                        last[agent],
+                        &mut qc,
+                    )
+                    .unwrap();
+                assert_eq!(
+                    (dw.action, &qw),
+                    (dc.action, &qc),
+                    "{dims:?} t {t} agent {agent}"
+                );
+                assert_eq!(sw[agent].hidden_q15(), sc[agent].hidden_q15());
+                last[agent] = Some(dc.action);
+            }
+        }
+    }
 }
 
 #[test]
@@ -353,7 +452,11 @@ fn quantiser_is_deterministic_and_recurrent_bits_change_only_w_hh() {
     let a = quantize_int8_file(&f32_file, &Default::default()).unwrap();
     let b = quantize_int8_file(&f32_file, &Default::default()).unwrap();
     assert_eq!(a, b);
-    let c = quantize_int8_file(&f32_file, &QuantizeOptions { recurrent_bits: 8 }).unwrap();
+    let eight_bits = QuantizeOptions {
+        recurrent_bits: 8,
+        compact_recurrent: false,
+    };
+    let c = quantize_int8_file(&f32_file, &eight_bits).unwrap();
     assert_eq!(a.len(), c.len());
     assert_ne!(a, c);
     // An f32 file is required.

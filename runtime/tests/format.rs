@@ -260,11 +260,11 @@ fn a_tensor_section_of_the_wrong_size_is_a_size_mismatch() {
 #[test]
 fn an_unknown_numeric_kind_is_refused() {
     let mut header = tiny_header();
-    header.numeric_kind = 2; // 0 = f32 and 1 = int8 are the known kinds
+    header.numeric_kind = 3; // 0 = f32, 1 = int8 and 2 = int8 compact are the known kinds
     let bytes = write_raw(&header, &tiny_data(0)).unwrap();
     assert_eq!(
         parse(&bytes).unwrap_err(),
-        LoadError::UnsupportedNumericKind { found: 2 }
+        LoadError::UnsupportedNumericKind { found: 3 }
     );
 }
 

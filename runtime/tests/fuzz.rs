@@ -11,7 +11,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use runtime::format::{
-    quantize_int8_file, reseal, write_raw, InputFeatures, ModelSpec, NumericKind, TensorEntry,
+    quantize_int8_file, reseal, write_raw, InputFeatures, ModelSpec, NumericKind, QuantizeOptions,
+    TensorEntry,
 };
 use runtime::{AgentState, Policy};
 
@@ -77,7 +78,7 @@ fn exercise(bytes: &[u8]) -> bool {
         }
     }
     let _ = policy.act(&mut state, usize::MAX, &obs, &avail, Some(usize::MAX));
-    if policy.numeric_kind() == NumericKind::Int8 {
+    if policy.numeric_kind().is_integer() {
         for extreme in [i16::MAX, i16::MIN] {
             let obs_q = vec![extreme; spec.obs_dim as usize];
             let d = policy
@@ -294,14 +295,16 @@ fn random_act_arguments_never_panic() {
 /// panics, and always decides.
 #[test]
 fn int8_files_with_extreme_values_never_panic() {
+    int8_file_with_extreme_values_never_panics(QuantizeOptions::default(), NumericKind::Int8);
+    int8_file_with_extreme_values_never_panics(QuantizeOptions::COMPACT, NumericKind::Int8Compact);
+}
+
+fn int8_file_with_extreme_values_never_panics(options: QuantizeOptions, kind: NumericKind) {
     let spec = common::spec(6, 4, 3, 5, 3);
-    let base = quantize_int8_file(
-        &runtime::testing::random_model(&spec, 8).unwrap(),
-        &Default::default(),
-    )
-    .unwrap();
+    let base =
+        quantize_int8_file(&runtime::testing::random_model(&spec, 8).unwrap(), &options).unwrap();
     let int_spec = ModelSpec {
-        numeric_kind: NumericKind::Int8,
+        numeric_kind: kind,
         ..spec
     };
     let layout: Vec<_> = {
@@ -309,13 +312,13 @@ fn int8_files_with_extreme_values_never_panic() {
             - int_spec
                 .tensor_table()
                 .iter()
-                .map(|&(id, s)| NumericKind::Int8.tensor_bytes(id, s) as usize)
+                .map(|&(id, s)| kind.tensor_bytes(id, s) as usize)
                 .sum::<usize>();
         int_spec
             .tensor_table()
             .iter()
             .map(|&(id, s)| {
-                let len = NumericKind::Int8.tensor_bytes(id, s) as usize;
+                let len = kind.tensor_bytes(id, s) as usize;
                 at += len;
                 (id, s, at - len)
             })
@@ -347,7 +350,7 @@ fn int8_files_with_extreme_values_never_panic() {
                     }
                     continue;
                 }
-                let elem = NumericKind::Int8.element_bytes(id);
+                let elem = kind.element_bytes(id);
                 let stride = (cols * elem).div_ceil(4) * 4;
                 for r in 0..rows {
                     let &(m, shift) = p.next().unwrap();
