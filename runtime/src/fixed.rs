@@ -135,6 +135,7 @@ pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
 /// For `shift ≥ 33` (every trained recurrent row) it needs only `T = ⌊acc · m / 2^32⌋`, which
 /// splits `acc = a_hi · 2^32 + a_lo` instead: `T = a_hi · m + ⌊a_lo · m / 2^32⌋` (one `SMULL`,
 /// one `UMULL`), then `⌊(T + 2^(s−33)) / 2^(s−32)⌋` as in [`requantize`].
+#[inline(never)]
 pub fn requantize_wide(acc: i64, m: i32, shift: u32) -> i32 {
     const LIMIT: i64 = 1 << 46;
     if !(16..=62).contains(&shift) || !(-LIMIT..LIMIT).contains(&acc) || m < 0 {
@@ -471,15 +472,7 @@ impl<'a> QLinear<'a> {
     /// of range).
     #[inline]
     pub fn requant(&self, r: usize) -> (i32, u32) {
-        self.requant
-            .get(r)
-            .map_or((0, 0), |&[m0, m1, m2, m3, s0, s1, s2, s3]| {
-                let shift = i32::from_le_bytes([s0, s1, s2, s3]);
-                (
-                    i32::from_le_bytes([m0, m1, m2, m3]),
-                    u32::try_from(shift).unwrap_or(0),
-                )
-            })
+        self.requant.get(r).map_or((0, 0), decode_pair)
     }
 
     /// Row `r`'s bias in Q.12.
@@ -495,24 +488,80 @@ impl<'a> QLinear<'a> {
         requantize(acc, m, shift).saturating_add(self.bias(r))
     }
 
-    /// `out[r] = requant(Σ_j q_rj x_j) + b_r` (Q.12) for an `i8` layer, three rows per pass
-    /// ([`dot3_i8`]; four rows spill registers on the Cortex-M4 and cost more).
+    /// The rows of an `i8` layer in storage order (no per-row index arithmetic).
+    #[inline]
+    pub fn rows_i8(&self) -> impl Iterator<Item = &'a [i8]> + 'a {
+        let len = self.cols * self.elem_bytes;
+        self.weights
+            .chunks_exact(row_stride(self.cols, self.elem_bytes))
+            .map(move |row| -> &'a [i8] { bytemuck::cast_slice(row.get(..len).unwrap_or(&[])) })
+    }
+
+    /// `out[r] = requant(Σ_j q_rj x_j) + b_r` (Q.12) for the first `out.len()` rows of an `i8`
+    /// layer: the sums three rows per pass ([`dot3_i8`]; four rows spill registers on the
+    /// Cortex-M4 and cost more), walking the rows in storage order, then the requantisation
+    /// and biases in one pass. Not inlined: one copy serves every layer.
+    #[inline(never)]
     pub fn forward_i8(&self, x: &Operand<'_>, out: &mut [i32]) {
         let rows = out.len().min(self.rows);
         let out = out.get_mut(..rows).unwrap_or(&mut []);
+        let mut weights = self.rows_i8();
         let mut blocks = out.chunks_exact_mut(3);
-        let mut r = 0;
         for block in &mut blocks {
-            let sums = x.dot3([self.row_i8(r), self.row_i8(r + 1), self.row_i8(r + 2)]);
-            for (k, (o, s)) in block.iter_mut().zip(sums).enumerate() {
-                *o = self.finish(r + k, s);
-            }
-            r += 3;
+            let (Some(a), Some(b), Some(c)) = (weights.next(), weights.next(), weights.next())
+            else {
+                break;
+            };
+            block.copy_from_slice(&x.dot3([a, b, c]));
         }
-        for (k, o) in blocks.into_remainder().iter_mut().enumerate() {
-            *o = self.finish(r + k, x.dot(self.row_i8(r + k)));
+        for (o, w) in blocks.into_remainder().iter_mut().zip(weights) {
+            *o = x.dot(w);
+        }
+        self.finish_all(out);
+    }
+
+    /// [`forward_i8`](Self::forward_i8) for the `i16` recurrent layer of numeric kind 1
+    /// (`i64` sums, [`requantize_wide`]).
+    #[inline(never)]
+    pub fn forward_i16(&self, x: &[i16], out: &mut [i32]) {
+        let rows = out.len().min(self.rows);
+        let out = out.get_mut(..rows).unwrap_or(&mut []);
+        let mut weights = self
+            .weights
+            .chunks_exact(row_stride(self.cols, self.elem_bytes))
+            .map(|row| I16Le::new(row, self.cols));
+        let requant = self.requant.iter().map(decode_pair);
+        let mut outputs = out.iter_mut().zip(requant).zip(self.bias);
+        while let (Some(a), Some(b), Some(c)) = (weights.next(), weights.next(), weights.next()) {
+            let sums = dot3_i16_fast([a, b, c], x);
+            for (sum, ((o, (m, shift)), bias)) in sums.into_iter().zip(outputs.by_ref()) {
+                *o = requantize_wide(sum, m, shift).saturating_add(i32::from_le_bytes(*bias));
+            }
+        }
+        // The GRU's 3 d_h rows leave no remainder; another layer's last rows reuse the
+        // three-row kernel (one copy of it in flash).
+        for (w, ((o, (m, shift)), bias)) in weights.zip(outputs) {
+            let [sum, _, _] = dot3_i16_fast([w, w, w], x);
+            *o = requantize_wide(sum, m, shift).saturating_add(i32::from_le_bytes(*bias));
         }
     }
+
+    /// `out[r] = requant(out[r]) + b_r` for the `i8` sums of the first `out.len()` rows.
+    fn finish_all(&self, out: &mut [i32]) {
+        for ((o, pair), bias) in out.iter_mut().zip(self.requant).zip(self.bias) {
+            let (m, shift) = decode_pair(pair);
+            *o = requantize(*o, m, shift).saturating_add(i32::from_le_bytes(*bias));
+        }
+    }
+}
+
+/// A stored requantisation pair `(m, shift)`; a negative shift (refused on load) reads as 0.
+#[inline]
+fn decode_pair(pair: &[u8; 8]) -> (i32, u32) {
+    // Two 32-bit loads on the Cortex-M4 (byte-wise destructuring costs eight).
+    let (m, shift) = pair.split_at(4);
+    let word = |b: &[u8]| b.first_chunk::<4>().map_or(0, |w| i32::from_le_bytes(*w));
+    (word(m), u32::try_from(word(shift)).unwrap_or(0))
 }
 
 /// The integer network's layers (see [`crate::format`] for the byte layout).
@@ -550,6 +599,24 @@ impl<'a> QNet<'a> {
         last_action: Option<usize>,
         h: &mut [i16],
     ) {
+        let d_h = self.fc1.rows().min(H).min(h.len());
+        let mut y = [0i16; H];
+        let y = y.get_mut(..d_h).unwrap_or(&mut []);
+        self.input_layers::<H>(obs, agent_id, last_action, y);
+        self.gru_cell::<H>(y, h);
+    }
+
+    /// `y = ReLU(fc1([o, onehot(a_prev), onehot(i), l]))` with `l` from the intention
+    /// encoder, for `y.len()` rows. Not inlined, so its buffers (the packed observation
+    /// among them) and the GRU's share the stack instead of adding up.
+    #[inline(never)]
+    fn input_layers<const H: usize>(
+        &self,
+        obs: &[i16],
+        agent_id: usize,
+        last_action: Option<usize>,
+        y: &mut [i16],
+    ) {
         // The observation feeds f_ξ and fc1: packed once (on the M4).
         let mut obs_words = [0u32; OBS_WORDS];
         let obs = Operand::new(obs, &mut obs_words);
@@ -581,81 +648,80 @@ impl<'a> QNet<'a> {
         let layout = &self.fc1_layout;
         let action_col = layout.action_col(last_action);
         let agent_col = layout.agent_col(agent_id);
-        let d_h = self.fc1.rows().min(H).min(h.len());
-        let mut y = [0i16; H];
-        let y = y.get_mut(..d_h).unwrap_or(&mut []);
-        let d_x = self.fc1.cols();
         let one_hot = |row: &[i8], col: Option<usize>| -> i32 {
             col.and_then(|c| row.get(c))
                 .map_or(0, |&w| i32::from(w) * ACT_ONE)
         };
-        let segment = |r: usize, start: usize, end: usize| -> &[i8] {
-            self.fc1.row_i8(r).get(start..end).unwrap_or(&[])
-        };
-        // Adds the one-hot columns to row r's sums, in a fixed order, then bias and ReLU.
-        let finish = |r: usize, obs_sum: i32, intention_sum: i32| -> i16 {
-            let row = self.fc1.row_i8(r);
-            let acc = obs_sum
-                .wrapping_add(one_hot(row, action_col))
-                .wrapping_add(one_hot(row, agent_col))
-                .wrapping_add(intention_sum);
-            relu_i16(self.fc1.finish(r, acc))
-        };
+        // Each row's sum: observation columns, the one-hot columns, then the intention
+        // columns, in this fixed order; then requantisation, bias and ReLU in one pass.
         let (o_end, l_start) = (layout.obs_end, layout.intention_start());
         let l = Operand::new(l, &mut words);
-        let mut blocks = y.chunks_exact_mut(3);
-        let mut r = 0;
+        let sums = acc.get_mut(..y.len()).unwrap_or(&mut []);
+        let row_sum = |row: &[i8], obs_sum: i32, l_sum: i32| -> i32 {
+            obs_sum
+                .wrapping_add(one_hot(row, action_col))
+                .wrapping_add(one_hot(row, agent_col))
+                .wrapping_add(l_sum)
+        };
+        let obs_part = |row: &'a [i8]| row.get(..o_end).unwrap_or(&[]);
+        let l_part = |row: &'a [i8]| row.get(l_start..).unwrap_or(&[]);
+        let mut rows = self.fc1.rows_i8();
+        let mut blocks = sums.chunks_exact_mut(3);
         for block in &mut blocks {
-            let rows = [r, r + 1, r + 2];
-            let obs_sums = obs.dot3(rows.map(|r| segment(r, 0, o_end)));
+            let (Some(a), Some(b), Some(c)) = (rows.next(), rows.next(), rows.next()) else {
+                break;
+            };
+            let three = [a, b, c];
+            let obs_sums = obs.dot3(three.map(obs_part));
             let l_sums = if l.values().is_empty() {
                 [0; 3]
             } else {
-                l.dot3(rows.map(|r| segment(r, l_start, d_x)))
+                l.dot3(three.map(l_part))
             };
-            for (k, y_k) in block.iter_mut().enumerate() {
-                *y_k = finish(r + k, obs_sums[k], l_sums[k]);
+            for (k, sum) in block.iter_mut().enumerate() {
+                *sum = row_sum(three[k], obs_sums[k], l_sums[k]);
             }
-            r += 3;
         }
-        for (k, y_k) in blocks.into_remainder().iter_mut().enumerate() {
-            let row = r + k;
-            let l_sum = l.dot(segment(row, l_start, d_x));
-            *y_k = finish(row, obs.dot(segment(row, 0, o_end)), l_sum);
+        for (sum, row) in blocks.into_remainder().iter_mut().zip(rows) {
+            *sum = row_sum(row, obs.dot(obs_part(row)), l.dot(l_part(row)));
         }
+        self.fc1.finish_all(sums);
+        for (y_k, &sum) in y.iter_mut().zip(sums.iter()) {
+            *y_k = relu_i16(sum);
+        }
+    }
 
-        // h' = GRUCell(y, h).
-        let mut h_new = [0i16; H];
-        let h_new = h_new.get_mut(..d_h).unwrap_or(&mut []);
+    /// `h' = GRUCell(y, h)` in place: both gate layers first, three rows per pass in storage
+    /// order (r, z, n chunks), then the gates unit by unit.
+    #[inline(never)]
+    fn gru_cell<const H: usize>(&self, y: &[i16], h: &mut [i16]) {
+        let d_h = y.len();
         let mut y_words = [0u32; H];
         let y = Operand::new(y, &mut y_words);
-        let (ih, hh) = (&self.gru_ih, &self.gru_hh);
-        // W_hh in i8 (numeric kind 2): h is one more operand of the i8 kernels, packed once.
-        let narrow_hh = hh.elem_bytes() == 1;
-        let mut h_words = [0u32; H];
-        let h_op = Operand::new(if narrow_hh { h } else { &[] }, &mut h_words);
-        for (j, out) in h_new.iter_mut().enumerate() {
-            let rows = [j, d_h + j, 2 * d_h + j];
-            let gi = y.dot3(rows.map(|r| ih.row_i8(r)));
-            let gh: [i32; 3] = if narrow_hh {
-                let sums = h_op.dot3(rows.map(|r| hh.row_i8(r)));
-                [0, 1, 2].map(|k| hh.finish(rows[k], sums[k]))
-            } else {
-                let sums = dot3_i16_fast(rows.map(|r| hh.row_i16(r)), h);
-                [0, 1, 2].map(|k| {
-                    let (m, shift) = hh.requant(rows[k]);
-                    requantize_wide(sums[k], m, shift).saturating_add(hh.bias(rows[k]))
-                })
-            };
-            let i_part = |k: usize| ih.finish(rows[k], gi[k]);
-            let r = sigmoid_q15(i_part(0).saturating_add(gh[0]));
-            let z = sigmoid_q15(i_part(1).saturating_add(gh[1]));
-            let n = tanh_q15(i_part(2).saturating_add(mul_q15(r, gh[2])));
-            let h_j = i32::from(h.get(j).copied().unwrap_or(0));
-            *out = saturate_i16(n.saturating_add(mul_q15(z, h_j - n)));
+        let mut gi = [[0i32; 3]; H];
+        let gi = gi.as_flattened_mut().get_mut(..3 * d_h).unwrap_or(&mut []);
+        self.gru_ih.forward_i8(&y, gi);
+        let mut gh = [[0i32; 3]; H];
+        let gh = gh.as_flattened_mut().get_mut(..3 * d_h).unwrap_or(&mut []);
+        if self.gru_hh.elem_bytes() == 1 {
+            // W_hh in i8 (numeric kind 2): h is one more operand of the i8 kernels.
+            let mut h_words = [0u32; H];
+            self.gru_hh.forward_i8(&Operand::new(h, &mut h_words), gh);
+        } else {
+            self.gru_hh.forward_i16(h, gh);
         }
-        for (v, &n) in h.iter_mut().zip(h_new.iter()) {
-            *v = n;
+        let (gi_r, gi_zn) = gi.split_at(d_h.min(gi.len()));
+        let (gi_z, gi_n) = gi_zn.split_at(d_h.min(gi_zn.len()));
+        let (gh_r, gh_zn) = gh.split_at(d_h.min(gh.len()));
+        let (gh_z, gh_n) = gh_zn.split_at(d_h.min(gh_zn.len()));
+        let pre_activations = gi_r.iter().zip(gh_r).zip(gi_z.iter().zip(gh_z));
+        let units = pre_activations.zip(gi_n.iter().zip(gh_n)).zip(h.iter_mut());
+        for (((r_pre, z_pre), (&i_n, &h_n)), h_j) in units {
+            let r = sigmoid_q15(r_pre.0.saturating_add(*r_pre.1));
+            let z = sigmoid_q15(z_pre.0.saturating_add(*z_pre.1));
+            let n = tanh_q15(i_n.saturating_add(mul_q15(r, h_n)));
+            // Every gate has read the old h (the layers above), so h_j is updated in place.
+            *h_j = saturate_i16(n.saturating_add(mul_q15(z, i32::from(*h_j) - n)));
         }
     }
 
