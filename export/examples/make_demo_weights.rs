@@ -177,11 +177,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             last[agent] = Some(d.action);
             f32_actions[step][agent] = d.action;
-            for v in obs {
-                episode.extend_from_slice(&v.to_le_bytes());
-            }
-            episode.extend(avail.iter().map(|&a| u8::from(a)));
-            episode.push(u8::try_from(d.action)?);
+            push_decision(
+                &mut episode,
+                obs.iter().map(|v| v.to_le_bytes()),
+                avail,
+                d.action,
+            )?;
             actions += &d.action.to_string();
         }
         actions.push(' ');
@@ -289,11 +290,12 @@ fn integer_episode(
             }
             same_as_f32 += usize::from(d.action == f32_row[agent]);
             last[agent] = Some(d.action);
-            for v in &obs_q {
-                episode.extend_from_slice(&v.to_le_bytes());
-            }
-            episode.extend(avail.iter().map(|&a| u8::from(a)));
-            episode.push(u8::try_from(d.action)?);
+            push_decision(
+                &mut episode,
+                obs_q.iter().map(|v| v.to_le_bytes()),
+                avail,
+                d.action,
+            )?;
             actions += &d.action.to_string();
         }
         actions.push(' ');
@@ -306,4 +308,20 @@ fn integer_episode(
         actions,
         same_as_f32,
     })
+}
+
+/// One decision of an episode file: the observation's little-endian bytes, the mask (0/1 per
+/// action), the expected action.
+fn push_decision<const N: usize>(
+    episode: &mut Vec<u8>,
+    obs: impl Iterator<Item = [u8; N]>,
+    avail: &[bool],
+    action: usize,
+) -> Result<(), std::num::TryFromIntError> {
+    for bytes in obs {
+        episode.extend_from_slice(&bytes);
+    }
+    episode.extend(avail.iter().map(|&a| u8::from(a)));
+    episode.push(u8::try_from(action)?);
+    Ok(())
 }
