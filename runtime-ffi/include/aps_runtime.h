@@ -115,7 +115,7 @@ typedef struct ApsPolicy {
 
 // Model dimensions, from [`aps_policy_info`].
 typedef struct ApsPolicyInfo {
-  // 0 = f32, 1 = int8 (integer path).
+  // 0 = f32, 1 = int8 (integer path, `W_hh` in `i16`), 2 = int8 compact (`W_hh` in `i8`).
   uint32_t numeric_kind;
   // Observation length `d_o`.
   uint32_t obs_dim;
