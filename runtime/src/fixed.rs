@@ -462,12 +462,6 @@ impl<'a> QLinear<'a> {
         bytemuck::cast_slice(self.row_bytes(r))
     }
 
-    /// Row `r` of an `i16` layer.
-    #[inline]
-    pub fn row_i16(&self, r: usize) -> I16Le<'a> {
-        I16Le::new(self.row_bytes(r), self.cols)
-    }
-
     /// Row `r`'s requantisation pair `(m, shift)` (`(0, 0)`, which requantises to 0, when out
     /// of range).
     #[inline]
