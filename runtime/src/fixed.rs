@@ -452,7 +452,7 @@ impl<'a> QLinear<'a> {
             return &[];
         }
         let len = self.cols * self.elem_bytes;
-        let start = r * ((len + 3) & !3);
+        let start = r * row_stride(self.cols, self.elem_bytes);
         self.weights.get(start..start + len).unwrap_or(&[])
     }
 
