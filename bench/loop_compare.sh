@@ -13,6 +13,8 @@
 # ones): same seed, T_MAX env steps, tests and periodic checkpoints off. Prints one JSON line
 # per run and a summary with the median env steps/s of each binary and their ratio.
 # Defaults: 3 pairs, 100000 env steps, 5m_vs_6m:qmix 5m_vs_6m:aps, batch 32, 8 envs.
+# LOOP_COMPARE_OLD_BIN=PATH uses an already built trainer of OLD_COMMIT instead of building it
+# (the commit is then only the label of the summary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 old=${1:?usage: bench/loop_compare.sh OLD_COMMIT [PAIRS] [T_MAX] [MAP:ALGO ...]}
@@ -24,12 +26,17 @@ cases=("$@")
 extra=(${LOOP_SET:-})   # e.g. LOOP_SET="--set batch_size=128"
 target=${CARGO_TARGET_DIR:-$PWD/target}
 work=$(mktemp -d)
-tree=$work/old-tree
-git worktree add --detach "$tree" "$old" >&2
-trap 'git worktree remove --force "$tree" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
-old_target=${LOOP_COMPARE_OLD_TARGET:-$target/loop-compare-old}
-(cd "$tree" && CARGO_TARGET_DIR="$old_target" cargo build --release -p aps-trainer --bin trainer >&2)
-cp "$old_target/release/trainer" "$work/trainer-old"
+if [ -n "${LOOP_COMPARE_OLD_BIN:-}" ]; then
+  trap 'rm -rf "$work"' EXIT
+  cp "$LOOP_COMPARE_OLD_BIN" "$work/trainer-old"
+else
+  tree=$work/old-tree
+  git worktree add --detach "$tree" "$old" >&2
+  trap 'git worktree remove --force "$tree" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
+  old_target=${LOOP_COMPARE_OLD_TARGET:-$target/loop-compare-old}
+  (cd "$tree" && CARGO_TARGET_DIR="$old_target" cargo build --release -p aps-trainer --bin trainer >&2)
+  cp "$old_target/release/trainer" "$work/trainer-old"
+fi
 cargo build --release -p aps-trainer --bin trainer >&2
 cp "$target/release/trainer" "$work/trainer-new"
 echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ //'), $(nproc) cores" >&2

@@ -16,6 +16,34 @@ use trainer::{Algo, Config};
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's `mi_option_purge_delay` (its index in `mimalloc.h`'s `mi_option_e`, v2 and v3 alike;
+/// libmimalloc-sys does not name it).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// mimalloc's `purge_delay` for the trainer: never return freed memory to the kernel.
+const PURGE_DELAY_NEVER: std::ffi::c_long = -1;
+
+/// Keeps freed memory mapped for reuse instead of returning it to the kernel after mimalloc's
+/// default delay (1 s in mimalloc v3, which the `mimalloc` crate builds; 10 ms in v2).
+///
+/// A learner update frees and re-allocates the same few hundred MB of tensors every ≈ 40 ms.
+/// With the default, part of those pages still went back to the kernel, and updates faulted
+/// them in again as zeroed 2 MiB huge pages: `clear_page_erms` was 20–27 % of the training
+/// loop's samples. Never purging halves that share, makes the whole loop faster and raises the
+/// peak RSS of a 5m_vs_6m run from ≈ 250 to ≈ 400 MB (`docs/results.md`, session 13).
+/// `MIMALLOC_PURGE_DELAY` in the environment still wins.
+fn keep_freed_pages_between_updates() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+        return;
+    }
+    #[allow(unsafe_code)]
+    // SAFETY: `mi_option_set` stores an integer in mimalloc's option table; it takes no pointers,
+    // may be called at any time from any thread, and every value is valid for `purge_delay`.
+    unsafe {
+        libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, PURGE_DELAY_NEVER)
+    };
+}
+
 /// QMIX / VDN / APS trainer (pymarl2 defaults) on burn.
 #[derive(Parser, Debug)]
 #[command(version, about)]
@@ -334,6 +362,7 @@ fn init_thread_pool() {
 }
 
 fn main() -> anyhow::Result<()> {
+    keep_freed_pages_between_updates();
     let cli = Cli::parse();
     init_thread_pool();
     match cli.command {
@@ -660,4 +689,28 @@ fn print_lines(lines: impl IntoIterator<Item = String>) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(unsafe_code)]
+    fn purge_delay_is_the_option_the_trainer_sets() {
+        // SAFETY: `mi_option_get` / `mi_option_set` read and write integers in mimalloc's
+        // option table; no pointers are involved.
+        let get = || unsafe { libmimalloc_sys::mi_option_get(MI_OPTION_PURGE_DELAY) };
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+            // The default purge delay: 1000 ms in mimalloc v3's options.c, 10 ms in v2's. A wrong
+            // index would read another option's default (0, 1, 8, 16, 100, ...).
+            let before = get();
+            assert!(
+                [10, 1000, PURGE_DELAY_NEVER].contains(&before),
+                "read {before}"
+            );
+            keep_freed_pages_between_updates();
+            assert_eq!(get(), PURGE_DELAY_NEVER);
+        }
+    }
 }

@@ -225,6 +225,7 @@ impl ForwardRows<'_> {
         let device = w_hh.device();
         let m = self.range.len();
         let mut scratch = [(); 4].map(|_| vec![0.0f32; hidden]);
+        let arch = pulp::Arch::new();
         for s in 0..steps {
             let (done, rest) = self.h.split_at_mut(s + 1);
             let h_prev: &[f32] = done[s]; // [m, H]
@@ -232,28 +233,69 @@ impl ForwardRows<'_> {
             let gh = matmul_plain(h_prev, m, w_hh, &device); // [m, 3H]
             let gi_s =
                 &gi[(s * rows + self.range.start) * three_h..(s * rows + self.range.end) * three_h]; // [m, 3H]
-            for k in 0..m {
-                let (g3, h1) = (k * three_h..(k + 1) * three_h, k * hidden..(k + 1) * hidden);
-                let hp = &h_prev[h1.clone()];
-                let hn = &mut h_next[h1.clone()];
-                match self.gates.get_mut(s) {
-                    Some([r, z, n, ghn]) => gru_gates(
-                        &gi_s[g3.clone()],
-                        &gh[g3],
-                        b_hh,
-                        hp,
-                        hn,
-                        (
-                            &mut r[h1.clone()],
-                            &mut z[h1.clone()],
-                            &mut n[h1.clone()],
-                            &mut ghn[h1],
-                        ),
+            arch.dispatch(ForwardGates {
+                gi: gi_s,
+                gh: &gh,
+                b_hh,
+                h_prev,
+                h_next,
+                gates: self.gates.get_mut(s),
+                scratch: &mut scratch,
+            });
+        }
+    }
+}
+
+/// One step's gates of a block of rows, as a [`pulp::WithSimd`] operation: `pulp::Arch::dispatch`
+/// compiles [`gru_gates`] (inlined) for the widest vector unit the CPU has (AVX-512F / AVX2 /
+/// the baseline). The bits are the same on every one: Rust never contracts `a * b + c` into an
+/// FMA, so each lane does the scalar code's operations.
+///
+/// # Shapes (`m` rows)
+/// - `gi`, `gh`: `[m, 3H]`; `b_hh`: `[3H]`; `h_prev`, `h_next`: `[m, H]`
+/// - `gates`: this step's recorded (r, z, n, gh_n), each `[rows, H]` of the block; without
+///   recording the gates go to `scratch` (four `[H]` buffers)
+struct ForwardGates<'a, 'g> {
+    gi: &'a [f32],
+    gh: &'a [f32],
+    b_hh: &'a [f32],
+    h_prev: &'a [f32],
+    h_next: &'a mut [f32],
+    gates: Option<&'a mut [&'g mut [f32]; 4]>,
+    scratch: &'a mut [Vec<f32>; 4],
+}
+
+impl pulp::WithSimd for ForwardGates<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let hidden = self.b_hh.len() / 3;
+        let three_h = 3 * hidden;
+        let m = self.h_prev.len() / hidden;
+        let mut gates = self.gates;
+        for k in 0..m {
+            let (g3, h1) = (k * three_h..(k + 1) * three_h, k * hidden..(k + 1) * hidden);
+            let (gi, gh) = (&self.gi[g3.clone()], &self.gh[g3]);
+            let hp = &self.h_prev[h1.clone()];
+            let hn = &mut self.h_next[h1.clone()];
+            match gates.as_deref_mut() {
+                Some([r, z, n, ghn]) => gru_gates(
+                    gi,
+                    gh,
+                    self.b_hh,
+                    hp,
+                    hn,
+                    (
+                        &mut r[h1.clone()],
+                        &mut z[h1.clone()],
+                        &mut n[h1.clone()],
+                        &mut ghn[h1],
                     ),
-                    None => {
-                        let [r, z, n, ghn] = &mut scratch;
-                        gru_gates(&gi_s[g3.clone()], &gh[g3], b_hh, hp, hn, (r, z, n, ghn));
-                    }
+                ),
+                None => {
+                    let [r, z, n, ghn] = &mut *self.scratch;
+                    gru_gates(gi, gh, self.b_hh, hp, hn, (r, z, n, ghn));
                 }
             }
         }
@@ -264,6 +306,7 @@ impl ForwardRows<'_> {
 ///
 /// # Shapes
 /// - `gi`, `gh`, `b_hh`: `[3H]`; `h_prev`, `h_next` and the four gate buffers: `[H]`
+#[inline(always)]
 fn gru_gates(
     gi: &[f32],
     gh: &[f32],
@@ -273,9 +316,17 @@ fn gru_gates(
     (r, z, n, ghn): (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
 ) {
     let hd = h_prev.len();
-    let (gi_r, gi_z, gi_n) = (&gi[..hd], &gi[hd..2 * hd], &gi[2 * hd..]);
-    let (gh_r, gh_z, gh_n) = (&gh[..hd], &gh[hd..2 * hd], &gh[2 * hd..]);
-    let (b_r, b_z, b_n) = (&b_hh[..hd], &b_hh[hd..2 * hd], &b_hh[2 * hd..]);
+    // Every slice cut to exactly `hd`, so that the loops have no bounds checks and vectorise.
+    let (gi_r, gi_z, gi_n) = (&gi[..hd], &gi[hd..2 * hd], &gi[2 * hd..3 * hd]);
+    let (gh_r, gh_z, gh_n) = (&gh[..hd], &gh[hd..2 * hd], &gh[2 * hd..3 * hd]);
+    let (b_r, b_z, b_n) = (&b_hh[..hd], &b_hh[hd..2 * hd], &b_hh[2 * hd..3 * hd]);
+    let (h_next, r, z, n, ghn) = (
+        &mut h_next[..hd],
+        &mut r[..hd],
+        &mut z[..hd],
+        &mut n[..hd],
+        &mut ghn[..hd],
+    );
     for j in 0..hd {
         r[j] = sigmoid(gi_r[j] + (gh_r[j] + b_r[j]));
         z[j] = sigmoid(gi_z[j] + (gh_z[j] + b_z[j]));
@@ -345,52 +396,108 @@ struct BackwardRows<'a> {
 impl BackwardRows<'_> {
     fn run(mut self, tape: &GruTape, dh_out: &[f32], w_t: &Tensor<2>) {
         let (rows, hd, steps) = (tape.rows, tape.hidden, tape.steps);
-        let three_h = 3 * hd;
         let step_len = rows * hd;
         let device = w_t.device();
         let m = self.range.len();
         let mut carry = vec![0.0f32; m * hd]; // dL/dh_{s+1} through the recurrence, [m, H]
+        let arch = pulp::Arch::new();
         for s in (0..steps).rev() {
             let at = s * step_len;
             let h_prev = &tape.h[at..at + step_len]; // [R, H]
-            for k in 0..m {
-                let row = self.range.start + k;
-                let o = row * hd;
-                let g = k * three_h;
-                let (dgi_r, rest) = self.dgi[s][g..g + three_h].split_at_mut(hd);
-                let (dgi_z, dgi_n) = rest.split_at_mut(hd);
-                let (dgh_r, rest) = self.dgh[s][g..g + three_h].split_at_mut(hd);
-                let (dgh_z, dgh_n) = rest.split_at_mut(hd);
-                let r = &tape.r[at + o..at + o + hd];
-                let z = &tape.z[at + o..at + o + hd];
-                let n = &tape.n[at + o..at + o + hd];
-                let ghn = &tape.gh_n[at + o..at + o + hd];
-                let hp = &h_prev[o..o + hd];
-                let dh_ext = &dh_out[at + o..at + o + hd];
-                let c = &mut carry[k * hd..(k + 1) * hd];
-                for j in 0..hd {
-                    let dh = dh_ext[j] + c[j];
-                    // h' = n + z (h − n)
-                    let dn = dh * (1.0 - z[j]);
-                    let dz = dh * (hp[j] - n[j]);
-                    c[j] = dh * z[j]; // direct path to h_prev; the W_hh path is added below
-                                      // n = tanh(a_n), a_n = gi_n + r gh_n
-                    let da_n = dn * (1.0 - n[j] * n[j]);
-                    let da_r = da_n * ghn[j] * r[j] * (1.0 - r[j]);
-                    let da_z = dz * z[j] * (1.0 - z[j]);
-                    dgi_r[j] = da_r;
-                    dgi_z[j] = da_z;
-                    dgi_n[j] = da_n;
-                    dgh_r[j] = da_r;
-                    dgh_z[j] = da_z;
-                    dgh_n[j] = da_n * r[j];
-                }
-            }
+            arch.dispatch(BackwardGates {
+                hidden: hd,
+                first_row: self.range.start,
+                r: &tape.r[at..at + step_len],
+                z: &tape.z[at..at + step_len],
+                n: &tape.n[at..at + step_len],
+                gh_n: &tape.gh_n[at..at + step_len],
+                h_prev,
+                dh_out: &dh_out[at..at + step_len],
+                carry: &mut carry,
+                dgi: self.dgi[s],
+                dgh: self.dgh[s],
+            });
             if s > 0 {
                 let via_w = matmul_plain(self.dgh[s], m, w_t, &device); // [m, H]
                 for (c, v) in carry.iter_mut().zip(&via_w) {
                     *c += v;
                 }
+            }
+        }
+    }
+}
+
+/// One step of the gates' backward for a block of rows, dispatched like [`ForwardGates`] (the
+/// same bits on every vector unit).
+///
+/// # Shapes (`m` rows from `first_row`, `R` rows in all)
+/// - `r`, `z`, `n`, `gh_n`, `h_prev`, `dh_out`: `[R, H]` of this step
+/// - `carry`: `[m, H]`, dL/dh of the block's next step in, its direct path to h_prev out
+/// - `dgi`, `dgh`: `[m, 3H]`, written
+struct BackwardGates<'a> {
+    hidden: usize,
+    first_row: usize,
+    r: &'a [f32],
+    z: &'a [f32],
+    n: &'a [f32],
+    gh_n: &'a [f32],
+    h_prev: &'a [f32],
+    dh_out: &'a [f32],
+    carry: &'a mut [f32],
+    dgi: &'a mut [f32],
+    dgh: &'a mut [f32],
+}
+
+impl pulp::WithSimd for BackwardGates<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let hd = self.hidden;
+        let three_h = 3 * hd;
+        let m = self.carry.len() / hd;
+        for k in 0..m {
+            let o = (self.first_row + k) * hd;
+            let g = k * three_h;
+            let (dgi_r, rest) = self.dgi[g..g + three_h].split_at_mut(hd);
+            let (dgi_z, dgi_n) = rest.split_at_mut(hd);
+            let (dgh_r, rest) = self.dgh[g..g + three_h].split_at_mut(hd);
+            let (dgh_z, dgh_n) = rest.split_at_mut(hd);
+            let r = &self.r[o..o + hd];
+            let z = &self.z[o..o + hd];
+            let n = &self.n[o..o + hd];
+            let ghn = &self.gh_n[o..o + hd];
+            let hp = &self.h_prev[o..o + hd];
+            let dh_ext = &self.dh_out[o..o + hd];
+            let c = &mut self.carry[k * hd..(k + 1) * hd];
+            // Every slice re-cut to exactly `hd`, so that the loop has no bounds checks and
+            // vectorises.
+            let (dgi_r, dgi_z, dgi_n) = (&mut dgi_r[..hd], &mut dgi_z[..hd], &mut dgi_n[..hd]);
+            let (dgh_r, dgh_z, dgh_n) = (&mut dgh_r[..hd], &mut dgh_z[..hd], &mut dgh_n[..hd]);
+            let (r, z, n, ghn, hp, dh_ext) = (
+                &r[..hd],
+                &z[..hd],
+                &n[..hd],
+                &ghn[..hd],
+                &hp[..hd],
+                &dh_ext[..hd],
+            );
+            for j in 0..hd {
+                let dh = dh_ext[j] + c[j];
+                // h' = n + z (h − n)
+                let dn = dh * (1.0 - z[j]);
+                let dz = dh * (hp[j] - n[j]);
+                c[j] = dh * z[j]; // direct path to h_prev; the W_hh path is added by the caller
+                                  // n = tanh(a_n), a_n = gi_n + r gh_n
+                let da_n = dn * (1.0 - n[j] * n[j]);
+                let da_r = da_n * ghn[j] * r[j] * (1.0 - r[j]);
+                let da_z = dz * z[j] * (1.0 - z[j]);
+                dgi_r[j] = da_r;
+                dgi_z[j] = da_z;
+                dgi_n[j] = da_n;
+                dgh_r[j] = da_r;
+                dgh_z[j] = da_z;
+                dgh_n[j] = da_n * r[j];
             }
         }
     }
