@@ -30,7 +30,7 @@ const PURGE_DELAY_NEVER: std::ffi::c_long = -1;
 /// With the default, part of those pages still went back to the kernel, and updates faulted
 /// them in again as zeroed 2 MiB huge pages: `clear_page_erms` was 20–27 % of the training
 /// loop's samples. Never purging halves that share, makes the whole loop faster and raises the
-/// peak RSS of a 5m_vs_6m run from ≈ 250 to ≈ 400 MB (`docs/results.md`, session 13).
+/// peak RSS of a 5m_vs_6m run by 25–150 MB (`docs/results.md`, session 13).
 /// `MIMALLOC_PURGE_DELAY` in the environment still wins.
 fn keep_freed_pages_between_updates() {
     if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
