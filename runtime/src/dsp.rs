@@ -6,7 +6,8 @@
 //!   `(w0, w2)` in its halves, `SXTB16` of the word rotated by 8 gives `(w1, w3)`. The values
 //!   are packed once per vector (by [`pack_i8_operand`]) in the matching order, `(x0, x2)` and
 //!   `(x1, x3)`, so one `SMLAD` per pair does two multiply-accumulates. The vector is shared
-//!   by every row of the layer, so the packing is paid once.
+//!   by every row of the layer, so the packing is paid once; its last group is zero-filled, so
+//!   a layer's rows (padded to 4 bytes in storage) need no scalar tail.
 //! - `i16` rows × `i16` values (the recurrent layer, 64-bit sums): the natural pairs `(w0, w1)`
 //!   and `(x0, x1)` go straight into `SMLALD`.
 //!
@@ -15,9 +16,11 @@
 //! additions does not matter: the results are bit-identical to [`crate::fixed::dot3_i8`] and
 //! [`crate::fixed::dot3_i16`], and the firmware's bit-exact check under QEMU covers the
 //! instructions themselves. [`insn`] holds the four instructions: inline assembly on
-//! `thumbv7em` (the only `unsafe` in the crate: register-only instructions, no memory access),
-//! and portable twins with the ISA's semantics elsewhere, so the packing and the tails are
-//! tested on the host (`tests/dsp.rs`).
+//! `thumbv7em` (register-only), and portable twins with the ISA's semantics elsewhere, so the
+//! packing and the tails are tested on the host (`tests/dsp.rs`). The three-row `i8` loop,
+//! where a decision spends most of its instructions, is one `asm!` block on `thumbv7em`
+//! (post-indexed loads, two groups per iteration; it reads the slices it is given and nothing
+//! else): with the four instructions they are the only `unsafe` in the crate.
 
 use crate::fixed::I16Le;
 
@@ -130,9 +133,10 @@ pub mod portable {
 
 use insn::{smlad, smlald, sxtb16, sxtb16_ror8};
 
-/// `u32` words [`pack_i8_operand`] needs for a vector of `n` values.
+/// `u32` words [`pack_i8_operand`] writes for a vector of `n` values: two per group of four,
+/// the last group zero-filled.
 pub const fn packed_len(n: usize) -> usize {
-    n / 4 * 2
+    n.div_ceil(4) * 2
 }
 
 #[inline]
@@ -141,14 +145,15 @@ fn pair(lo: i16, hi: i16) -> u32 {
 }
 
 /// Packs `x` for the `i8` kernels: group `g` of four values becomes `out[2g] = (x0, x2)` and
-/// `out[2g + 1] = (x1, x3)` (low half first). The last `x.len() % 4` values are not packed
-/// (the kernels take them from `x`). Returns the packed prefix of `out`, which holds
-/// [`packed_len`]`(x.len())` words or as many whole groups as fit.
+/// `out[2g + 1] = (x1, x3)` (low half first), the last group filled with zeros when
+/// `x.len() % 4 != 0`. Returns the packed prefix of `out`: [`packed_len`]`(x.len())` words, or
+/// as many whole groups as fit (the kernels then take the rest from `x`).
 pub fn pack_i8_operand<'o>(x: &[i16], out: &'o mut [u32]) -> &'o [u32] {
-    let groups = (x.len() / 4).min(out.len() / 2);
-    for (g, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(2)).take(groups) {
-        o[0] = pair(g[0], g[2]);
-        o[1] = pair(g[1], g[3]);
+    let groups = x.len().div_ceil(4).min(out.len() / 2);
+    for (g, o) in x.chunks(4).zip(out.chunks_exact_mut(2)).take(groups) {
+        let v = |k: usize| g.get(k).copied().unwrap_or(0);
+        o[0] = pair(v(0), v(2));
+        o[1] = pair(v(1), v(3));
     }
     out.get(..groups * 2).unwrap_or(&[])
 }
@@ -158,11 +163,27 @@ fn word(b: &[u8]) -> u32 {
     u32::from_le_bytes([b[0], b[1], b[2], b[3]])
 }
 
+/// Groups of four columns the packed kernels take from `packed` for rows of (at least)
+/// `row_len` elements and `x`: all of `x`'s groups, its zero-filled last one included, when
+/// `packed` holds them and every row has the bytes under that last group (a layer's stored
+/// padding, or the next columns of a longer row: they meet zeros); otherwise the whole groups
+/// of the common prefix that `packed` holds. The rest is summed from `x`.
+#[inline]
+fn packed_groups(row_len: usize, packed: &[u32], x: &[i16]) -> usize {
+    let held = packed.len() / 2;
+    let all = x.len().div_ceil(4);
+    if all <= held && row_len >= all * 4 {
+        all
+    } else {
+        (row_len.min(x.len()) / 4).min(held)
+    }
+}
+
 /// `Σ_j w_j x_j` of an `i8` row over the common prefix of `w` and `x`, with `packed` =
 /// [`pack_i8_operand`]`(x)`; equals [`crate::fixed::dot_i8`]`(w, x)`.
 pub fn dot_i8(w: &[i8], packed: &[u32], x: &[i16]) -> i32 {
     let n = w.len().min(x.len());
-    let groups = (n / 4).min(packed.len() / 2);
+    let groups = packed_groups(w.len(), packed, x);
     let bytes: &[u8] = bytemuck::cast_slice(w);
     let mut acc = 0i32;
     for (wb, p) in bytes
@@ -183,16 +204,30 @@ pub fn dot_i8(w: &[i8], packed: &[u32], x: &[i16]) -> i32 {
 }
 
 /// Three `i8` rows of [`dot_i8`] in one pass over `packed`; equals
-/// [`crate::fixed::dot3_i8`]`(w, x)`.
+/// [`crate::fixed::dot3_i8`]`(w, x)`. Rows longer than `x` (a layer's rows with their
+/// padding, as [`crate::fixed::QLinear::rows_i8`] gives them) need no scalar tail.
 pub fn dot3_i8(w: [&[i8]; 3], packed: &[u32], x: &[i16]) -> [i32; 3] {
     let [a, b, c] = w;
-    let n = x.len().min(a.len()).min(b.len()).min(c.len());
-    let groups = (n / 4).min(packed.len() / 2);
-    let (ba, bb, bc): (&[u8], &[u8], &[u8]) = (
-        bytemuck::cast_slice(a),
-        bytemuck::cast_slice(b),
-        bytemuck::cast_slice(c),
-    );
+    let row_len = a.len().min(b.len()).min(c.len());
+    let n = x.len().min(row_len);
+    let groups = packed_groups(row_len, packed, x);
+    let rows: [&[u8]; 3] = w.map(bytemuck::cast_slice);
+    let mut acc = dot3_groups(rows, packed, groups);
+    let start = groups * 4;
+    for j in start..n {
+        let xj = i32::from(x[j]);
+        acc[0] = acc[0].wrapping_add(i32::from(a[j]) * xj);
+        acc[1] = acc[1].wrapping_add(i32::from(b[j]) * xj);
+        acc[2] = acc[2].wrapping_add(i32::from(c[j]) * xj);
+    }
+    acc
+}
+
+/// The sums of three rows' first `groups` words with `packed`'s first `groups`
+/// pairs (fewer when a slice is shorter): the portable twin of the M4's assembly loop.
+#[cfg(not(aps_dsp))]
+fn dot3_groups(rows: [&[u8]; 3], packed: &[u32], groups: usize) -> [i32; 3] {
+    let [ba, bb, bc] = rows;
     let mut acc = [0i32; 3];
     let words = ba
         .chunks_exact(4)
@@ -207,12 +242,110 @@ pub fn dot3_i8(w: [&[i8]; 3], packed: &[u32], x: &[i16]) -> [i32; 3] {
         acc[1] = smlad(sxtb16_ror8(vb), x13, smlad(sxtb16(vb), x02, acc[1]));
         acc[2] = smlad(sxtb16_ror8(vc), x13, smlad(sxtb16(vc), x02, acc[2]));
     }
-    let start = groups * 4;
-    for j in start..n {
-        let xj = i32::from(x[j]);
-        acc[0] = acc[0].wrapping_add(i32::from(a[j]) * xj);
-        acc[1] = acc[1].wrapping_add(i32::from(b[j]) * xj);
-        acc[2] = acc[2].wrapping_add(i32::from(c[j]) * xj);
+    acc
+}
+
+/// [`dot3_groups`] on the M4: one loop in assembly, two groups (24 multiply-accumulates) per
+/// iteration with post-indexed loads: 3 + 1 loads, 6 `SXTB16` and 6 `SMLAD` per group, 2
+/// instructions of loop control per iteration (LLVM keeps a pointer increment per load and
+/// does not unroll, 22 per group). The sums are exact `i32` additions, so the bits are those
+/// of the portable twin.
+#[cfg(aps_dsp)]
+fn dot3_groups(rows: [&[u8]; 3], packed: &[u32], groups: usize) -> [i32; 3] {
+    let [ba, bb, bc] = rows;
+    // The loop reads `groups` words of each row and `groups` pairs of `packed`: clamp to what
+    // the slices hold, so the assembly reads only their memory.
+    let groups = groups
+        .min(packed.len() / 2)
+        .min(ba.len() / 4)
+        .min(bb.len() / 4)
+        .min(bc.len() / 4);
+    let mut acc = [0i32; 3];
+    if groups == 0 {
+        return acc;
+    }
+    let [a0, a1, a2] = &mut acc;
+    // SAFETY: reads only: `groups` 4-byte words from each row pointer (the `min` above keeps
+    // them inside `ba`, `bb`, `bc`; unaligned `LDR` is allowed on ARMv7-M, whose reset value
+    // of CCR.UNALIGN_TRP is 0 and which the crate never changes) and `groups` pairs of words
+    // from `packed` (inside it, and `LDRD` gets the 4-byte alignment of a `u32` slice). It
+    // writes only its register operands (all declared, inputs consumed as `=> _`) and the
+    // flags, touches no stack, and leaves the pointers it was given unused afterwards.
+    #[allow(unsafe_code)]
+    unsafe {
+        core::arch::asm!(
+            // An odd group first, then two groups per iteration.
+            "tst {n}, #1",
+            "beq 2f",
+            "ldrd {x02}, {x13}, [{px}], #8",
+            "ldr {w}, [{pa}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a0}, {t}, {x02}, {a0}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a0}, {t}, {x13}, {a0}",
+            "ldr {w}, [{pb}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a1}, {t}, {x02}, {a1}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a1}, {t}, {x13}, {a1}",
+            "ldr {w}, [{pc}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a2}, {t}, {x02}, {a2}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a2}, {t}, {x13}, {a2}",
+            "2:",
+            "lsrs {n}, {n}, #1",
+            "beq 3f",
+            "1:",
+            "ldrd {x02}, {x13}, [{px}], #8",
+            "ldr {w}, [{pa}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a0}, {t}, {x02}, {a0}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a0}, {t}, {x13}, {a0}",
+            "ldr {w}, [{pb}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a1}, {t}, {x02}, {a1}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a1}, {t}, {x13}, {a1}",
+            "ldr {w}, [{pc}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a2}, {t}, {x02}, {a2}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a2}, {t}, {x13}, {a2}",
+            "ldrd {x02}, {x13}, [{px}], #8",
+            "ldr {w}, [{pa}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a0}, {t}, {x02}, {a0}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a0}, {t}, {x13}, {a0}",
+            "ldr {w}, [{pb}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a1}, {t}, {x02}, {a1}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a1}, {t}, {x13}, {a1}",
+            "ldr {w}, [{pc}], #4",
+            "sxtb16 {t}, {w}",
+            "smlad {a2}, {t}, {x02}, {a2}",
+            "sxtb16 {t}, {w}, ror #8",
+            "smlad {a2}, {t}, {x13}, {a2}",
+            "subs {n}, {n}, #1",
+            "bne 1b",
+            "3:",
+            n = inout(reg) groups => _,
+            pa = inout(reg) ba.as_ptr() => _,
+            pb = inout(reg) bb.as_ptr() => _,
+            pc = inout(reg) bc.as_ptr() => _,
+            px = inout(reg) packed.as_ptr() => _,
+            a0 = inout(reg) *a0,
+            a1 = inout(reg) *a1,
+            a2 = inout(reg) *a2,
+            w = out(reg) _,
+            t = out(reg) _,
+            x02 = out(reg) _,
+            x13 = out(reg) _,
+            options(readonly, nostack),
+        );
     }
     acc
 }

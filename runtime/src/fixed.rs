@@ -482,13 +482,16 @@ impl<'a> QLinear<'a> {
         requantize(acc, m, shift).saturating_add(self.bias(r))
     }
 
-    /// The rows of an `i8` layer in storage order (no per-row index arithmetic).
+    /// The rows of an `i8` layer in storage order (no per-row index arithmetic), each with its
+    /// stored padding: [`row_stride`] elements, of which the first [`cols`](Self::cols) are the
+    /// row. The kernels sum over the common prefix with their vector, so the padding meets
+    /// nothing; the M4's packed kernels let its last group meet the vector's zero fill instead
+    /// of running a scalar tail.
     #[inline]
     pub fn rows_i8(&self) -> impl Iterator<Item = &'a [i8]> + 'a {
-        let len = self.cols * self.elem_bytes;
         self.weights
             .chunks_exact(row_stride(self.cols, self.elem_bytes))
-            .map(move |row| -> &'a [i8] { bytemuck::cast_slice(row.get(..len).unwrap_or(&[])) })
+            .map(|row| -> &'a [i8] { bytemuck::cast_slice(row) })
     }
 
     /// `out[r] = requant(Σ_j q_rj x_j) + b_r` (Q.12) for the first `out.len()` rows of an `i8`
@@ -611,7 +614,9 @@ impl<'a> QNet<'a> {
         last_action: Option<usize>,
         y: &mut [i16],
     ) {
-        // The observation feeds f_ξ and fc1: packed once (on the M4).
+        // The observation feeds f_ξ and fc1: packed once (on the M4). Cut to fc1's observation
+        // columns, so that whole fc1 rows can multiply it (a longer one never reaches here).
+        let obs = obs.get(..self.fc1_layout.obs_end).unwrap_or(obs);
         let mut obs_words = [0u32; OBS_WORDS];
         let obs = Operand::new(obs, &mut obs_words);
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))), both Q3.12.
@@ -648,7 +653,7 @@ impl<'a> QNet<'a> {
         };
         // Each row's sum: observation columns, the one-hot columns, then the intention
         // columns, in this fixed order; then requantisation, bias and ReLU in one pass.
-        let (o_end, l_start) = (layout.obs_end, layout.intention_start());
+        let l_start = layout.intention_start();
         let l = Operand::new(l, &mut words);
         let sums = acc.get_mut(..y.len()).unwrap_or(&mut []);
         let row_sum = |row: &[i8], obs_sum: i32, l_sum: i32| -> i32 {
@@ -657,7 +662,10 @@ impl<'a> QNet<'a> {
                 .wrapping_add(one_hot(row, agent_col))
                 .wrapping_add(l_sum)
         };
-        let obs_part = |row: &'a [i8]| row.get(..o_end).unwrap_or(&[]);
+        // The observation is at most `obs_end` long and the kernels sum over the common prefix,
+        // so a whole row serves for its observation part (on the M4 the last group of four then
+        // meets the next columns times the packed observation's zero fill, with no tail).
+        let obs_part = |row: &'a [i8]| row;
         let l_part = |row: &'a [i8]| row.get(l_start..).unwrap_or(&[]);
         let mut rows = self.fc1.rows_i8();
         let mut blocks = sums.chunks_exact_mut(3);
