@@ -17,10 +17,12 @@
 //! [`crate::fixed::dot3_i16`], and the firmware's bit-exact check under QEMU covers the
 //! instructions themselves. [`insn`] holds the four instructions: inline assembly on
 //! `thumbv7em` (register-only), and portable twins with the ISA's semantics elsewhere, so the
-//! packing and the tails are tested on the host (`tests/dsp.rs`). The three-row `i8` loop,
-//! where a decision spends most of its instructions, is one `asm!` block on `thumbv7em`
-//! (post-indexed loads, two groups per iteration; it reads the slices it is given and nothing
-//! else): with the four instructions they are the only `unsafe` in the crate.
+//! packing and the tails are tested on the host (`tests/dsp.rs`). The loop over a whole `i8`
+//! layer ([`layer_sums`]), where a decision spends most of its instructions, is one `asm!`
+//! block on `thumbv7em` (three rows at a time, post-indexed and stride-indexed loads, two
+//! groups per iteration; it reads the slices it is given and writes its output and nothing
+//! else). With the four instructions and the f32 kernels of [`crate::fpu`] they are the only
+//! `unsafe` in the crate.
 
 use crate::fixed::I16Le;
 
@@ -223,9 +225,8 @@ pub fn dot3_i8(w: [&[i8]; 3], packed: &[u32], x: &[i16]) -> [i32; 3] {
     acc
 }
 
-/// The sums of three rows' first `groups` words with `packed`'s first `groups`
-/// pairs (fewer when a slice is shorter): the portable twin of the M4's assembly loop.
-#[cfg(not(aps_dsp))]
+/// The sums of three rows' first `groups` words with `packed`'s first `groups` pairs (fewer
+/// when a slice is shorter), on the four instructions of [`insn`].
 fn dot3_groups(rows: [&[u8]; 3], packed: &[u32], groups: usize) -> [i32; 3] {
     let [ba, bb, bc] = rows;
     let mut acc = [0i32; 3];
@@ -245,109 +246,152 @@ fn dot3_groups(rows: [&[u8]; 3], packed: &[u32], groups: usize) -> [i32; 3] {
     acc
 }
 
-/// [`dot3_groups`] on the M4: one loop in assembly, two groups (24 multiply-accumulates) per
-/// iteration with post-indexed loads: 3 + 1 loads, 6 `SXTB16` and 6 `SMLAD` per group, 2
-/// instructions of loop control per iteration (LLVM keeps a pointer increment per load and
-/// does not unroll, 22 per group). The sums are exact `i32` additions, so the bits are those
-/// of the portable twin.
-#[cfg(aps_dsp)]
-fn dot3_groups(rows: [&[u8]; 3], packed: &[u32], groups: usize) -> [i32; 3] {
-    let [ba, bb, bc] = rows;
-    // The loop reads `groups` words of each row and `groups` pairs of `packed`: clamp to what
-    // the slices hold, so the assembly reads only their memory.
-    let groups = groups
-        .min(packed.len() / 2)
-        .min(ba.len() / 4)
-        .min(bb.len() / 4)
-        .min(bc.len() / 4);
-    let mut acc = [0i32; 3];
-    if groups == 0 {
-        return acc;
+/// Rows of `stride` bytes from `weights[0]` that hold `groups` words each (`usize::MAX` when
+/// `stride` is 0 and the one row holds them).
+fn rows_holding(weights: &[u8], stride: usize, groups: usize) -> usize {
+    let Some(room) = weights.len().checked_sub(groups.saturating_mul(4)) else {
+        return 0;
+    };
+    match room.checked_div(stride) {
+        Some(more) => more.saturating_add(1),
+        None => usize::MAX,
     }
-    let [a0, a1, a2] = &mut acc;
-    // SAFETY: reads only: `groups` 4-byte words from each row pointer (the `min` above keeps
-    // them inside `ba`, `bb`, `bc`; unaligned `LDR` is allowed on ARMv7-M, whose reset value
-    // of CCR.UNALIGN_TRP is 0 and which the crate never changes) and `groups` pairs of words
-    // from `packed` (inside it, and `LDRD` gets the 4-byte alignment of a `u32` slice). It
-    // writes only its register operands (all declared, inputs consumed as `=> _`) and the
-    // flags, touches no stack, and leaves the pointers it was given unused afterwards.
+}
+
+/// The `i8` sums of a whole stored layer: `out[r] = Σ_{g < groups}` (word `g` of row `r`) ·
+/// (pair `g` of `packed`), row `r` starting at byte `r · stride` of `weights`, for the rows
+/// `out` has (those `weights` does not hold, with `groups` words each, are 0; `groups` is cut
+/// to what `packed` holds). With `packed` = [`pack_i8_operand`]`(x)`, `groups` = all of `x`'s
+/// groups and rows of at least `4 · groups` bytes, `out[r]` = [`crate::fixed::dot_i8`] of row
+/// `r` and `x`, bit for bit. On the M4 one assembly loop walks the layer three rows at a time.
+pub fn layer_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+    let groups = groups.min(packed.len() / 2);
+    let held = rows_holding(weights, stride, groups).min(out.len());
+    let (computed, beyond) = out.split_at_mut(held);
+    beyond.fill(0);
+    let (triples, rest) = computed.split_at_mut(held / 3 * 3);
+    three_row_sums(weights, stride, packed, groups, triples);
+    for (r, o) in rest.iter_mut().enumerate() {
+        let row = weights.get((triples.len() + r) * stride..).unwrap_or(&[]);
+        let mut one = [0i32; 3];
+        // The same kernel with the three rows on one (stride 0).
+        three_row_sums(row, 0, packed, groups, &mut one);
+        *o = one[0];
+    }
+}
+
+/// [`layer_sums`] for `out.len() / 3` triples of rows that `weights` holds (the caller has
+/// checked): the portable twin of the M4's loop.
+#[cfg(not(aps_dsp))]
+fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+    for (t, block) in out.chunks_exact_mut(3).enumerate() {
+        let row = |k: usize| weights.get((3 * t + k) * stride..).unwrap_or(&[]);
+        block.copy_from_slice(&dot3_groups([row(0), row(1), row(2)], packed, groups));
+    }
+}
+
+/// Two groups (24 multiply-accumulates) of the M4's layer loop per copy: rows `b` and `c` are
+/// addressed from row `a`'s pointer (`r3`) by the stride (`r4`, and `r4 << 1`), which frees
+/// the registers for one loop over the whole layer.
+#[cfg(aps_dsp)]
+macro_rules! one_group {
+    () => {
+        concat!(
+            "ldrd r11, r12, [r5], #8\n",
+            "ldr r9, [r3, r4]\n",
+            "sxtb16 r10, r9\n",
+            "smlad r1, r10, r11, r1\n",
+            "sxtb16 r10, r9, ror #8\n",
+            "smlad r1, r10, r12, r1\n",
+            "ldr r9, [r3, r4, lsl #1]\n",
+            "sxtb16 r10, r9\n",
+            "smlad r2, r10, r11, r2\n",
+            "sxtb16 r10, r9, ror #8\n",
+            "smlad r2, r10, r12, r2\n",
+            "ldr r9, [r3], #4\n",
+            "sxtb16 r10, r9\n",
+            "smlad r0, r10, r11, r0\n",
+            "sxtb16 r10, r9, ror #8\n",
+            "smlad r0, r10, r12, r0\n",
+        )
+    };
+}
+
+/// [`layer_sums`]' triples on the M4: one `asm!` loop over the layer. Per group of four
+/// columns and three rows: one `LDRD` of the packed values, three post-indexed or
+/// stride-indexed `LDR`, six `SXTB16`, six `SMLAD` (16 instructions for 12 MACs); two groups
+/// per inner iteration (2 instructions of loop control), and 18 instructions per triple to
+/// reset the sums, store them with one `STM` and step to the next three rows.
+#[cfg(aps_dsp)]
+fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+    let triples = out.len() / 3;
+    if triples == 0 {
+        return;
+    }
+    // What the loop reads: for triple t < triples, rows 3t, 3t + 1, 3t + 2 at
+    // `(3t + k) · stride`, `groups` words each, and `groups` pairs of `packed`. `layer_sums`
+    // passes rows that `weights` holds; check it again here, where the memory is read.
+    if groups > packed.len() / 2 || rows_holding(weights, stride, groups) < 3 * triples {
+        out.fill(0);
+        return;
+    }
+    // Loop state the assembly reloads per triple: packed base, group count, the step from the
+    // end of row a's groups to the next triple, triples left, where the next sums go.
+    let step = (3 * stride).wrapping_sub(4 * groups);
+    let mut state: [usize; 5] = [packed.as_ptr() as usize, groups, step, triples, 0];
+    state[4] = out.as_mut_ptr() as usize;
+    // SAFETY: the reads are inside `weights` (checked just above: `3 · triples` rows of
+    // `groups` words at multiples of `stride`; unaligned `LDR` is allowed on ARMv7-M, whose
+    // reset value of CCR.UNALIGN_TRP is 0 and which the crate never changes) and inside
+    // `packed` (`groups` pairs; `LDRD` gets the 4-byte alignment of a `u32` slice). The
+    // writes are `3 · triples` words of `out` (`STM` of the three sums, aligned `i32`s) and
+    // the `state` words, both exclusively borrowed here. Every register it changes is
+    // declared (inputs consumed as `=> _`, the others `out`), the flags too; no stack.
     #[allow(unsafe_code)]
     unsafe {
         core::arch::asm!(
-            // An odd group first, then two groups per iteration.
-            "tst {n}, #1",
-            "beq 2f",
-            "ldrd {x02}, {x13}, [{px}], #8",
-            "ldr {w}, [{pa}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a0}, {t}, {x02}, {a0}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a0}, {t}, {x13}, {a0}",
-            "ldr {w}, [{pb}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a1}, {t}, {x02}, {a1}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a1}, {t}, {x13}, {a1}",
-            "ldr {w}, [{pc}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a2}, {t}, {x02}, {a2}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a2}, {t}, {x13}, {a2}",
             "2:",
-            "lsrs {n}, {n}, #1",
+            "ldr r5, [lr]",
+            "ldr r8, [lr, #4]",
+            "movs r0, #0",
+            "movs r1, #0",
+            "movs r2, #0",
+            "tst r8, #1",
             "beq 3f",
-            "1:",
-            "ldrd {x02}, {x13}, [{px}], #8",
-            "ldr {w}, [{pa}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a0}, {t}, {x02}, {a0}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a0}, {t}, {x13}, {a0}",
-            "ldr {w}, [{pb}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a1}, {t}, {x02}, {a1}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a1}, {t}, {x13}, {a1}",
-            "ldr {w}, [{pc}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a2}, {t}, {x02}, {a2}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a2}, {t}, {x13}, {a2}",
-            "ldrd {x02}, {x13}, [{px}], #8",
-            "ldr {w}, [{pa}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a0}, {t}, {x02}, {a0}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a0}, {t}, {x13}, {a0}",
-            "ldr {w}, [{pb}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a1}, {t}, {x02}, {a1}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a1}, {t}, {x13}, {a1}",
-            "ldr {w}, [{pc}], #4",
-            "sxtb16 {t}, {w}",
-            "smlad {a2}, {t}, {x02}, {a2}",
-            "sxtb16 {t}, {w}, ror #8",
-            "smlad {a2}, {t}, {x13}, {a2}",
-            "subs {n}, {n}, #1",
-            "bne 1b",
+            one_group!(),
             "3:",
-            n = inout(reg) groups => _,
-            pa = inout(reg) ba.as_ptr() => _,
-            pb = inout(reg) bb.as_ptr() => _,
-            pc = inout(reg) bc.as_ptr() => _,
-            px = inout(reg) packed.as_ptr() => _,
-            a0 = inout(reg) *a0,
-            a1 = inout(reg) *a1,
-            a2 = inout(reg) *a2,
-            w = out(reg) _,
-            t = out(reg) _,
-            x02 = out(reg) _,
-            x13 = out(reg) _,
-            options(readonly, nostack),
+            "lsrs r8, r8, #1",
+            "beq 5f",
+            "4:",
+            one_group!(),
+            one_group!(),
+            "subs r8, r8, #1",
+            "bne 4b",
+            "5:",
+            "ldr r10, [lr, #16]",
+            "stmia r10!, {{r0, r1, r2}}",
+            "str r10, [lr, #16]",
+            "ldr r10, [lr, #8]",
+            "add r3, r3, r10",
+            "ldr r10, [lr, #12]",
+            "subs r10, r10, #1",
+            "str r10, [lr, #12]",
+            "bne 2b",
+            in("lr") state.as_mut_ptr(),
+            inout("r3") weights.as_ptr() => _,
+            in("r4") stride,
+            out("r0") _,
+            out("r1") _,
+            out("r2") _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            out("r12") _,
+            options(nostack),
         );
     }
-    acc
 }
 
 /// Three `i16` rows (little-endian bytes) × `x` in `i64`, two products per `SMLALD`; equals

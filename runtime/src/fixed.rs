@@ -111,10 +111,8 @@ pub fn tanh_q15(x: i32) -> i32 {
 /// without saturation (one `SMULL`, an add and a shift on the Cortex-M4; `tests/fixed.rs`
 /// checks it against the 128-bit reference).
 pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
-    if (33..=62).contains(&shift) {
-        // |acc · m| < 2^62, so |hi| ≤ 2^30 and hi + 2^29 cannot overflow.
-        let hi = ((i64::from(acc) * i64::from(m)) >> 32) as i32;
-        return (hi + (1 << (shift - 33))) >> (shift - 32);
+    if HIGH_WORD_SHIFTS.contains(&shift) {
+        return requantize_high_word(acc, m, shift);
     }
     if !(1..=62).contains(&shift) {
         return 0;
@@ -122,6 +120,19 @@ pub fn requantize(acc: i32, m: i32, shift: u32) -> i32 {
     // |acc · m| < 2^62, plus the rounding half < 2^61: no overflow.
     let p = i64::from(acc) * i64::from(m) + (1i64 << (shift - 1));
     saturate_i32(p >> shift)
+}
+
+/// The shifts for which [`requantize`] reads only the high word of `acc · m`.
+const HIGH_WORD_SHIFTS: core::ops::RangeInclusive<u32> = 33..=62;
+
+/// [`requantize`] for `shift` in `33..=62` (other shifts give an unspecified value; the
+/// caller checks).
+#[inline]
+fn requantize_high_word(acc: i32, m: i32, shift: u32) -> i32 {
+    // |acc · m| < 2^62, so |hi| ≤ 2^30 and hi + 2^29 cannot overflow.
+    let hi = ((i64::from(acc) * i64::from(m)) >> 32) as i32;
+    hi.wrapping_add(1i32.wrapping_shl(shift.wrapping_sub(33)))
+        .wrapping_shr(shift.wrapping_sub(32))
 }
 
 /// [`requantize`] for the `i16` recurrent layer's `i64` sum. The product can need 128 bits;
@@ -314,6 +325,27 @@ impl<'x> Operand<'x> {
             dot3_i8(w, self.x)
         }
     }
+
+    /// On the M4, `out[r]` = [`dot_i8`] of these values with row `r` of a stored layer (rows
+    /// of `row_len` bytes, `stride` apart from `weights[0]`) in one loop over the layer
+    /// ([`crate::dsp::layer_sums`]), and `true`; `false`, with nothing written, elsewhere or
+    /// when the packed values do not cover `x` or a row cannot hold its zero-filled last
+    /// group (the row-wise kernels then serve).
+    #[inline]
+    pub fn layer_sums(
+        &self,
+        weights: &[u8],
+        stride: usize,
+        row_len: usize,
+        out: &mut [i32],
+    ) -> bool {
+        let groups = self.x.len().div_ceil(4);
+        if !cfg!(aps_dsp) || groups > self.packed.len() / 2 || groups * 4 > row_len {
+            return false;
+        }
+        crate::dsp::layer_sums(weights, stride, self.packed, groups, out);
+        true
+    }
 }
 
 /// [`dot3_i16`] on the target's best kernel (`SMLALD` on the Cortex-M4).
@@ -397,6 +429,9 @@ pub struct QLinear<'a> {
     weights: &'a [u8],
     /// Each row's `i32` bias.
     bias: &'a [[u8; 4]],
+    /// Every row's shift is in `33..=62`, where [`requantize`] needs only the product's high
+    /// word (so [`finish_all`](Self::finish_all) skips the range checks).
+    high_word: bool,
 }
 
 impl<'a> QLinear<'a> {
@@ -419,13 +454,18 @@ impl<'a> QLinear<'a> {
             return None;
         }
         let (requant, weights) = weight.split_at(pairs);
+        let requant = requant.as_chunks::<8>().0;
+        let high_word = requant
+            .iter()
+            .all(|pair| HIGH_WORD_SHIFTS.contains(&decode_pair(pair).1));
         Some(QLinear {
             rows,
             cols,
             elem_bytes,
-            requant: requant.as_chunks::<8>().0,
+            requant,
             weights,
             bias: bias.as_chunks::<4>().0,
+            high_word,
         })
     }
 
@@ -502,6 +542,11 @@ impl<'a> QLinear<'a> {
     pub fn forward_i8(&self, x: &Operand<'_>, out: &mut [i32]) {
         let rows = out.len().min(self.rows);
         let out = out.get_mut(..rows).unwrap_or(&mut []);
+        let stride = row_stride(self.cols, 1);
+        if x.layer_sums(self.weights, stride, stride, out) {
+            self.finish_all(out);
+            return;
+        }
         let mut weights = self.rows_i8();
         let mut blocks = out.chunks_exact_mut(3);
         for block in &mut blocks {
@@ -545,9 +590,17 @@ impl<'a> QLinear<'a> {
 
     /// `out[r] = requant(out[r]) + b_r` for the `i8` sums of the first `out.len()` rows.
     fn finish_all(&self, out: &mut [i32]) {
-        for ((o, pair), bias) in out.iter_mut().zip(self.requant).zip(self.bias) {
-            let (m, shift) = decode_pair(pair);
-            *o = requantize(*o, m, shift).saturating_add(i32::from_le_bytes(*bias));
+        let rows = out.iter_mut().zip(self.requant).zip(self.bias);
+        if self.high_word {
+            for ((o, pair), bias) in rows {
+                let (m, shift) = decode_pair(pair);
+                *o = requantize_high_word(*o, m, shift).saturating_add(i32::from_le_bytes(*bias));
+            }
+        } else {
+            for ((o, pair), bias) in rows {
+                let (m, shift) = decode_pair(pair);
+                *o = requantize(*o, m, shift).saturating_add(i32::from_le_bytes(*bias));
+            }
         }
     }
 }
@@ -667,6 +720,25 @@ impl<'a> QNet<'a> {
         // meets the next columns times the packed observation's zero fill, with no tail).
         let obs_part = |row: &'a [i8]| row;
         let l_part = |row: &'a [i8]| row.get(l_start..).unwrap_or(&[]);
+        let stride = row_stride(self.fc1.cols(), 1);
+        let mut l_sums = [0i32; H];
+        let l_sums = l_sums.get_mut(..sums.len()).unwrap_or(&mut []);
+        let weights = self.fc1.weights;
+        let l_weights = weights.get(l_start..).unwrap_or(&[]);
+        let l_row = stride.saturating_sub(l_start);
+        // On the M4: the observation and intention parts, one loop over the layer each.
+        if obs.layer_sums(weights, stride, stride, sums)
+            && (l.values().is_empty() || l.layer_sums(l_weights, stride, l_row, l_sums))
+        {
+            for ((sum, l_sum), row) in sums.iter_mut().zip(l_sums.iter()).zip(self.fc1.rows_i8()) {
+                *sum = row_sum(row, *sum, if l.values().is_empty() { 0 } else { *l_sum });
+            }
+            self.fc1.finish_all(sums);
+            for (y_k, &sum) in y.iter_mut().zip(sums.iter()) {
+                *y_k = relu_i16(sum);
+            }
+            return;
+        }
         let mut rows = self.fc1.rows_i8();
         let mut blocks = sums.chunks_exact_mut(3);
         for block in &mut blocks {

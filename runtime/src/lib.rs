@@ -23,6 +23,8 @@
 //! - [`dsp`]: the integer dot products on the Cortex-M4's DSP instructions (`SMLAD`, `SMLALD`,
 //!   `SXTB16`; inline assembly on `thumbv7em`, portable twins elsewhere), bit-identical to
 //!   [`fixed`]'s portable kernels.
+//! - [`fpu`]: the reference f32 three- and four-row dot products, on the Cortex-M4F's FPU
+//!   (`VLDM`, `VMLA.F32`; inline assembly on `thumbv7em-none-eabihf`) bit-identical to them.
 //!
 //!   Both networks have the same API (`step` to the new hidden state, then `q_value` per
 //!   action) and read `fc1`'s columns at the [`format::Fc1Layout`] computed on load; a
@@ -70,6 +72,7 @@ pub mod fixed;
 mod fixed_table;
 pub mod float;
 pub mod format;
+pub mod fpu;
 pub mod kernels;
 pub mod lanes;
 pub mod policy;

@@ -54,6 +54,36 @@ proptest! {
         }
     }
 
+    /// A stored layer (rows `stride` bytes apart, any padding bytes) summed in one call, as
+    /// the M4 runs `fc1`'s two parts and every other `i8` layer: each row's sum is the
+    /// portable kernel's over the row's first `cols` bytes; rows the buffer cannot hold are 0.
+    #[test]
+    fn layer_sums_equal_the_portable_row_sums(
+        rows in 0usize..11,
+        x in proptest::collection::vec(any::<i16>(), 0..40),
+        extra in 0usize..9,
+        short_by in 0usize..3,
+        bytes in proptest::collection::vec(any::<i8>(), 11 * 48),
+    ) {
+        let cols = x.len();
+        let stride = packed_len(cols) * 2 + extra; // ≥ the zero-filled last group
+        let weights: Vec<u8> = bytes.iter().take(rows * stride).map(|&b| b as u8).collect();
+        let weights = &weights[..weights.len().saturating_sub(short_by)];
+        let mut buf = vec![0u32; packed_len(cols)];
+        let packed = dsp::pack_i8_operand(&x, &mut buf);
+        let mut out = vec![i32::MIN; rows];
+        dsp::layer_sums(weights, stride, packed, cols.div_ceil(4), &mut out);
+        for (r, &sum) in out.iter().enumerate() {
+            let row = weights.get(r * stride..).unwrap_or(&[]);
+            let want = if row.len() >= cols.div_ceil(4) * 4 {
+                fixed::dot_i8(bytemuck::cast_slice(&row[..cols]), &x)
+            } else {
+                0
+            };
+            prop_assert_eq!(sum, want, "row {} of {}", r, rows);
+        }
+    }
+
     #[test]
     fn smlald_i16_kernel_equals_the_portable_one(
         rows in proptest::collection::vec(proptest::collection::vec(any::<i16>(), 0..48), 3),
