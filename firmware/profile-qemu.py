@@ -20,7 +20,10 @@ from pathlib import Path
 def main():
     here = Path(__file__).resolve().parent
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--elf", default=str(here / "target/thumbv7em-none-eabihf/release/aps-firmware-demo"))
+    # The ELF run-qemu.sh built last: `release` (f32) or `release-size` (the integer variants).
+    built = [here / f"target/thumbv7em-none-eabihf/{prof}/aps-firmware-demo" for prof in ("release", "release-size")]
+    newest = max((e for e in built if e.exists()), key=lambda e: e.stat().st_mtime, default=built[0])
+    p.add_argument("--elf", default=str(newest))
     p.add_argument("--decisions", type=int, default=45)
     p.add_argument("--top", type=int, default=15)
     a = p.parse_args()

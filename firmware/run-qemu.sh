@@ -24,16 +24,18 @@ if ! rustup target list --installed 2>/dev/null | grep -x thumbv7em-none-eabihf 
   exit 2
 fi
 
+# f32 is built for speed (`release`); the integer variants, the small ones, for size
+# (`release-size`: the harness at opt-level z, the runtime at 3; see Cargo.toml).
 case "${1:-f32}" in
-  f32) features=() ;;
-  int8) features=(--features int8) ;;
-  int8-compact) features=(--features int8-compact) ;;
+  f32) features=(); profile=release ;;
+  int8) features=(--features int8); profile=release-size ;;
+  int8-compact) features=(--features int8-compact); profile=release-size ;;
   *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32, int8 or int8-compact)" >&2; exit 2 ;;
 esac
 echo "run-qemu.sh: variant ${1:-f32}"
-cargo build --release "${features[@]}"
+cargo build --profile "$profile" "${features[@]}"
 # Honour CARGO_TARGET_DIR (relative paths are relative to this directory, as cargo reads them).
-elf="${CARGO_TARGET_DIR:-target}/thumbv7em-none-eabihf/release/aps-firmware-demo"
+elf="${CARGO_TARGET_DIR:-target}/thumbv7em-none-eabihf/$profile/aps-firmware-demo"
 
 if command -v arm-none-eabi-size >/dev/null 2>&1; then size_tool=arm-none-eabi-size
 elif command -v llvm-size >/dev/null 2>&1; then size_tool=llvm-size

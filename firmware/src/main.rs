@@ -21,10 +21,56 @@
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::SYST;
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprint, hprintln};
-use panic_semihosting as _;
+use cortex_m_semihosting::{debug, hio};
 use runtime::format::Crc32;
 use runtime::{AgentState, Policy};
+use ufmt::{uwrite, uwriteln};
+
+/// Semihosting's stdout as a `ufmt` writer: the image links no `core::fmt` (its formatting
+/// machinery is ≈ 6 KB of flash), and the runtime's errors print through their `uDebug`.
+struct Console(Option<hio::HostStream>);
+
+impl Console {
+    fn open() -> Self {
+        Console(hio::hstdout().ok())
+    }
+}
+
+impl ufmt::uWrite for Console {
+    type Error = ();
+
+    fn write_str(&mut self, s: &str) -> Result<(), ()> {
+        self.0.as_mut().ok_or(())?.write_all(s.as_bytes())
+    }
+}
+
+/// Prints over semihosting, ignoring a host that does not listen.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        let _ = uwrite!(Console::open(), $($arg)*);
+    }};
+}
+
+/// [`say!`] and a newline.
+macro_rules! sayln {
+    ($($arg:tt)*) => {{
+        let _ = uwriteln!(Console::open(), $($arg)*);
+    }};
+}
+
+/// A panic (none is expected: the runtime reports bad input as errors) prints where it
+/// happened and fails the run.
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    match info.location() {
+        Some(at) => sayln!("PANIC at {}:{}", at.file(), at.line()),
+        None => sayln!("PANIC"),
+    }
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
 
 /// Aligns embedded data so the tensor section sits at a 16-byte boundary in flash.
 #[repr(C, align(16))]
@@ -137,7 +183,7 @@ fn ticks_since(start: u32) -> u32 {
 }
 
 fn fail(msg: &str) -> ! {
-    hprintln!("FAIL: {}", msg);
+    sayln!("FAIL: {}", msg);
     debug::exit(debug::EXIT_FAILURE);
     loop {
         cortex_m::asm::wfi();
@@ -203,7 +249,7 @@ fn main() -> ! {
     let t = SYST::get_current();
     cortex_m::asm::delay(CAL);
     let cal_ticks = ticks_since(t).max(1);
-    hprintln!(
+    sayln!(
         "calibration: delay({}) = {} instructions = {} SysTick ticks",
         CAL,
         CAL_INSTRUCTIONS,
@@ -213,12 +259,12 @@ fn main() -> ! {
 
     let t = SYST::get_current();
     let policy = Policy::from_bytes(&WEIGHTS.0).unwrap_or_else(|e| {
-        hprintln!("load error: {}", e);
+        sayln!("load error: {:?}", e);
         fail("weights.bin refused")
     });
     let load_ticks = ticks_since(t);
     let spec = *policy.spec();
-    hprintln!(
+    sayln!(
         "policy: d_o {} actions {} agents {} d_h {} d_e {}; {} weight bytes, {} MACs/decision; load+validate {} instructions",
         spec.obs_dim,
         spec.n_actions,
@@ -231,7 +277,7 @@ fn main() -> ! {
     );
 
     // Episode header.
-    hprintln!("variant: {}", variant::NAME);
+    sayln!("variant: {}", variant::NAME);
     if EPISODE.get(..4) != Some(variant::MAGIC.as_slice()) {
         fail("episode.bin: bad magic");
     }
@@ -256,7 +302,7 @@ fn main() -> ! {
     let (mut total_ticks, mut min_ticks, mut max_ticks) = (0u64, u32::MAX, 0u32);
     let mut at = 20;
     for step in 0..steps {
-        hprint!("step {:2}: actions", step);
+        say!("step {}{}: actions", if step < 10 { " " } else { "" }, step);
         for (agent, (slot, last_action)) in states
             .iter_mut()
             .zip(last.iter_mut())
@@ -297,7 +343,7 @@ fn main() -> ! {
             let ticks = ticks_since(t);
 
             let decision = decision.unwrap_or_else(|e| {
-                hprintln!("\nact error: {}", e);
+                sayln!("\nact error: {:?}", e);
                 fail("act refused the recorded input")
             });
             for &v in &q[..n_actions] {
@@ -309,18 +355,18 @@ fn main() -> ! {
             decisions += 1;
             *last_action = Some(decision);
             if decision == expected {
-                hprint!(" {}", decision);
+                say!(" {}", decision);
             } else {
                 mismatches += 1;
-                hprint!(" {}(host {})", decision, expected);
+                say!(" {}(host {})", decision, expected);
             }
         }
-        hprintln!("");
+        sayln!("");
     }
     let host_crc = u32_at(EPISODE, at).unwrap_or_else(|| fail("episode.bin: no Q checksum"));
     let q_crc = crc.finish();
 
-    hprintln!(
+    sayln!(
         "instructions per decision: mean {} min {} max {} ({} decisions)",
         to_instructions((total_ticks / decisions.max(1)) as u32),
         to_instructions(min_ticks),
@@ -355,25 +401,25 @@ fn main() -> ! {
     if d.is_err() {
         fail("act on the first record");
     }
-    hprintln!(
+    sayln!(
         "per-agent state: {} bytes; peak stack: {} bytes (whole program), {} bytes (one act call)",
         core::mem::size_of::<AgentState<H>>(),
         peak,
         act_stack
     );
-    hprintln!(
+    sayln!(
         "Q-bits CRC-32: device {:#010x}, host {:#010x}",
         q_crc,
         host_crc
     );
     if mismatches == 0 && q_crc == host_crc {
-        hprintln!(
+        sayln!(
             "PASS: {} decisions, actions and Q-value bits identical to the host",
             decisions
         );
         debug::exit(debug::EXIT_SUCCESS);
     } else {
-        hprintln!("FAIL: {} action mismatches", mismatches);
+        sayln!("FAIL: {} action mismatches", mismatches);
         debug::exit(debug::EXIT_FAILURE);
     }
     loop {

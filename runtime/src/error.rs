@@ -14,6 +14,7 @@ use crate::format::{NumericKind, Shape, TensorId};
 /// The checks run in this order, so a file with several faults reports the first:
 /// length of the fixed preamble, magic, version, declared total length, checksum, header
 /// decoding, numeric kind, dimensions, tensor table, tensor section size, finite weights.
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum LoadError {
@@ -132,6 +133,7 @@ pub enum LoadError {
 }
 
 /// A model dimension named in [`LoadError::InvalidDimension`] and [`ActError`] context.
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum Dim {
@@ -148,6 +150,7 @@ pub enum Dim {
 }
 
 /// A call to [`Policy::act`](crate::Policy::act) that was refused; the state is left untouched.
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum ActError {
@@ -233,6 +236,7 @@ pub enum ActError {
 }
 
 /// An array of a batched call ([`Policy::act_batch`](crate::Policy::act_batch)).
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum BatchPart {
@@ -253,6 +257,7 @@ pub enum BatchPart {
 /// A refused batched call ([`Policy::act_batch`](crate::Policy::act_batch)): which agent (batch
 /// index) and why. `agent` is `None` for an array of the wrong length
 /// ([`ActError::BatchLength`]).
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchError {
     /// The batch index of the refused agent (`None`: the whole batch's shape).

@@ -69,6 +69,7 @@ pub const MAX_DIM: u32 = 4096;
 pub const MAX_TENSORS: usize = 16;
 
 /// Numeric kind of the tensor section (the header's `numeric_kind` byte).
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum NumericKind {
@@ -164,6 +165,7 @@ pub struct ModelSpec {
 }
 
 /// Identity of a tensor in the table (see the module doc for shapes).
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 #[repr(u8)]
@@ -229,6 +231,7 @@ impl TensorId {
 }
 
 /// Shape of a tensor: `rows × cols` (a bias has `cols = 1`).
+#[cfg_attr(feature = "ufmt", derive(ufmt::derive::uDebug))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shape {
     /// Rows (output features).
