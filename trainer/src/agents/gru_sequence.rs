@@ -136,7 +136,13 @@ pub fn forward_from(
             job.gates = gates;
         }
     }
-    run_parts(jobs, |job| job.run(gi, w_hh, b_hh, rows, steps));
+    let w_host = w_hh
+        .clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor"); // [H, 3H]
+    let w = HostMatrix::row_major(&w_host, hidden, three_h);
+    run_parts(jobs, |job| job.run(gi, w, b_hh, rows, steps));
     GruTape {
         rows,
         hidden,
@@ -220,17 +226,17 @@ struct ForwardRows<'a> {
 }
 
 impl ForwardRows<'_> {
-    fn run(mut self, gi: &[f32], w_hh: &Tensor<2>, b_hh: &[f32], rows: usize, steps: usize) {
-        let [hidden, three_h] = w_hh.dims();
-        let device = w_hh.device();
+    fn run(mut self, gi: &[f32], w_hh: HostMatrix<'_>, b_hh: &[f32], rows: usize, steps: usize) {
+        let (hidden, three_h) = (w_hh.rows, w_hh.cols);
         let m = self.range.len();
         let mut scratch = [(); 4].map(|_| vec![0.0f32; hidden]);
+        let mut gh = vec![0.0f32; m * three_h]; // [m, 3H], rewritten every step
         let arch = pulp::Arch::new();
         for s in 0..steps {
             let (done, rest) = self.h.split_at_mut(s + 1);
             let h_prev: &[f32] = done[s]; // [m, H]
             let h_next = &mut rest[0]; // [m, H]
-            let gh = matmul_plain(h_prev, m, w_hh, &device); // [m, 3H]
+            w_hh.left_multiply(h_prev, m, &mut gh); // [m, 3H]
             let gi_s =
                 &gi[(s * rows + self.range.start) * three_h..(s * rows + self.range.end) * three_h]; // [m, 3H]
             arch.dispatch(ForwardGates {
@@ -357,7 +363,12 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
     );
     assert_eq!(dh_out.len(), steps * step_len, "dh_out must be [S, R, H]");
     let device = w_hh.device();
-    let w_t = w_hh.clone().transpose(); // [3H, H]
+    let w_host = w_hh
+        .clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor"); // [H, 3H]
+    let w_t = HostMatrix::row_major(&w_host, hd, three_h).transposed(); // [3H, H]
     let mut dgi = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
     let mut dgh = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
     let parts = row_parts(rows, threads);
@@ -368,7 +379,7 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
         .zip(split_steps(&mut dgh, &parts, three_h))
         .map(|((range, dgi), dgh)| BackwardRows { range, dgi, dgh })
         .collect();
-    run_parts(jobs, |job| job.run(tape, dh_out, &w_t));
+    run_parts(jobs, |job| job.run(tape, dh_out, w_t));
     // dW_hh = Σ_s h_{s}ᵀ dgh_s: one [H, S·R]·[S·R, 3H] matmul; db_hh = Σ rows of dgh.
     let h_prev_all = Tensor::<2>::from_data(
         TensorData::new(tape.h[..steps * step_len].to_vec(), [steps * rows, hd]),
@@ -394,12 +405,12 @@ struct BackwardRows<'a> {
 }
 
 impl BackwardRows<'_> {
-    fn run(mut self, tape: &GruTape, dh_out: &[f32], w_t: &Tensor<2>) {
+    fn run(mut self, tape: &GruTape, dh_out: &[f32], w_t: HostMatrix<'_>) {
         let (rows, hd, steps) = (tape.rows, tape.hidden, tape.steps);
         let step_len = rows * hd;
-        let device = w_t.device();
         let m = self.range.len();
         let mut carry = vec![0.0f32; m * hd]; // dL/dh_{s+1} through the recurrence, [m, H]
+        let mut via_w = vec![0.0f32; m * hd]; // dgh_s · W_hhᵀ, [m, H], rewritten every step
         let arch = pulp::Arch::new();
         for s in (0..steps).rev() {
             let at = s * step_len;
@@ -418,7 +429,7 @@ impl BackwardRows<'_> {
                 dgh: self.dgh[s],
             });
             if s > 0 {
-                let via_w = matmul_plain(self.dgh[s], m, w_t, &device); // [m, H]
+                w_t.left_multiply(self.dgh[s], m, &mut via_w); // [m, H]
                 for (c, v) in carry.iter_mut().zip(&via_w) {
                     *c += v;
                 }
@@ -503,17 +514,98 @@ impl pulp::WithSimd for BackwardGates<'_> {
     }
 }
 
-/// `x · w` on `device` for a row-major `x` of `rows` rows.
-///
-/// # Shapes
-/// - `x`: `[R, K]` flattened, `w`: `[K, M]` → `[R, M]` flattened
-fn matmul_plain(x: &[f32], rows: usize, w: &Tensor<2>, device: &Device) -> Vec<f32> {
-    let k = w.dims()[0];
-    let x = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [rows, k]), device);
-    x.matmul(w.clone())
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor")
+/// A `[rows, cols]` f32 matrix on the host as the strides gemm reads it with: row-major, or
+/// the transpose of a row-major one (a view, no copy).
+#[derive(Debug, Clone, Copy)]
+struct HostMatrix<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> HostMatrix<'a> {
+    /// `data` as a row-major `[rows, cols]` matrix.
+    fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "matrix data must be [rows, cols]");
+        HostMatrix {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
+    }
+
+    /// The transpose, `[cols, rows]`, reading the same data.
+    fn transposed(self) -> Self {
+        HostMatrix {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// `out = x · self` for a row-major `x` of `m` rows, through the `gemm` crate with the
+    /// arguments burn-flex's `matmul` passes it for these operands (the same strides, and
+    /// its parallelism rule: rayon from 192³ multiply-adds), so the sums are the ones the
+    /// burn matmul gave, bit for bit — without its per-call tensor round trip (an input
+    /// copy, a zeroed output that flex copies again to realign it, and an output copy).
+    ///
+    /// # Shapes
+    /// - `x`: `[m, rows]` flattened; `out`: `[m, cols]` flattened, overwritten
+    fn left_multiply(&self, x: &[f32], m: usize, out: &mut [f32]) {
+        let (k, n) = (self.rows, self.cols);
+        assert_eq!(x.len(), m * k, "x must be [m, K]");
+        assert_eq!(out.len(), m * n, "out must be [m, N]");
+        if m == 0 || n == 0 {
+            return;
+        }
+        if k == 0 {
+            out.fill(0.0);
+            return;
+        }
+        let last = (k - 1) * self.row_stride + (n - 1) * self.col_stride;
+        assert!(last < self.data.len(), "matrix strides run past its data");
+        let parallelism = if m.saturating_mul(n).saturating_mul(k) >= 192 * 192 * 192 {
+            gemm::Parallelism::Rayon(0)
+        } else {
+            gemm::Parallelism::None
+        };
+        let stride = |v: usize| isize::try_from(v).expect("stride fits isize");
+        // SAFETY: gemm reads `x` as `[m, k]` with strides (k, 1) — inside `x`, whose length is
+        // `m·k` (asserted) — and `self.data` at `i·row_stride + j·col_stride` for `i < k`,
+        // `j < n`, whose largest offset `last` is inside it (asserted); it writes `out` as
+        // `[m, n]` with strides (n, 1), inside `out` (`m·n`, asserted), which no other
+        // reference aliases (`&mut`). `read_dst = false`: `out`'s old values are not read.
+        #[allow(unsafe_code)]
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                out.as_mut_ptr(),
+                1,
+                stride(n),
+                false,
+                x.as_ptr(),
+                1,
+                stride(k),
+                self.data.as_ptr(),
+                stride(self.col_stride),
+                stride(self.row_stride),
+                0.0f32,
+                1.0f32,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+    }
 }
 
 /// The plain-device recurrent weights of a GRU's hidden linear: `W_hh` `[H, 3H]` and `b_hh`
@@ -732,6 +824,47 @@ mod tests {
         let w = cell.hh.weight.val().without_autodiff();
         let b = to_vec(cell.hh.bias.as_ref().unwrap().val().without_autodiff());
         (w, b)
+    }
+
+    /// The recurrence's direct gemm calls give burn's `matmul` bits: `x · W` and `x · Wᵀ`
+    /// (the transposed view), at the recurrence's shapes and above flex's parallel threshold.
+    #[test]
+    fn host_products_equal_burn_matmul_bit_for_bit() {
+        let mut rng = rng_for(11, 0);
+        let device = Device::flex();
+        for (m, k, n) in [(1, 1, 1), (7, 5, 3), (160, 64, 192), (640, 64, 192)] {
+            let mut random = |len: usize| -> Vec<f32> {
+                (0..len).map(|_| rng.random_range(-2.0..2.0)).collect()
+            };
+            let (x, w) = (random(m * k), random(k * n));
+            let w_t_x = random(m * n); // left operand of the transposed product, [m, n]
+            let w_tensor = Tensor::<2>::from_data(TensorData::new(w.clone(), [k, n]), &device);
+            let burn = |x: &[f32], rows: usize, w: Tensor<2>| {
+                let cols = w.dims()[0];
+                let x = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [rows, cols]), &device);
+                to_vec(x.matmul(w))
+            };
+            let host = HostMatrix::row_major(&w, k, n);
+            let mut out = vec![f32::NAN; m * n];
+            host.left_multiply(&x, m, &mut out);
+            let want = burn(&x, m, w_tensor.clone());
+            assert!(
+                out.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "x·W {m}x{k}x{n}"
+            );
+            let mut out_t = vec![f32::NAN; m * k];
+            host.transposed().left_multiply(&w_t_x, m, &mut out_t);
+            let want_t = burn(&w_t_x, m, w_tensor.transpose());
+            assert!(
+                out_t
+                    .iter()
+                    .zip(&want_t)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "x·Wᵀ {m}x{n}x{k}"
+            );
+        }
     }
 
     #[test]
