@@ -3,8 +3,9 @@
 //! The learner's hot loop is the recurrence: per step one `[R, H]·[H, 3H]` matmul and ~15
 //! element-wise ops over `[R, H]`. Recorded op by op in burn's autodiff graph, that is ~1 000
 //! graph nodes per update, a full-size zero tensor per `chunk` in backward and scalar `libm`
-//! `tanhf`/`expf` for every gate. Here the recurrence runs on plain buffers instead: the matmuls
-//! stay burn's (flex's gemm), the gates are one fused loop with vectorisable `exp`/`tanh`
+//! `tanhf`/`expf` for every gate. Here the recurrence runs on plain buffers instead: the per-step
+//! matmuls call flex's gemm directly with flex's arguments (burn's bits without a tensor round
+//! trip per step: `HostMatrix`), the gates are one fused loop with vectorisable `exp`/`tanh`
 //! ([`crate::agents::fast_math`]), and the backward is the textbook GRU BPTT, checked against
 //! burn's autodiff in the tests below.
 //!
