@@ -125,6 +125,11 @@ enum Command {
         /// --loop: seconds to time.
         #[arg(long, default_value_t = 30.0, requires = "whole_loop")]
         seconds: f64,
+        /// --loop: warm up until the replay buffer is full (`buffer_size` episodes), so the
+        /// timing is the steady state of a long run; without it the timing starts after the
+        /// first updates, while the buffer still grows.
+        #[arg(long, requires = "whole_loop")]
+        fill_buffer: bool,
         /// --loop: config overrides on top of `trainer run`'s defaults (repeatable); with
         /// --dump-update --algo mappo|ippo, `ppo_chunk_length` is read from them.
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -594,6 +599,7 @@ fn main() -> anyhow::Result<()> {
             whole_loop: true,
             map,
             seconds,
+            fill_buffer,
             set,
             backend,
             algo,
@@ -606,7 +612,12 @@ fn main() -> anyhow::Result<()> {
             for s in &set {
                 cfg.set(s)?;
             }
-            let report = training::bench_loop(cfg, seconds)?;
+            let warmup = if fill_buffer {
+                training::LoopWarmup::FullBuffer
+            } else {
+                training::LoopWarmup::FirstUpdates
+            };
+            let report = training::bench_loop(cfg, seconds, warmup)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
         }
         Command::Bench {

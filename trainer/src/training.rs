@@ -602,6 +602,8 @@ pub struct LoopReport {
     pub overlap: bool,
     /// Env steps of the warm-up (not timed).
     pub warmup_env_steps: u64,
+    /// Episodes in the replay buffer when the timing started (0 on-policy).
+    pub warmup_buffer_episodes: usize,
     /// Seconds timed.
     pub timed_s: f64,
     /// Env steps in the timed window.
@@ -626,9 +628,20 @@ pub struct LoopReport {
     pub act_ms_per_iteration: f64,
 }
 
-/// Runs the training loop of `cfg` for about `seconds` of wall time after a warm-up (the buffer
-/// filled and three updates made), in a temporary run directory that is removed afterwards.
-pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
+/// How long [`bench_loop`] warms up before it times.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopWarmup {
+    /// Until the first three updates: the buffer holds a batch (the loop's speed early in a
+    /// run, while the replay buffer still grows and its memory is first touched).
+    FirstUpdates,
+    /// Until the replay buffer holds `buffer_size` episodes, and three updates: the steady
+    /// state of the rest of a long run (on-policy learners: as `FirstUpdates`).
+    FullBuffer,
+}
+
+/// Runs the training loop of `cfg` for about `seconds` of wall time after `warmup`, in a
+/// temporary run directory that is removed afterwards.
+pub fn bench_loop(cfg: Config, seconds: f64, warmup: LoopWarmup) -> Result<LoopReport, TrainError> {
     cfg.validate()?;
     let root = std::env::temp_dir().join(format!(
         "aps-bench-loop-{}-{}",
@@ -638,11 +651,19 @@ pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
     let dir = RunDir::create_at(&root, &cfg)?;
     let result = (|| {
         let mut trainer = Trainer::new(dir, cfg.clone(), None, EnvSource::Registry)?;
+        let buffered = |t: &Trainer| t.experience.replay().map_or(0, |b| b.len());
+        let target = match warmup {
+            LoopWarmup::FirstUpdates => 0,
+            LoopWarmup::FullBuffer => cfg.buffer_size,
+        };
         let mut warm_updates = 0;
-        while warm_updates < 3 {
+        while warm_updates < 3
+            || (trainer.experience.replay().is_some() && buffered(&trainer) < target)
+        {
             let epsilon = trainer.schedule.value(trainer.state.t_env);
             warm_updates += usize::from(trainer.iterate(epsilon)?.stats.is_some());
         }
+        let warmup_buffer_episodes = buffered(&trainer);
         let (t0, u0) = (trainer.state.t_env, trainer.learner.updates());
         let (mut act, mut learn, mut wall) = (0.0, 0.0, 0.0);
         let mut iterations = 0u64;
@@ -665,6 +686,7 @@ pub fn bench_loop(cfg: Config, seconds: f64) -> Result<LoopReport, TrainError> {
             batch_size: cfg.batch_size,
             overlap,
             warmup_env_steps: t0,
+            warmup_buffer_episodes,
             timed_s: wall,
             env_steps,
             updates,

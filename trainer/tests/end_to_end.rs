@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use serde_json::Value;
-use trainer::training::{self, Progress};
+use trainer::training::{self, LoopWarmup, Progress};
 use trainer::{Algo, Config};
 
 fn quiet(_: &Progress) {}
@@ -676,7 +676,7 @@ fn learner_threads_do_not_change_a_run() {
 /// time shares are fractions.
 #[test]
 fn the_loop_bench_times_real_updates() {
-    let report = training::bench_loop(tiny_3m("qmix"), 0.5).unwrap();
+    let report = training::bench_loop(tiny_3m("qmix"), 0.5, LoopWarmup::FirstUpdates).unwrap();
     assert!(
         report.warmup_env_steps > 0 && report.env_steps > 0,
         "{report:?}"
@@ -701,7 +701,23 @@ fn the_loop_bench_times_real_updates() {
             ..tiny_3m("qmix")
         },
         0.1,
+        LoopWarmup::FirstUpdates,
     )
     .unwrap_err();
     assert!(err.to_string().contains("no_such_map"), "{err}");
+}
+
+/// `trainer bench --loop --fill-buffer`: the timing starts with the replay buffer full.
+#[test]
+fn the_loop_bench_can_start_from_a_full_buffer() {
+    let cfg = Config {
+        buffer_size: 40,
+        ..tiny_3m("qmix")
+    };
+    let early = training::bench_loop(cfg.clone(), 0.2, LoopWarmup::FirstUpdates).unwrap();
+    let full = training::bench_loop(cfg, 0.2, LoopWarmup::FullBuffer).unwrap();
+    assert!(early.warmup_buffer_episodes < 40, "{early:?}");
+    assert_eq!(full.warmup_buffer_episodes, 40, "{full:?}");
+    assert!(full.warmup_env_steps > early.warmup_env_steps, "{full:?}");
+    assert!(full.updates > 0, "{full:?}");
 }
