@@ -258,41 +258,122 @@ fn rows_holding(weights: &[u8], stride: usize, groups: usize) -> usize {
     }
 }
 
+/// A layer's requantisation pairs `(m, shift)` (two little-endian `i32`) and `i32` biases,
+/// every shift in `33..=62`, for [`layer_sums`] to finish the rows with:
+/// `out[r] = sat(((hi(acc · m) + 2^(s−33)) >> (s−32)) + b)` =
+/// [`crate::fixed::requantize`]`(acc, m, s)` saturating-plus the bias (other shifts give an
+/// unspecified value, never a memory fault).
+#[derive(Debug, Clone, Copy)]
+pub struct HighWordFinish<'a> {
+    /// One pair per row.
+    pub pairs: &'a [[u8; 8]],
+    /// One bias per row.
+    pub bias: &'a [[u8; 4]],
+}
+
 /// The `i8` sums of a whole stored layer: `out[r] = Σ_{g < groups}` (word `g` of row `r`) ·
 /// (pair `g` of `packed`), row `r` starting at byte `r · stride` of `weights`, for the rows
 /// `out` has (those `weights` does not hold, with `groups` words each, are 0; `groups` is cut
 /// to what `packed` holds). With `packed` = [`pack_i8_operand`]`(x)`, `groups` = all of `x`'s
 /// groups and rows of at least `4 · groups` bytes, `out[r]` = [`crate::fixed::dot_i8`] of row
 /// `r` and `x`, bit for bit. On the M4 one assembly loop walks the layer three rows at a time.
-pub fn layer_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+///
+/// With `finish`, the rows of whole triples (as many as `finish` has pairs and biases for) are
+/// also requantised and biased in the same loop; returns how many leading rows are finished
+/// (0 without `finish`; the rest hold plain sums).
+pub fn layer_sums(
+    weights: &[u8],
+    stride: usize,
+    packed: &[u32],
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) -> usize {
     let groups = groups.min(packed.len() / 2);
     let held = rows_holding(weights, stride, groups).min(out.len());
     let (computed, beyond) = out.split_at_mut(held);
     beyond.fill(0);
     let (triples, rest) = computed.split_at_mut(held / 3 * 3);
-    three_row_sums(weights, stride, packed, groups, triples);
+    // (The M4 reads each pair with one `LDRD`, which needs a 4-byte aligned address: weights
+    // handed over at an odd address keep their sums, and the caller finishes them.)
+    let finish = finish.filter(|f| {
+        f.pairs.len() >= triples.len()
+            && f.bias.len() >= triples.len()
+            && (f.pairs.as_ptr() as usize).is_multiple_of(4)
+    });
+    three_row_sums(weights, stride, packed, groups, finish, triples);
     for (r, o) in rest.iter_mut().enumerate() {
         let row = weights.get((triples.len() + r) * stride..).unwrap_or(&[]);
         let mut one = [0i32; 3];
         // The same kernel with the three rows on one (stride 0).
-        three_row_sums(row, 0, packed, groups, &mut one);
+        three_row_sums(row, 0, packed, groups, None, &mut one);
         *o = one[0];
+    }
+    if finish.is_some() {
+        triples.len()
+    } else {
+        0
     }
 }
 
 /// [`layer_sums`] for `out.len() / 3` triples of rows that `weights` holds (the caller has
-/// checked): the portable twin of the M4's loop.
+/// checked), finished with `finish` when given (the caller has checked it covers them): the
+/// portable twin of the M4's loop.
 #[cfg(not(aps_dsp))]
-fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+fn three_row_sums(
+    weights: &[u8],
+    stride: usize,
+    packed: &[u32],
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) {
     for (t, block) in out.chunks_exact_mut(3).enumerate() {
         let row = |k: usize| weights.get((3 * t + k) * stride..).unwrap_or(&[]);
         block.copy_from_slice(&dot3_groups([row(0), row(1), row(2)], packed, groups));
+    }
+    if let Some(f) = finish {
+        for ((o, pair), bias) in out.iter_mut().zip(f.pairs).zip(f.bias) {
+            let (m, shift) = crate::fixed::decode_pair(pair);
+            *o = crate::fixed::requantize_high_word(*o, m, shift)
+                .saturating_add(i32::from_le_bytes(*bias));
+        }
     }
 }
 
 /// Two groups (24 multiply-accumulates) of the M4's layer loop per copy: rows `b` and `c` are
 /// addressed from row `a`'s pointer (`r3`) by the stride (`r4`, and `r4 << 1`), which frees
 /// the registers for one loop over the whole layer.
+/// Requantises and biases the sum in register `$acc` with the next pair (`r5`) and bias
+/// (`r12`), both pointers post-incremented; `r11` holds 1.
+#[cfg(aps_dsp)]
+macro_rules! finish_row {
+    ($acc:literal) => {
+        concat!(
+            "ldrd r8, r9, [r5], #8\n",
+            "sub r9, r9, #33\n",
+            "lsl r10, r11, r9\n",
+            "smmla ",
+            $acc,
+            ", ",
+            $acc,
+            ", r8, r10\n",
+            "add r9, r9, #1\n",
+            "asr ",
+            $acc,
+            ", ",
+            $acc,
+            ", r9\n",
+            "ldr r10, [r12], #4\n",
+            "qadd ",
+            $acc,
+            ", ",
+            $acc,
+            ", r10\n",
+        )
+    };
+}
+
 #[cfg(aps_dsp)]
 macro_rules! one_group {
     () => {
@@ -323,7 +404,14 @@ macro_rules! one_group {
 /// per inner iteration (2 instructions of loop control), and 18 instructions per triple to
 /// reset the sums, store them with one `STM` and step to the next three rows.
 #[cfg(aps_dsp)]
-fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, out: &mut [i32]) {
+fn three_row_sums(
+    weights: &[u8],
+    stride: usize,
+    packed: &[u32],
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) {
     let triples = out.len() / 3;
     if triples == 0 {
         return;
@@ -336,16 +424,27 @@ fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, 
         return;
     }
     // Loop state the assembly reloads per triple: packed base, group count, the step from the
-    // end of row a's groups to the next triple, triples left, where the next sums go.
+    // end of row a's groups to the next triple, triples left, where the next sums go, and the
+    // next requantisation pair and bias (0: no finishing).
     let step = (3 * stride).wrapping_sub(4 * groups);
-    let mut state: [usize; 5] = [packed.as_ptr() as usize, groups, step, triples, 0];
+    let mut state: [usize; 7] = [packed.as_ptr() as usize, groups, step, triples, 0, 0, 0];
     state[4] = out.as_mut_ptr() as usize;
+    if let Some(f) = finish {
+        if f.pairs.len() < 3 * triples || f.bias.len() < 3 * triples {
+            out.fill(0);
+            return;
+        }
+        state[5] = f.pairs.as_ptr() as usize;
+        state[6] = f.bias.as_ptr() as usize;
+    }
     // SAFETY: the reads are inside `weights` (checked just above: `3 · triples` rows of
     // `groups` words at multiples of `stride`; unaligned `LDR` is allowed on ARMv7-M, whose
     // reset value of CCR.UNALIGN_TRP is 0 and which the crate never changes) and inside
     // `packed` (`groups` pairs; `LDRD` gets the 4-byte alignment of a `u32` slice). The
     // writes are `3 · triples` words of `out` (`STM` of the three sums, aligned `i32`s) and
-    // the `state` words, both exclusively borrowed here. Every register it changes is
+    // the `state` words, both exclusively borrowed here. With `finish` it also reads
+    // `3 · triples` pairs (8 bytes each, `LDRD`: `layer_sums` passes only 4-byte aligned
+    // pairs) and biases (`LDR`) from `finish`'s slices, whose lengths are checked above. Every register it changes is
     // declared (inputs consumed as `=> _`, the others `out`), the flags too; no stack.
     #[allow(unsafe_code)]
     unsafe {
@@ -368,6 +467,19 @@ fn three_row_sums(weights: &[u8], stride: usize, packed: &[u32], groups: usize, 
             "subs r8, r8, #1",
             "bne 4b",
             "5:",
+            // Finishing (pairs pointer non-zero): per row, m and s from the pair, then
+            // SMMLA = hi(acc · m) + 2^(s−33), ASR by s − 32, QADD the bias.
+            "ldr r5, [lr, #20]",
+            "cmp r5, #0",
+            "beq 6f",
+            "ldr r12, [lr, #24]",
+            "movs r11, #1",
+            finish_row!("r0"),
+            finish_row!("r1"),
+            finish_row!("r2"),
+            "str r5, [lr, #20]",
+            "str r12, [lr, #24]",
+            "6:",
             "ldr r10, [lr, #16]",
             "stmia r10!, {{r0, r1, r2}}",
             "str r10, [lr, #16]",

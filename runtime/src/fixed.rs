@@ -128,7 +128,7 @@ const HIGH_WORD_SHIFTS: core::ops::RangeInclusive<u32> = 33..=62;
 /// [`requantize`] for `shift` in `33..=62` (other shifts give an unspecified value; the
 /// caller checks).
 #[inline]
-fn requantize_high_word(acc: i32, m: i32, shift: u32) -> i32 {
+pub(crate) fn requantize_high_word(acc: i32, m: i32, shift: u32) -> i32 {
     // |acc · m| < 2^62, so |hi| ≤ 2^30 and hi + 2^29 cannot overflow.
     let hi = ((i64::from(acc) * i64::from(m)) >> 32) as i32;
     hi.wrapping_add(1i32.wrapping_shl(shift.wrapping_sub(33)))
@@ -328,23 +328,31 @@ impl<'x> Operand<'x> {
 
     /// On the M4, `out[r]` = [`dot_i8`] of these values with row `r` of a stored layer (rows
     /// of `row_len` bytes, `stride` apart from `weights[0]`) in one loop over the layer
-    /// ([`crate::dsp::layer_sums`]), and `true`; `false`, with nothing written, elsewhere or
-    /// when the packed values do not cover `x` or a row cannot hold its zero-filled last
-    /// group (the row-wise kernels then serve).
+    /// ([`crate::dsp::layer_sums`], which also finishes the leading rows with `finish`), and
+    /// how many leading rows are finished; `None`, with nothing written, elsewhere or when the
+    /// packed values do not cover `x` or a row cannot hold its zero-filled last group (the
+    /// row-wise kernels then serve).
     #[inline]
     pub fn layer_sums(
         &self,
         weights: &[u8],
         stride: usize,
         row_len: usize,
+        finish: Option<crate::dsp::HighWordFinish<'_>>,
         out: &mut [i32],
-    ) -> bool {
+    ) -> Option<usize> {
         let groups = self.x.len().div_ceil(4);
         if !cfg!(aps_dsp) || groups > self.packed.len() / 2 || groups * 4 > row_len {
-            return false;
+            return None;
         }
-        crate::dsp::layer_sums(weights, stride, self.packed, groups, out);
-        true
+        Some(crate::dsp::layer_sums(
+            weights,
+            stride,
+            self.packed,
+            groups,
+            finish,
+            out,
+        ))
     }
 }
 
@@ -423,7 +431,9 @@ pub const fn row_stride(cols: usize, elem_bytes: usize) -> usize {
 pub struct QLinear<'a> {
     rows: usize,
     cols: usize,
-    elem_bytes: usize,
+    /// 1 or 2 (a byte, so that with `high_word` the view stays nine words: the C interface
+    /// embeds a policy in fixed storage).
+    elem_bytes: u8,
     /// `(m, shift)` of each row, as stored (two little-endian `i32`).
     requant: &'a [[u8; 8]],
     weights: &'a [u8],
@@ -461,7 +471,7 @@ impl<'a> QLinear<'a> {
         Some(QLinear {
             rows,
             cols,
-            elem_bytes,
+            elem_bytes: elem_bytes as u8, // 1 or 2, checked above
             requant,
             weights,
             bias: bias.as_chunks::<4>().0,
@@ -481,7 +491,7 @@ impl<'a> QLinear<'a> {
 
     /// Bytes per stored element: 1 (`i8`) or 2 (`i16`).
     pub fn elem_bytes(&self) -> usize {
-        self.elem_bytes
+        usize::from(self.elem_bytes)
     }
 
     /// Row `r`'s element bytes (empty when out of range). `r · stride` cannot overflow for
@@ -491,8 +501,8 @@ impl<'a> QLinear<'a> {
         if r >= self.rows {
             return &[];
         }
-        let len = self.cols * self.elem_bytes;
-        let start = r * row_stride(self.cols, self.elem_bytes);
+        let len = self.cols * self.elem_bytes();
+        let start = r * row_stride(self.cols, self.elem_bytes());
         self.weights.get(start..start + len).unwrap_or(&[])
     }
 
@@ -530,7 +540,7 @@ impl<'a> QLinear<'a> {
     #[inline]
     pub fn rows_i8(&self) -> impl Iterator<Item = &'a [i8]> + 'a {
         self.weights
-            .chunks_exact(row_stride(self.cols, self.elem_bytes))
+            .chunks_exact(row_stride(self.cols, self.elem_bytes()))
             .map(|row| -> &'a [i8] { bytemuck::cast_slice(row) })
     }
 
@@ -543,8 +553,13 @@ impl<'a> QLinear<'a> {
         let rows = out.len().min(self.rows);
         let out = out.get_mut(..rows).unwrap_or(&mut []);
         let stride = row_stride(self.cols, 1);
-        if x.layer_sums(self.weights, stride, stride, out) {
-            self.finish_all(out);
+        let finish = self.high_word.then_some(crate::dsp::HighWordFinish {
+            pairs: self.requant,
+            bias: self.bias,
+        });
+        if let Some(finished) = x.layer_sums(self.weights, stride, stride, finish, out) {
+            let rest = out.get_mut(finished..).unwrap_or(&mut []);
+            self.finish_rows(finished, rest);
             return;
         }
         let mut weights = self.rows_i8();
@@ -570,7 +585,7 @@ impl<'a> QLinear<'a> {
         let out = out.get_mut(..rows).unwrap_or(&mut []);
         let mut weights = self
             .weights
-            .chunks_exact(row_stride(self.cols, self.elem_bytes))
+            .chunks_exact(row_stride(self.cols, self.elem_bytes()))
             .map(|row| I16Le::new(row, self.cols));
         let requant = self.requant.iter().map(decode_pair);
         let mut outputs = out.iter_mut().zip(requant).zip(self.bias);
@@ -590,7 +605,14 @@ impl<'a> QLinear<'a> {
 
     /// `out[r] = requant(out[r]) + b_r` for the `i8` sums of the first `out.len()` rows.
     fn finish_all(&self, out: &mut [i32]) {
-        let rows = out.iter_mut().zip(self.requant).zip(self.bias);
+        self.finish_rows(0, out);
+    }
+
+    /// [`finish_all`](Self::finish_all) for the rows from `first` on (`out[0]` is row `first`).
+    fn finish_rows(&self, first: usize, out: &mut [i32]) {
+        let requant = self.requant.get(first..).unwrap_or(&[]);
+        let bias = self.bias.get(first..).unwrap_or(&[]);
+        let rows = out.iter_mut().zip(requant).zip(bias);
         if self.high_word {
             for ((o, pair), bias) in rows {
                 let (m, shift) = decode_pair(pair);
@@ -607,7 +629,7 @@ impl<'a> QLinear<'a> {
 
 /// A stored requantisation pair `(m, shift)`; a negative shift (refused on load) reads as 0.
 #[inline]
-fn decode_pair(pair: &[u8; 8]) -> (i32, u32) {
+pub(crate) fn decode_pair(pair: &[u8; 8]) -> (i32, u32) {
     // Two 32-bit loads on the Cortex-M4 (byte-wise destructuring costs eight).
     let (m, shift) = pair.split_at(4);
     let word = |b: &[u8]| b.first_chunk::<4>().map_or(0, |w| i32::from_le_bytes(*w));
@@ -727,16 +749,17 @@ impl<'a> QNet<'a> {
         let l_weights = weights.get(l_start..).unwrap_or(&[]);
         let l_row = stride.saturating_sub(l_start);
         // On the M4: the observation and intention parts, one loop over the layer each.
-        if obs.layer_sums(weights, stride, stride, sums)
-            && (l.values().is_empty() || l.layer_sums(l_weights, stride, l_row, l_sums))
+        if obs
+            .layer_sums(weights, stride, stride, None, sums)
+            .is_some()
+            && (l.values().is_empty()
+                || l.layer_sums(l_weights, stride, l_row, None, l_sums)
+                    .is_some())
         {
-            for ((sum, l_sum), row) in sums.iter_mut().zip(l_sums.iter()).zip(self.fc1.rows_i8()) {
-                *sum = row_sum(row, *sum, if l.values().is_empty() { 0 } else { *l_sum });
+            if l.values().is_empty() {
+                l_sums.fill(0);
             }
-            self.fc1.finish_all(sums);
-            for (y_k, &sum) in y.iter_mut().zip(sums.iter()) {
-                *y_k = relu_i16(sum);
-            }
+            self.fc1_finish(sums, l_sums, [action_col, agent_col], y);
             return;
         }
         let mut rows = self.fc1.rows_i8();
@@ -765,6 +788,30 @@ impl<'a> QNet<'a> {
         }
     }
 
+    /// `y = ReLU(requant(sums + one-hot columns + l_sums) + b)` for `fc1`'s rows, given the
+    /// observation part's sums (`sums`, overwritten) and the intention part's (`l_sums`).
+    /// Not generic: one copy, compiled with the runtime's optimisation settings.
+    #[inline(never)]
+    fn fc1_finish(
+        &self,
+        sums: &mut [i32],
+        l_sums: &[i32],
+        one_hot_cols: [Option<usize>; 2],
+        y: &mut [i16],
+    ) {
+        for ((sum, &l_sum), row) in sums.iter_mut().zip(l_sums).zip(self.fc1.rows_i8()) {
+            let one_hot = one_hot_cols.iter().fold(0i32, |acc, col| {
+                let w = col.and_then(|c| row.get(c)).map_or(0, |&w| i32::from(w));
+                acc.wrapping_add(w * ACT_ONE)
+            });
+            *sum = sum.wrapping_add(one_hot).wrapping_add(l_sum);
+        }
+        self.fc1.finish_all(sums);
+        for (y_k, &sum) in y.iter_mut().zip(sums.iter()) {
+            *y_k = relu_i16(sum);
+        }
+    }
+
     /// `h' = GRUCell(y, h)` in place: both gate layers first, three rows per pass in storage
     /// order (r, z, n chunks), then the gates unit by unit.
     #[inline(never)]
@@ -784,19 +831,7 @@ impl<'a> QNet<'a> {
         } else {
             self.gru_hh.forward_i16(h, gh);
         }
-        let (gi_r, gi_zn) = gi.split_at(d_h.min(gi.len()));
-        let (gi_z, gi_n) = gi_zn.split_at(d_h.min(gi_zn.len()));
-        let (gh_r, gh_zn) = gh.split_at(d_h.min(gh.len()));
-        let (gh_z, gh_n) = gh_zn.split_at(d_h.min(gh_zn.len()));
-        let pre_activations = gi_r.iter().zip(gh_r).zip(gi_z.iter().zip(gh_z));
-        let units = pre_activations.zip(gi_n.iter().zip(gh_n)).zip(h.iter_mut());
-        for (((r_pre, z_pre), (&i_n, &h_n)), h_j) in units {
-            let r = sigmoid_q15(r_pre.0.saturating_add(*r_pre.1));
-            let z = sigmoid_q15(z_pre.0.saturating_add(*z_pre.1));
-            let n = tanh_q15(i_n.saturating_add(mul_q15(r, h_n)));
-            // Every gate has read the old h (the layers above), so h_j is updated in place.
-            *h_j = saturate_i16(n.saturating_add(mul_q15(z, i32::from(*h_j) - n)));
-        }
+        gru_gates(gi, gh, h);
     }
 
     /// `Q[a] = fc2(h)[a]` in Q.12 (0 for an action out of range).
@@ -805,6 +840,27 @@ impl<'a> QNet<'a> {
             return 0;
         }
         self.fc2.finish(a, dot_i8(self.fc2.row_i8(a), h))
+    }
+}
+
+/// The GRU's gates unit by unit, `h` updated in place from the two gate layers' outputs `gi`,
+/// `gh` (`[r, z, n]` chunks of `h.len()` each, Q.12): not generic (one copy, compiled with the
+/// runtime's optimisation settings wherever the caller's generic code is instantiated).
+#[inline(never)]
+fn gru_gates(gi: &[i32], gh: &[i32], h: &mut [i16]) {
+    let d_h = h.len();
+    let (gi_r, gi_zn) = gi.split_at(d_h.min(gi.len()));
+    let (gi_z, gi_n) = gi_zn.split_at(d_h.min(gi_zn.len()));
+    let (gh_r, gh_zn) = gh.split_at(d_h.min(gh.len()));
+    let (gh_z, gh_n) = gh_zn.split_at(d_h.min(gh_zn.len()));
+    let pre_activations = gi_r.iter().zip(gh_r).zip(gi_z.iter().zip(gh_z));
+    let units = pre_activations.zip(gi_n.iter().zip(gh_n)).zip(h.iter_mut());
+    for (((r_pre, z_pre), (&i_n, &h_n)), h_j) in units {
+        let r = sigmoid_q15(r_pre.0.saturating_add(*r_pre.1));
+        let z = sigmoid_q15(z_pre.0.saturating_add(*z_pre.1));
+        let n = tanh_q15(i_n.saturating_add(mul_q15(r, h_n)));
+        // Every gate has read the old h (the layers above), so h_j is updated in place.
+        *h_j = saturate_i16(n.saturating_add(mul_q15(z, i32::from(*h_j) - n)));
     }
 }
 

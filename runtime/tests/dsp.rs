@@ -72,7 +72,9 @@ proptest! {
         let mut buf = vec![0u32; packed_len(cols)];
         let packed = dsp::pack_i8_operand(&x, &mut buf);
         let mut out = vec![i32::MIN; rows];
-        dsp::layer_sums(weights, stride, packed, cols.div_ceil(4), &mut out);
+        let finished = dsp::layer_sums(weights, stride, packed, cols.div_ceil(4), None, &mut out);
+        prop_assert_eq!(finished, 0);
+        let mut sums = Vec::new();
         for (r, &sum) in out.iter().enumerate() {
             let row = weights.get(r * stride..).unwrap_or(&[]);
             let want = if row.len() >= cols.div_ceil(4) * 4 {
@@ -81,6 +83,39 @@ proptest! {
                 0
             };
             prop_assert_eq!(sum, want, "row {} of {}", r, rows);
+            sums.push(want);
+        }
+        // Finishing in the same pass: the rows of whole triples come out requantised (every
+        // shift in 33..=62) and biased, as `fixed::requantize` plus a saturating bias.
+        let pairs: Vec<[u8; 8]> = (0..rows)
+            .map(|r| {
+                let (m, shift) = (0x2345_6789 - 7919 * r as i32, 33 + (r as i32 * 5) % 30);
+                let mut p = [0u8; 8];
+                p[..4].copy_from_slice(&m.to_le_bytes());
+                p[4..].copy_from_slice(&shift.to_le_bytes());
+                p
+            })
+            .collect();
+        let bias: Vec<[u8; 4]> = (0..rows).map(|r| (i32::MAX - 3 * r as i32).to_le_bytes()).collect();
+        let finish = dsp::HighWordFinish { pairs: &pairs, bias: &bias };
+        let mut out = vec![i32::MIN; rows];
+        let finished = dsp::layer_sums(weights, stride, packed, cols.div_ceil(4), Some(finish), &mut out);
+        let need = cols.div_ceil(4) * 4; // bytes a row must hold
+        let held = match weights.len().checked_sub(need) {
+            Some(room) => room.checked_div(stride).map_or(usize::MAX, |k| k + 1),
+            None => 0,
+        };
+        let whole = out.len().min(held);
+        prop_assert_eq!(finished, whole / 3 * 3);
+        for r in 0..rows {
+            let want = if r < finished {
+                let m = i32::from_le_bytes(pairs[r][..4].try_into().unwrap());
+                let shift = u32::from_le_bytes(pairs[r][4..].try_into().unwrap());
+                fixed::requantize(sums[r], m, shift).saturating_add(i32::from_le_bytes(bias[r]))
+            } else {
+                sums[r]
+            };
+            prop_assert_eq!(out[r], want, "finished row {} of {}", r, rows);
         }
     }
 
