@@ -152,10 +152,19 @@ fn pair(lo: i16, hi: i16) -> u32 {
 /// as many whole groups as fit (the kernels then take the rest from `x`).
 pub fn pack_i8_operand<'o>(x: &[i16], out: &'o mut [u32]) -> &'o [u32] {
     let groups = x.len().div_ceil(4).min(out.len() / 2);
-    for (g, o) in x.chunks(4).zip(out.chunks_exact_mut(2)).take(groups) {
-        let v = |k: usize| g.get(k).copied().unwrap_or(0);
-        o[0] = pair(v(0), v(2));
-        o[1] = pair(v(1), v(3));
+    let (whole, last) = x.as_chunks::<4>();
+    let (pairs, _) = out.as_chunks_mut::<2>();
+    // Whole groups: four values in, two words out, over two slices of one length (no bounds
+    // checks in the loop).
+    let n = whole.len().min(pairs.len());
+    let (whole, pairs_whole) = (&whole[..n], &mut pairs[..n]);
+    for (g, o) in whole.iter().zip(pairs_whole.iter_mut()) {
+        *o = [pair(g[0], g[2]), pair(g[1], g[3])];
+    }
+    // The last, partial group, zero-filled.
+    if let (false, Some(o)) = (last.is_empty(), pairs.get_mut(n)) {
+        let v = |k: usize| last.get(k).copied().unwrap_or(0);
+        *o = [pair(v(0), v(2)), pair(v(1), v(3))];
     }
     out.get(..groups * 2).unwrap_or(&[])
 }
@@ -459,9 +468,16 @@ fn three_row_sums(
             "beq 3f",
             one_group!(),
             "3:",
-            "lsrs r8, r8, #1",
+            "tst r8, #2",
+            "beq 7f",
+            one_group!(),
+            one_group!(),
+            "7:",
+            "lsrs r8, r8, #2",
             "beq 5f",
             "4:",
+            one_group!(),
+            one_group!(),
             one_group!(),
             one_group!(),
             "subs r8, r8, #1",

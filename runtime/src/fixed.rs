@@ -306,24 +306,20 @@ impl<'x> Operand<'x> {
         self.x
     }
 
-    /// [`dot_i8`] of row `w` with these values.
+    /// [`dot_i8`] of row `w` with these values: the row-wise path, which the M4 takes only
+    /// when [`layer_sums`](Self::layer_sums) cannot serve (a packing buffer too short for
+    /// `x`), so it runs the portable kernel there too (the packed row kernels,
+    /// [`crate::dsp::dot_i8`] and [`crate::dsp::dot3_i8`], would add ≈ 1 KB of flash for a
+    /// path the runtime's own buffers never take).
     #[inline]
     pub fn dot(&self, w: &[i8]) -> i32 {
-        if cfg!(aps_dsp) {
-            crate::dsp::dot_i8(w, self.packed, self.x)
-        } else {
-            dot_i8(w, self.x)
-        }
+        dot_i8(w, self.x)
     }
 
-    /// [`dot3_i8`] of three rows with these values.
+    /// [`dot3_i8`] of three rows with these values (the row-wise path, as [`dot`](Self::dot)).
     #[inline]
     pub fn dot3(&self, w: [&[i8]; 3]) -> [i32; 3] {
-        if cfg!(aps_dsp) {
-            crate::dsp::dot3_i8(w, self.packed, self.x)
-        } else {
-            dot3_i8(w, self.x)
-        }
+        dot3_i8(w, self.x)
     }
 
     /// On the M4, `out[r]` = [`dot_i8`] of these values with row `r` of a stored layer (rows
