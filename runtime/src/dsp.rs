@@ -19,9 +19,9 @@
 //! `thumbv7em` (register-only), and portable twins with the ISA's semantics elsewhere, so the
 //! packing and the tails are tested on the host (`tests/dsp.rs`). The loop over a whole `i8`
 //! layer ([`layer_sums`]), where a decision spends most of its instructions, is one `asm!`
-//! block on `thumbv7em` (three rows at a time, post-indexed and stride-indexed loads, two
-//! groups per iteration; it reads the slices it is given and writes its output and nothing
-//! else). With the four instructions and the f32 kernels of [`crate::fpu`] they are the only
+//! block on `thumbv7em` (three rows at a time, post-indexed and stride-indexed loads, four
+//! groups per iteration, the requantisation in its epilogue; it reads the slices it is given
+//! and writes its output and nothing else). With the four instructions and the f32 kernels of [`crate::fpu`] they are the only
 //! `unsafe` in the crate.
 
 use crate::fixed::I16Le;
@@ -350,9 +350,6 @@ fn three_row_sums(
     }
 }
 
-/// Two groups (24 multiply-accumulates) of the M4's layer loop per copy: rows `b` and `c` are
-/// addressed from row `a`'s pointer (`r3`) by the stride (`r4`, and `r4 << 1`), which frees
-/// the registers for one loop over the whole layer.
 /// Requantises and biases the sum in register `$acc` with the next pair (`r5`) and bias
 /// (`r12`), both pointers post-incremented; `r11` holds 1.
 #[cfg(aps_dsp)]
@@ -383,6 +380,9 @@ macro_rules! finish_row {
     };
 }
 
+/// One group of four columns (12 multiply-accumulates) of the M4's layer loop: rows `b` and
+/// `c` are addressed from row `a`'s pointer (`r3`) by the stride (`r4`, and `r4 << 1`), which
+/// frees the registers for one loop over the whole layer.
 #[cfg(aps_dsp)]
 macro_rules! one_group {
     () => {
@@ -409,9 +409,10 @@ macro_rules! one_group {
 
 /// [`layer_sums`]' triples on the M4: one `asm!` loop over the layer. Per group of four
 /// columns and three rows: one `LDRD` of the packed values, three post-indexed or
-/// stride-indexed `LDR`, six `SXTB16`, six `SMLAD` (16 instructions for 12 MACs); two groups
-/// per inner iteration (2 instructions of loop control), and 18 instructions per triple to
-/// reset the sums, store them with one `STM` and step to the next three rows.
+/// stride-indexed `LDR`, six `SXTB16`, six `SMLAD` (16 instructions for 12 MACs); four groups
+/// per inner iteration (2 instructions of loop control; one and two groups before it for the
+/// rest), ≈ 20 instructions per triple to reset the sums, store them with one `STM` and step
+/// to the next three rows, and 8 per row to finish it when asked.
 #[cfg(aps_dsp)]
 fn three_row_sums(
     weights: &[u8],
