@@ -76,6 +76,18 @@ fn panic(info: &core::panic::PanicInfo) -> ! {
 #[repr(C, align(16))]
 struct Aligned<T: ?Sized>(T);
 
+/// The interrupt part of the vector table: the MPS2 AN386's 32 external interrupts (QEMU's
+/// `mps2-an386` has 32), none enabled here, all on cortex-m-rt's `DefaultHandler`. (Without
+/// cortex-m-rt's `device` feature the table has 240 entries: 832 bytes more flash.)
+#[link_section = ".vector_table.interrupts"]
+#[no_mangle]
+static __INTERRUPTS: [unsafe extern "C" fn(); 32] = [DefaultHandler; 32];
+
+extern "C" {
+    /// cortex-m-rt's handler for every exception and interrupt without its own.
+    fn DefaultHandler();
+}
+
 /// What differs between the f32 and the integer firmware.
 #[cfg(not(feature = "int8"))]
 mod variant {

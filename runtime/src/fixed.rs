@@ -502,6 +502,19 @@ impl<'a> QLinear<'a> {
         self.weights.get(start..start + len).unwrap_or(&[])
     }
 
+    /// Rows `first .. first + count` as a layer of their own (`None` when out of range).
+    pub fn row_range(&self, first: usize, count: usize) -> Option<Self> {
+        let end = first.checked_add(count).filter(|&e| e <= self.rows)?;
+        let stride = row_stride(self.cols, self.elem_bytes());
+        Some(QLinear {
+            rows: count,
+            requant: self.requant.get(first..end)?,
+            weights: self.weights.get(first * stride..end * stride)?,
+            bias: self.bias.get(first..end)?,
+            ..*self
+        })
+    }
+
     /// Row `r` of an `i8` layer (empty when out of range).
     #[inline]
     pub fn row_i8(&self, r: usize) -> &'a [i8] {
@@ -836,6 +849,26 @@ impl<'a> QNet<'a> {
             return 0;
         }
         self.fc2.finish(a, dot_i8(self.fc2.row_i8(a), h))
+    }
+
+    /// `out[k] = Q[first + k]` ([`q_value`](Self::q_value) of each, bit for bit) for the
+    /// actions in range; the rest of `out` is 0. On the M4 one pass of the layer loop over
+    /// those rows of `fc2`, elsewhere one `q_value` per action.
+    #[inline(never)]
+    pub fn q_values_from(&self, first: usize, h: &[i16], out: &mut [i32]) {
+        let rows = self.fc2.rows().saturating_sub(first).min(out.len());
+        let (mine, rest) = out.split_at_mut(rows);
+        rest.fill(0);
+        if cfg!(aps_dsp) {
+            if let Some(layer) = self.fc2.row_range(first, rows) {
+                let mut words = [0u32; OBS_WORDS];
+                layer.forward_i8(&Operand::new(h, &mut words), mine);
+                return;
+            }
+        }
+        for (k, q) in mine.iter_mut().enumerate() {
+            *q = self.q_value(first + k, h);
+        }
     }
 }
 

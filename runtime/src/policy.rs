@@ -849,8 +849,14 @@ impl<'a> Policy<'a> {
         self.check(state, agent_id, obs_len, avail, last_action, q_len)?;
         net.step::<H>(obs_q12, agent_id, last_action, state.hidden_q15_mut());
         let h = state.hidden_q15();
+        // Q-values a chunk of actions at a time (one pass of the M4's layer loop per chunk).
+        const Q_CHUNK: usize = 24;
+        let mut chunk = [0i32; Q_CHUNK];
         let q = (0..self.n_actions()).map(|a| {
-            let v = net.q_value(a, h);
+            if a % Q_CHUNK == 0 {
+                net.q_values_from(a, h, &mut chunk);
+            }
+            let v = chunk[a % Q_CHUNK];
             sink(a, v);
             v
         });

@@ -272,6 +272,8 @@ fn int8_tracks_f32_on_random_models() {
         ("3m-sized", common::spec(75, 8, 3, 64, 64), 2026),
         ("bigger", common::spec(127, 10, 5, 64, 64), 7),
         ("small d_h", common::spec(30, 6, 2, 32, 16), 11),
+        // More actions than the integer path's Q-value chunk (24): the second chunk too.
+        ("30 actions", common::spec(40, 30, 2, 32, 16), 13),
     ] {
         let f32_file = random_model(&spec, seed).unwrap();
         let int_file = quantize_int8_file(&f32_file, &QuantizeOptions::default()).unwrap();
