@@ -42,11 +42,25 @@ elif command -v llvm-size >/dev/null 2>&1; then size_tool=llvm-size
 else size_tool=""; echo "run-qemu.sh: note: no arm-none-eabi-size/llvm-size, sizes not shown" >&2
 fi
 if [ -n "$size_tool" ]; then
+  flash=$("$size_tool" -A "$elf" | awk '
+    $1==".vector_table"||$1==".text"||$1==".rodata"||$1==".data"{flash+=$2}
+    END{print flash}')
   "$size_tool" -A "$elf" | awk '
     $1==".vector_table"||$1==".text"||$1==".rodata"{flash+=$2}
     $1==".data"{flash+=$2; ram+=$2}
     $1==".bss"||$1==".uninit"{ram+=$2}
     END{printf "firmware size: flash %d bytes, static RAM %d bytes\n", flash, ram}'
+  # The int8-compact image's budget (issue 17): 80 000 bytes of flash without the recorded
+  # episode, which only the demo carries. A change that needs more must raise it on purpose.
+  if [ "${1:-f32}" = int8-compact ]; then
+    episode=$(stat -c %s data/episode_int8_compact.bin)
+    budget=80000
+    echo "flash without the episode: $((flash - episode)) of $budget bytes"
+    if [ $((flash - episode)) -gt $budget ]; then
+      echo "run-qemu.sh: ERROR: the int8-compact firmware is over its flash budget" >&2
+      exit 1
+    fi
+  fi
 fi
 
 # The integer firmware must contain no floating-point instruction at all (not only in act).
