@@ -3,39 +3,12 @@
 //! and rounds, the two IEEE operations `acc + w · x` of the reference kernels
 //! ([`crate::kernels`]) in one instruction. Each row's sum still runs in index order from
 //! `0.0`, so the results are those of the reference, bit for bit (the firmware's check under
-//! QEMU compares every Q-value's bits with the host's). Elsewhere these are the reference
-//! kernels' loops themselves.
+//! QEMU compares every Q-value's bits with the host's). Elsewhere the kernels run their own
+//! loops ([`crate::kernels::dot3`] and [`crate::kernels::dot4`]) and this module is empty.
 //!
 //! Per four columns: three rows take 4 + 12 + 2 (loop) instructions for 12 multiply-adds,
 //! four rows 5 + 16 + 2 for 16 (the Rust loops compile to ≈ 2.7 instructions per
 //! multiply-add: one load per weight, one per `x` value, pointer and loop arithmetic).
-
-/// `Σ_j w_j x_j` of three rows over the common prefix of the rows and `x`, each in index order.
-#[cfg(not(aps_fpu))]
-#[inline(always)]
-pub fn dot3(a: &[f32], b: &[f32], c: &[f32], x: &[f32]) -> [f32; 3] {
-    let mut acc = [0.0f32; 3];
-    for (((wa, wb), wc), &xj) in a.iter().zip(b).zip(c).zip(x) {
-        acc[0] += wa * xj;
-        acc[1] += wb * xj;
-        acc[2] += wc * xj;
-    }
-    acc
-}
-
-/// [`dot3`] for four rows.
-#[cfg(not(aps_fpu))]
-#[inline(always)]
-pub fn dot4(a: &[f32], b: &[f32], c: &[f32], d: &[f32], x: &[f32]) -> [f32; 4] {
-    let mut acc = [0.0f32; 4];
-    for ((((wa, wb), wc), wd), &xj) in a.iter().zip(b).zip(c).zip(d).zip(x) {
-        acc[0] += wa * xj;
-        acc[1] += wb * xj;
-        acc[2] += wc * xj;
-        acc[3] += wd * xj;
-    }
-    acc
-}
 
 /// `Σ_j w_j x_j` of three rows over the common prefix of the rows and `x`, each in index order:
 /// one `asm!` loop, four columns per iteration, then one column per iteration.

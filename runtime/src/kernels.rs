@@ -191,7 +191,12 @@ pub fn dot(w: F32Le<'_>, x: &[f32]) -> f32 {
 pub fn dot3(w: [F32Le<'_>; 3], x: &[f32]) -> [f32; 3] {
     let [a, b, c] = w.map(|r| r.bytes);
     match (aligned_f32(a), aligned_f32(b), aligned_f32(c)) {
+        #[cfg(aps_fpu)]
         (Some(a), Some(b), Some(c)) => crate::fpu::dot3(a, b, c, x),
+        #[cfg(not(aps_fpu))]
+        (Some(a), Some(b), Some(c)) => {
+            dot3_iter(a.iter().copied(), b.iter().copied(), c.iter().copied(), x)
+        }
         _ => dot3_iter(decoded(a), decoded(b), decoded(c), x),
     }
 }
@@ -206,7 +211,16 @@ pub fn dot4(w: [F32Le<'_>; 4], x: &[f32]) -> [f32; 4] {
         aligned_f32(c),
         aligned_f32(d),
     ) {
+        #[cfg(aps_fpu)]
         (Some(a), Some(b), Some(c), Some(d)) => crate::fpu::dot4(a, b, c, d, x),
+        #[cfg(not(aps_fpu))]
+        (Some(a), Some(b), Some(c), Some(d)) => dot4_iter(
+            a.iter().copied(),
+            b.iter().copied(),
+            c.iter().copied(),
+            d.iter().copied(),
+            x,
+        ),
         _ => dot4_iter(decoded(a), decoded(b), decoded(c), decoded(d), x),
     }
 }
