@@ -5,6 +5,7 @@
 #   firmware/run-qemu.sh         f32 variant (data/weights.bin)
 #   firmware/run-qemu.sh int8    integer variant (data/weights_int8.bin, feature `int8`)
 #   firmware/run-qemu.sh int8-compact   W_hh in i8 too (data/weights_int8_compact.bin)
+#   firmware/run-qemu.sh int8-interleaved   the same numbers, rows in quads (numeric kind 3)
 #
 # Installs nothing. Needs:
 #   rustup target add thumbv7em-none-eabihf
@@ -30,7 +31,8 @@ case "${1:-f32}" in
   f32) features=(); profile=release ;;
   int8) features=(--features int8); profile=release-size ;;
   int8-compact) features=(--features int8-compact); profile=release-size ;;
-  *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32, int8 or int8-compact)" >&2; exit 2 ;;
+  int8-interleaved) features=(--features int8-interleaved); profile=release-size ;;
+  *) echo "run-qemu.sh: ERROR: unknown variant '$1' (f32, int8, int8-compact or int8-interleaved)" >&2; exit 2 ;;
 esac
 echo "run-qemu.sh: variant ${1:-f32}"
 cargo build --profile "$profile" "${features[@]}"
@@ -50,14 +52,14 @@ if [ -n "$size_tool" ]; then
     $1==".data"{flash+=$2; ram+=$2}
     $1==".bss"||$1==".uninit"{ram+=$2}
     END{printf "firmware size: flash %d bytes, static RAM %d bytes\n", flash, ram}'
-  # The int8-compact image's budget (issue 17): 80 000 bytes of flash without the recorded
+  # The all-i8 images' budget (issue 17): 80 000 bytes of flash without the recorded
   # episode, which only the demo carries. A change that needs more must raise it on purpose.
-  if [ "${1:-f32}" = int8-compact ]; then
+  if [ "${1:-f32}" = int8-compact ] || [ "${1:-f32}" = int8-interleaved ]; then
     episode=$(stat -c %s data/episode_int8_compact.bin)
-    budget=80000
+    budget=${APS_FLASH_BUDGET:-80000}
     echo "flash without the episode: $((flash - episode)) of $budget bytes"
     if [ $((flash - episode)) -gt $budget ]; then
-      echo "run-qemu.sh: ERROR: the int8-compact firmware is over its flash budget" >&2
+      echo "run-qemu.sh: ERROR: the ${1} firmware is over its flash budget" >&2
       exit 1
     fi
   fi

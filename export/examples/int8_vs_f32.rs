@@ -116,6 +116,7 @@ fn main() -> Result<(), Box<dyn Error>> {
         recurrent_bits: arg_value(&args, "--recurrent-bits")
             .map_or(Ok(if compact { 8 } else { 16 }), |v| v.parse())?,
         compact_recurrent: compact,
+        row_quads: false,
     };
     let int_file = match arg_value(&args, "--int8") {
         Some(path) => std::fs::read(path)?,

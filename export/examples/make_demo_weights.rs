@@ -29,6 +29,9 @@
 //!   the int8 policy's own actions (its closed loop), then a CRC-32 of every Q.12 `i32`.
 //! - `weights_int8_compact.bin` and `episode_int8_compact.bin`: the same for numeric kind 2
 //!   (`QuantizeOptions::COMPACT`, `W_hh` in `i8` too).
+//! - `weights_int8_interleaved.bin`: numeric kind 3 (`QuantizeOptions::INTERLEAVED`, kind 2's
+//!   numbers with the rows in quads). Its decisions are kind 2's, so it has no episode of its
+//!   own: the firmware replays `episode_int8_compact.bin` with it.
 
 use std::path::PathBuf;
 
@@ -240,6 +243,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         println!("{name} host Q.12 CRC-32: {:#010x}", run.q_crc);
     }
+    let interleaved = quantize_int8_file(&weights, &QuantizeOptions::INTERLEAVED)?;
+    let path = out.join("weights_int8_interleaved.bin");
+    std::fs::write(&path, &interleaved)?;
+    println!(
+        "int8_interleaved: wrote {} ({} bytes)",
+        path.display(),
+        interleaved.len()
+    );
     println!(
         "per-agent state: {} bytes (AgentState<64> on this host)",
         std::mem::size_of::<AgentState<64>>()

@@ -65,6 +65,9 @@ enum Quantize {
     Int8,
     /// Quantise to int8 with W_hh in i8 too (numeric kind 2).
     Int8Compact,
+    /// int8-compact's numbers with the rows stored in quads (numeric kind 3): the same
+    /// decisions, the Cortex-M4's fastest kernel.
+    Int8Interleaved,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -168,25 +171,30 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
             let options = QuantizeOptions {
                 recurrent_bits: args.recurrent_bits.unwrap_or(16),
                 compact_recurrent: false,
+                row_quads: false,
             };
             export::quantize_int8(&model, &options)?
         }
-        (Format::Bin, Quantize::Int8Compact) => {
+        (Format::Bin, quantize @ (Quantize::Int8Compact | Quantize::Int8Interleaved)) => {
             let recurrent_bits = args.recurrent_bits.unwrap_or(8);
             if recurrent_bits > 8 {
                 anyhow::bail!(
-                    "--quantize int8-compact stores W_hh in i8: --recurrent-bits must be 2 to 8 \
-                     (got {recurrent_bits}; use --quantize int8 for more)"
+                    "--quantize {} stores W_hh in i8: --recurrent-bits must be 2 to 8 \
+                     (got {recurrent_bits}; use --quantize int8 for more)",
+                    quantize
+                        .to_possible_value()
+                        .map_or_else(String::new, |v| v.get_name().to_owned())
                 );
             }
             let options = QuantizeOptions {
                 recurrent_bits,
                 compact_recurrent: true,
+                row_quads: quantize == Quantize::Int8Interleaved,
             };
             export::quantize_int8(&model, &options)?
         }
         (Format::Onnx, Quantize::F32) => onnx::to_onnx_bytes(&model)?,
-        (Format::Onnx, Quantize::Int8 | Quantize::Int8Compact) => {
+        (Format::Onnx, Quantize::Int8 | Quantize::Int8Compact | Quantize::Int8Interleaved) => {
             anyhow::bail!("ONNX export is f32 only: drop --quantize int8 or write --format bin")
         }
     };

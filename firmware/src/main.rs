@@ -7,7 +7,9 @@
 //! `data/episode_int8.bin` (Q3.12 observations) through `Policy::act_fixed_with_q_values`, so
 //! no floating point runs in a decision, and checks a CRC-32 of every Q.12 value; feature
 //! `int8-compact` does the same with `W_hh` in `i8` too (`data/weights_int8_compact.bin`,
-//! numeric kind 2, on `data/episode_int8_compact.bin`).
+//! numeric kind 2, on `data/episode_int8_compact.bin`); `int8-interleaved` runs the same
+//! numbers with the rows stored in quads (`data/weights_int8_interleaved.bin`, numeric kind 3)
+//! on the same episode.
 //!
 //! Instruction counts: QEMU runs with `-icount shift=5`, so SysTick (core clock) advances a fixed
 //! number of ticks per instruction; the ratio is calibrated against `cortex_m::asm::delay(n)`,
@@ -89,7 +91,7 @@ extern "C" {
 }
 
 /// What differs between the f32 and the integer firmware.
-#[cfg(not(feature = "int8"))]
+#[cfg(not(any(feature = "int8", feature = "int8-interleaved")))]
 mod variant {
     use super::Aligned;
     use runtime::{ActError, AgentState, Policy};
@@ -127,23 +129,29 @@ mod variant {
     }
 }
 
-#[cfg(feature = "int8")]
+#[cfg(any(feature = "int8", feature = "int8-interleaved"))]
 mod variant {
     use super::Aligned;
     use runtime::{ActError, AgentState, Policy};
 
-    #[cfg(not(feature = "int8-compact"))]
+    #[cfg(not(any(feature = "int8-compact", feature = "int8-interleaved")))]
     pub const NAME: &str = "int8";
-    #[cfg(not(feature = "int8-compact"))]
+    #[cfg(not(any(feature = "int8-compact", feature = "int8-interleaved")))]
     pub static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../data/weights_int8.bin"));
-    #[cfg(not(feature = "int8-compact"))]
+    #[cfg(not(any(feature = "int8-compact", feature = "int8-interleaved")))]
     pub static EPISODE: &[u8] = include_bytes!("../data/episode_int8.bin");
     #[cfg(feature = "int8-compact")]
     pub const NAME: &str = "int8-compact";
     #[cfg(feature = "int8-compact")]
     pub static WEIGHTS: &Aligned<[u8]> =
         &Aligned(*include_bytes!("../data/weights_int8_compact.bin"));
-    #[cfg(feature = "int8-compact")]
+    #[cfg(all(feature = "int8-interleaved", not(feature = "int8-compact")))]
+    pub const NAME: &str = "int8-interleaved";
+    #[cfg(all(feature = "int8-interleaved", not(feature = "int8-compact")))]
+    pub static WEIGHTS: &Aligned<[u8]> =
+        &Aligned(*include_bytes!("../data/weights_int8_interleaved.bin"));
+    // Kind 3 decides exactly as kind 2: both replay kind 2's recorded episode.
+    #[cfg(any(feature = "int8-compact", feature = "int8-interleaved"))]
     pub static EPISODE: &[u8] = include_bytes!("../data/episode_int8_compact.bin");
     pub const MAGIC: &[u8; 4] = b"APSQ";
     pub const OBS_BYTES: usize = 2;
@@ -326,7 +334,10 @@ fn main() -> ! {
                 .unwrap_or_else(|| fail("episode.bin: truncated record"));
             at += record;
             let mut obs = [ZERO_OBS; MAX_OBS];
-            for (o, c) in obs.iter_mut().zip(rec.chunks_exact(OBS_BYTES).take(obs_dim)) {
+            for (o, c) in obs
+                .iter_mut()
+                .zip(rec.chunks_exact(OBS_BYTES).take(obs_dim))
+            {
                 *o = variant::decode(c);
             }
             let mut avail = [false; MAX_ACTIONS];

@@ -586,12 +586,14 @@ impl Policy {
     fn n_agents(&self) -> usize {
         self.spec().n_agents as usize
     }
-    /// `"f32"`, `"int8"` (`W_hh` in `i16`) or `"int8_compact"` (`W_hh` in `i8` too).
+    /// `"f32"`, `"int8"` (`W_hh` in `i16`), `"int8_compact"` (`W_hh` in `i8` too) or
+    /// `"int8_interleaved"` (int8_compact's numbers, rows stored in quads).
     #[getter]
     fn numeric_kind(&self) -> &'static str {
         match self.spec().numeric_kind {
             runtime::format::NumericKind::F32 => "f32",
             runtime::format::NumericKind::Int8Compact => "int8_compact",
+            runtime::format::NumericKind::Int8Interleaved => "int8_interleaved",
             _ => "int8",
         }
     }

@@ -139,6 +139,7 @@ def test_act_batch_equals_one_act_per_agent_and_int8_agrees():
     int8 = aps_rl.Policy.load(FIRMWARE_DATA / "weights_int8.bin")
     assert int8.numeric_kind == "int8"
     assert aps_rl.Policy.load(FIRMWARE_DATA / "weights_int8_compact.bin").numeric_kind == "int8_compact"
+    assert aps_rl.Policy.load(FIRMWARE_DATA / "weights_int8_interleaved.bin").numeric_kind == "int8_interleaved"
     agree = total = 0
     for t in range(0, len(lines), n):
         step = lines[t:t + n]

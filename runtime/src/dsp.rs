@@ -342,11 +342,7 @@ fn three_row_sums(
         block.copy_from_slice(&dot3_groups([row(0), row(1), row(2)], packed, groups));
     }
     if let Some(f) = finish {
-        for ((o, pair), bias) in out.iter_mut().zip(f.pairs).zip(f.bias) {
-            let (m, shift) = crate::fixed::decode_pair(pair);
-            *o = crate::fixed::requantize_high_word(*o, m, shift)
-                .saturating_add(i32::from_le_bytes(*bias));
-        }
+        finish_portable(f, out);
     }
 }
 
@@ -552,4 +548,283 @@ pub fn dot3_i16(w: [I16Le<'_>; 3], x: &[i16]) -> [i64; 3] {
         acc[2] = acc[2].wrapping_add(i64::from(at(bc) * xj));
     }
     acc
+}
+
+// ---------------------------------------------------------------------------------------------
+// Row quads (numeric kind 3): two rows per halfword, one `SXTB16` per two products.
+// ---------------------------------------------------------------------------------------------
+
+/// Packs `x` for layers stored in row quads ([`crate::format::NumericKind::Int8Interleaved`]):
+/// word `k` is `(x_2k, x_2k+1)` (low half first), the last group of four zero-filled, so
+/// [`packed_len`]`(x.len())` words; returns them (or the whole groups that fit in `out`) and
+/// the quads' correction `128 · Σ x_j` (modulo 2³²).
+pub fn pack_pairs<'o>(x: &[i16], out: &'o mut [u32]) -> (&'o [u32], i32) {
+    const ONES: u32 = 0x0001_0001;
+    let groups = x.len().div_ceil(4).min(out.len() / 2);
+    let (whole, last) = x.as_chunks::<4>();
+    let (pairs, _) = out.as_chunks_mut::<2>();
+    // Whole groups over two slices of one length (no bounds checks in the loop); the sum of
+    // both halves of a word is one `SMLAD` with (1, 1).
+    let n = whole.len().min(pairs.len());
+    let mut sum = 0i32;
+    for (g, o) in whole[..n].iter().zip(pairs[..n].iter_mut()) {
+        *o = [pair(g[0], g[1]), pair(g[2], g[3])];
+        sum = smlad(o[1], ONES, smlad(o[0], ONES, sum));
+    }
+    if let (false, Some(o)) = (last.is_empty(), pairs.get_mut(n)) {
+        let v = |k: usize| last.get(k).copied().unwrap_or(0);
+        *o = [pair(v(0), v(1)), pair(v(2), v(3))];
+        sum = smlad(o[1], ONES, smlad(o[0], ONES, sum));
+    }
+    // Values beyond the packed groups are not part of the correction: the kernels refuse a
+    // prefix (`quad_sums` needs all of `x`'s groups).
+    (out.get(..groups * 2).unwrap_or(&[]), sum.wrapping_mul(128))
+}
+
+/// The four rows of one quad from its first `groups` groups of 16 bytes and `words`' first
+/// `2 · groups` pairs (fewer when a slice is shorter): per column pair, word A holds rows 0
+/// and 1 as halfwords `(a + 128) + 256 b`, word B rows 2 and 3. `SMLAD` of a word gives
+/// `Σ (a + 128) x + 256 Σ b x`, `SMLAD` of its `SXTB16 … ROR #8` gives `Σ b x`, so
+/// `Σ a x = S1 − 256 · S2 − 128 Σ x`, all modulo 2³² and exact when the true sum fits `i32`.
+#[cfg(not(aps_dsp))]
+fn quad_core(weights: &[u8], words: &[u32], groups: usize, correction: i32) -> [i32; 4] {
+    let mut s = [0i32; 4];
+    let pairs = weights.chunks_exact(8).zip(words).take(2 * groups);
+    for (w, &x) in pairs {
+        let (a, b) = (word(&w[..4]), word(&w[4..]));
+        s[0] = smlad(a, x, s[0]);
+        s[1] = smlad(sxtb16_ror8(a), x, s[1]);
+        s[2] = smlad(b, x, s[2]);
+        s[3] = smlad(sxtb16_ror8(b), x, s[3]);
+    }
+    let low = |s1: i32, s2: i32| s1.wrapping_sub(s2.wrapping_shl(8)).wrapping_sub(correction);
+    [low(s[0], s[1]), s[1], low(s[2], s[3]), s[3]]
+}
+
+/// The `i8` sums of a layer stored in row quads: quad `q` (rows `4q .. 4q + 4`) starts at
+/// byte `q · quad_stride` of `weights`, and `out[r]` = row `r` · `x` over the first
+/// `4 · groups` columns, with `(words, correction)` = [`pack_pairs`]`(x)` and `groups` =
+/// `x`'s groups. Rows of quads that `weights` does not hold are 0. With `finish`, the rows of
+/// whole quads are also requantised and biased (as [`layer_sums`] does). Returns how many
+/// leading rows are finished, or `None`, with nothing written, when `weights` or
+/// `quad_stride` is not 4-byte aligned (the kernel's `LDRD` needs it; the caller then takes
+/// the scalar path). On the M4 one assembly loop walks the layer a quad at a time
+/// (15 instructions per 16 multiply-accumulates).
+pub fn quad_sums(
+    weights: &[u8],
+    quad_stride: usize,
+    (words, correction): (&[u32], i32),
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) -> Option<usize> {
+    let aligned = (weights.as_ptr() as usize).is_multiple_of(4) && quad_stride.is_multiple_of(4);
+    if !aligned && !weights.is_empty() {
+        return None;
+    }
+    let groups = groups.min(words.len() / 2);
+    let held = rows_holding(weights, quad_stride, 4 * groups).min(out.len().div_ceil(4));
+    let rows = (4 * held).min(out.len());
+    let (computed, beyond) = out.split_at_mut(rows);
+    beyond.fill(0);
+    let (whole, rest) = computed.split_at_mut(rows / 4 * 4);
+    let finish = finish.filter(|f| {
+        f.pairs.len() >= whole.len()
+            && f.bias.len() >= whole.len()
+            && (f.pairs.as_ptr() as usize).is_multiple_of(4)
+    });
+    let packed = (words, correction);
+    quad_rows(weights, quad_stride, packed, groups, finish, whole);
+    if !rest.is_empty() {
+        // The last, partial quad: the same kernel into four sums, the rows that exist kept.
+        let last = weights.get(whole.len() / 4 * quad_stride..).unwrap_or(&[]);
+        let mut four = [0i32; 4];
+        quad_rows(last, quad_stride, packed, groups, None, &mut four);
+        rest.copy_from_slice(four.get(..rest.len()).unwrap_or(&[]));
+    }
+    Some(if finish.is_some() { whole.len() } else { 0 })
+}
+
+/// Requantises and biases `out`'s sums with `finish`'s first pairs (the portable twins'
+/// epilogue).
+#[cfg(not(aps_dsp))]
+fn finish_portable(finish: HighWordFinish<'_>, out: &mut [i32]) {
+    for ((o, pair), bias) in out.iter_mut().zip(finish.pairs).zip(finish.bias) {
+        let (m, shift) = crate::fixed::decode_pair(pair);
+        *o = crate::fixed::requantize_high_word(*o, m, shift)
+            .saturating_add(i32::from_le_bytes(*bias));
+    }
+}
+
+/// [`quad_sums`]' whole quads (the caller has checked that `weights` holds them, 4-byte
+/// aligned): the portable twin of the M4's loop.
+#[cfg(not(aps_dsp))]
+#[inline(never)]
+fn quad_rows(
+    weights: &[u8],
+    quad_stride: usize,
+    (words, correction): (&[u32], i32),
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) {
+    for (q, o) in out.chunks_exact_mut(4).enumerate() {
+        let w = weights.get(q * quad_stride..).unwrap_or(&[]);
+        o.copy_from_slice(&quad_core(w, words, groups, correction));
+    }
+    if let Some(f) = finish {
+        finish_portable(f, out);
+    }
+}
+
+/// One group of four columns of a quad (16 multiply-accumulates): `LDRD` of the two value
+/// pairs, `LDRD` of rows 0/1 and 2/3 for columns 0 and 1, four `SMLAD` and two `SXTB16`, the
+/// same for columns 2 and 3.
+#[cfg(aps_dsp)]
+macro_rules! quad_group {
+    () => {
+        concat!(
+            "ldrd r9, r10, [r5], #8\n",
+            "ldrd r11, r12, [r3], #8\n",
+            "smlad r0, r11, r9, r0\n",
+            "sxtb16 r11, r11, ror #8\n",
+            "smlad r1, r11, r9, r1\n",
+            "smlad r2, r12, r9, r2\n",
+            "sxtb16 r12, r12, ror #8\n",
+            "smlad r4, r12, r9, r4\n",
+            "ldrd r11, r12, [r3], #8\n",
+            "smlad r0, r11, r10, r0\n",
+            "sxtb16 r11, r11, ror #8\n",
+            "smlad r1, r11, r10, r1\n",
+            "smlad r2, r12, r10, r2\n",
+            "sxtb16 r12, r12, ror #8\n",
+            "smlad r4, r12, r10, r4\n",
+        )
+    };
+}
+
+/// [`quad_sums`]' whole quads on the M4: one `asm!` loop over the layer, a quad per outer
+/// iteration, first `groups % 4` single groups, then four groups per inner iteration (62
+/// instructions for 64 MACs), then the
+/// corrections (4 instructions per quad), the requantisation when asked (8 per row) and one
+/// `STM` of the four sums.
+#[cfg(aps_dsp)]
+#[inline(never)]
+fn quad_rows(
+    weights: &[u8],
+    quad_stride: usize,
+    (words, correction): (&[u32], i32),
+    groups: usize,
+    finish: Option<HighWordFinish<'_>>,
+    out: &mut [i32],
+) {
+    let quads = out.len() / 4;
+    if quads == 0 {
+        return;
+    }
+    // What the loop reads: for quad q < quads, `16 · groups` bytes at `q · quad_stride`, and
+    // `2 · groups` words of `words`. `quad_sums` passes quads that `weights` holds, 4-byte
+    // aligned; check it again here, where the memory is read.
+    let aligned = (weights.as_ptr() as usize).is_multiple_of(4) && quad_stride.is_multiple_of(4);
+    if !aligned
+        || groups > words.len() / 2
+        || rows_holding(weights, quad_stride, 4 * groups) < quads
+    {
+        out.fill(0);
+        return;
+    }
+    // Loop state the assembly reloads per quad: words base, group count, the step from the
+    // end of a quad's groups to the next quad, quads left, where the next sums go, the next
+    // requantisation pair and bias (0: no finishing), and the correction.
+    let step = quad_stride.wrapping_sub(16 * groups);
+    let mut state: [usize; 8] = [words.as_ptr() as usize, groups, step, quads, 0, 0, 0, 0];
+    state[4] = out.as_mut_ptr() as usize;
+    state[7] = correction as u32 as usize;
+    if let Some(f) = finish {
+        if f.pairs.len() < 4 * quads || f.bias.len() < 4 * quads {
+            out.fill(0);
+            return;
+        }
+        state[5] = f.pairs.as_ptr() as usize;
+        state[6] = f.bias.as_ptr() as usize;
+    }
+    // SAFETY: the reads are inside `weights` (checked just above: `quads` quads of
+    // `16 · groups` bytes at multiples of `quad_stride`, every address 4-byte aligned as
+    // `LDRD` needs) and inside `words` (`2 · groups` aligned `u32`s). The writes are
+    // `4 · quads` words of `out` (`STM` of the four sums, aligned `i32`s) and the `state`
+    // words, both exclusively borrowed here. With `finish` it also reads `4 · quads` pairs
+    // (8 bytes each, `LDRD`: `quad_sums` passes only 4-byte aligned pairs) and biases (`LDR`)
+    // from `finish`'s slices, whose lengths are checked above. Every register it changes is
+    // declared (inputs consumed as `=> _`, the others `out`), the flags too; no stack.
+    #[allow(unsafe_code)]
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr r5, [lr]",
+            "ldr r8, [lr, #4]",
+            "movs r0, #0",
+            "movs r1, #0",
+            "movs r2, #0",
+            "movs r4, #0",
+            // groups % 4 single groups, then four per iteration.
+            "ands r9, r8, #3",
+            "beq 7f",
+            "3:",
+            quad_group!(),
+            "subs r8, r8, #1",
+            "tst r8, #3",
+            "bne 3b",
+            "7:",
+            "lsrs r8, r8, #2",
+            "beq 5f",
+            "4:",
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            quad_group!(),
+            "subs r8, r8, #1",
+            "bne 4b",
+            "5:",
+            // Rows 0 and 2: S1 − 256 · S2 − 128 Σ x.
+            "ldr r9, [lr, #28]",
+            "sub r0, r0, r1, lsl #8",
+            "sub r0, r0, r9",
+            "sub r2, r2, r4, lsl #8",
+            "sub r2, r2, r9",
+            "ldr r5, [lr, #20]",
+            "cmp r5, #0",
+            "beq 6f",
+            "ldr r12, [lr, #24]",
+            "movs r11, #1",
+            finish_row!("r0"),
+            finish_row!("r1"),
+            finish_row!("r2"),
+            finish_row!("r4"),
+            "str r5, [lr, #20]",
+            "str r12, [lr, #24]",
+            "6:",
+            "ldr r10, [lr, #16]",
+            "stmia r10!, {{r0, r1, r2, r4}}",
+            "str r10, [lr, #16]",
+            "ldr r10, [lr, #8]",
+            "add r3, r3, r10",
+            "ldr r10, [lr, #12]",
+            "subs r10, r10, #1",
+            "str r10, [lr, #12]",
+            "bne 2b",
+            in("lr") state.as_mut_ptr(),
+            inout("r3") weights.as_ptr() => _,
+            out("r0") _,
+            out("r1") _,
+            out("r2") _,
+            out("r4") _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            out("r12") _,
+            options(nostack),
+        );
+    }
 }

@@ -269,13 +269,9 @@ pub fn dot_i16(w: I16Le<'_>, x: &[i16]) -> i64 {
     }
 }
 
-/// Words of the packed form of an observation (the longest `i8` layer input) on DSP targets;
-/// 0 elsewhere, where nothing is packed.
-const OBS_WORDS: usize = if cfg!(aps_dsp) {
-    crate::dsp::packed_len(MAX_INT8_COLS)
-} else {
-    0
-};
+/// Words of the packed form of an observation (the longest `i8` layer input): packed on DSP
+/// targets, and everywhere for layers in row quads.
+const OBS_WORDS: usize = crate::dsp::packed_len(MAX_INT8_COLS);
 
 /// An activation vector that many `i8` rows multiply: on the Cortex-M4 (`thumbv7em`) packed
 /// once for the `SMLAD` kernels ([`crate::dsp`]), elsewhere used as it is by the portable
@@ -284,6 +280,9 @@ const OBS_WORDS: usize = if cfg!(aps_dsp) {
 pub struct Operand<'x> {
     x: &'x [i16],
     packed: &'x [u32],
+    /// `Some(128 · Σ x)` when `packed` holds the natural pairs of [`crate::dsp::pack_pairs`]
+    /// (for layers in row quads), `None` for [`crate::dsp::pack_i8_operand`]'s order.
+    pairs_correction: Option<i32>,
 }
 
 impl<'x> Operand<'x> {
@@ -298,7 +297,54 @@ impl<'x> Operand<'x> {
             let _ = buf;
             &[]
         };
-        Operand { x, packed }
+        Operand {
+            x,
+            packed,
+            pairs_correction: None,
+        }
+    }
+
+    /// `x` packed into `buf` in natural pairs for layers stored in row quads (numeric kind 3),
+    /// on every target (`buf` needs [`crate::dsp::packed_len`]`(x.len())` words; with a
+    /// shorter one the layers take their scalar path).
+    #[inline]
+    pub fn pairs(x: &'x [i16], buf: &'x mut [u32]) -> Self {
+        let (packed, correction) = crate::dsp::pack_pairs(x, buf);
+        Operand {
+            x,
+            packed,
+            pairs_correction: Some(correction),
+        }
+    }
+
+    /// `out[r]` = [`dot_i8`] of these values with row `r` of a layer stored in row quads
+    /// (quads `quad_stride` bytes apart from `weights[0]`, each row with `row_len` columns
+    /// from there on) in one loop over the layer ([`crate::dsp::quad_sums`], finishing the
+    /// leading rows with `finish`), and how many leading rows are finished; `None`, with
+    /// nothing written, when these values are not packed in pairs, the packing does not cover
+    /// `x`, a row cannot hold its zero-filled last group or the layer is not 4-byte aligned.
+    #[inline]
+    pub fn quad_sums(
+        &self,
+        weights: &[u8],
+        quad_stride: usize,
+        row_len: usize,
+        finish: Option<crate::dsp::HighWordFinish<'_>>,
+        out: &mut [i32],
+    ) -> Option<usize> {
+        let correction = self.pairs_correction?;
+        let groups = self.x.len().div_ceil(4);
+        if groups > self.packed.len() / 2 || groups * 4 > row_len {
+            return None;
+        }
+        crate::dsp::quad_sums(
+            weights,
+            quad_stride,
+            (self.packed, correction),
+            groups,
+            finish,
+            out,
+        )
     }
 
     /// The values.
@@ -420,6 +466,22 @@ pub const fn row_stride(cols: usize, elem_bytes: usize) -> usize {
     (cols * elem_bytes).div_ceil(4) * 4
 }
 
+/// Bytes of one quad (four rows) of an `i8` layer stored in row quads (numeric kind 3):
+/// `4 · row_stride(cols, 1)`.
+pub const fn quad_stride(cols: usize) -> usize {
+    4 * row_stride(cols, 1)
+}
+
+/// Byte offset of element `(r, c)` in a layer stored in row quads, and whether it is a row's
+/// high byte (stored as is) or low byte (stored `+ 128`): quad `r / 4`, then per column pair
+/// `c / 2` eight bytes, word A (rows `4q`, `4q + 1`) then word B (rows `4q + 2`, `4q + 3`),
+/// each word `[lo(c), hi(c), lo(c + 1), hi(c + 1)]` for columns `c`, `c + 1` (`c` even).
+pub const fn quad_offset(cols: usize, r: usize, c: usize) -> (usize, bool) {
+    let in_quad = r % 4;
+    let offset = (r / 4) * quad_stride(cols) + (c / 2) * 8 + (in_quad / 2) * 4 + (c % 2) * 2;
+    (offset + in_quad % 2, in_quad % 2 == 1)
+}
+
 /// A quantised linear layer read in place: `rows` requantisation pairs `(m: i32, shift: i32)`,
 /// then `rows` rows of `cols` elements (`i8`, or `i16` for the recurrent layer), each row
 /// zero-padded to a multiple of 4 bytes, and the `i32` Q.12 biases.
@@ -438,6 +500,9 @@ pub struct QLinear<'a> {
     /// Every row's shift is in `33..=62`, where [`requantize`] needs only the product's high
     /// word (so [`finish_all`](Self::finish_all) skips the range checks).
     high_word: bool,
+    /// The `i8` rows are stored in row quads (numeric kind 3, [`quad_offset`]), not one after
+    /// the other.
+    quads: bool,
 }
 
 impl<'a> QLinear<'a> {
@@ -472,6 +537,102 @@ impl<'a> QLinear<'a> {
             weights,
             bias: bias.as_chunks::<4>().0,
             high_word,
+            quads: false,
+        })
+    }
+
+    /// A view of an `i8` layer stored in row quads (numeric kind 3): `rows` pairs, then
+    /// `⌈rows / 4⌉` quads of [`quad_stride`]`(cols)` bytes; `None` when the lengths do not
+    /// match.
+    pub fn in_quads(weight: &'a [u8], bias: &'a [u8], rows: usize, cols: usize) -> Option<Self> {
+        let pairs = rows.checked_mul(8)?;
+        let body = rows
+            .div_ceil(4)
+            .checked_mul(cols.checked_add(3)? / 4 * 16)?;
+        if weight.len() != pairs.checked_add(body)? || bias.len() != rows.checked_mul(4)? {
+            return None;
+        }
+        let (requant, weights) = weight.split_at(pairs);
+        let requant = requant.as_chunks::<8>().0;
+        let high_word = requant
+            .iter()
+            .all(|pair| HIGH_WORD_SHIFTS.contains(&decode_pair(pair).1));
+        Some(QLinear {
+            rows,
+            cols,
+            elem_bytes: 1,
+            requant,
+            weights,
+            bias: bias.as_chunks::<4>().0,
+            high_word,
+            quads: true,
+        })
+    }
+
+    /// Whether the rows are stored in row quads (numeric kind 3). A constant in a build with
+    /// only one of the features `int8-rows` and `int8-quads` (which loads only files of that
+    /// layout), so the other layout's code is left out.
+    #[inline]
+    pub fn in_row_quads(&self) -> bool {
+        match (cfg!(feature = "int8-rows"), cfg!(feature = "int8-quads")) {
+            (true, true) => self.quads,
+            (rows, _) => !rows,
+        }
+    }
+
+    /// Element `(r, c)` of an `i8` layer (0 out of range), in either storage.
+    #[inline]
+    pub fn weight(&self, r: usize, c: usize) -> i32 {
+        if r >= self.rows || c >= self.cols {
+            return 0;
+        }
+        if !self.in_row_quads() {
+            return self.row_i8(r).get(c).map_or(0, |&w| i32::from(w));
+        }
+        let (at, high) = quad_offset(self.cols, r, c);
+        match self.weights.get(at) {
+            Some(&b) if high => i32::from(b as i8),
+            Some(&b) => i32::from((b ^ 0x80) as i8),
+            None => 0,
+        }
+    }
+
+    /// `sums[r] += w[r][c] · scale` (wrapping) for the rows `sums` has: a one-hot input
+    /// column, gathered without a multiply per row (0 for a column out of range).
+    pub fn add_column(&self, c: usize, scale: i32, sums: &mut [i32]) {
+        if c >= self.cols {
+            return;
+        }
+        if !self.in_row_quads() {
+            for (s, row) in sums.iter_mut().zip(self.rows_i8()) {
+                let w = row.get(c).map_or(0, |&w| i32::from(w));
+                *s = s.wrapping_add(w * scale);
+            }
+            return;
+        }
+        // Rows 4q .. 4q + 4 of column c: the low and high byte of word A, then of word B.
+        let first = quad_offset(self.cols, 0, c).0;
+        let quads = self.weights.get(first..).unwrap_or(&[]);
+        for (four, q) in sums.chunks_mut(4).zip(quads.chunks(quad_stride(self.cols))) {
+            let Some(&[a0, a1, _, _, b0, b1]) = q.first_chunk::<6>() else {
+                break;
+            };
+            let column = [(a0 ^ 0x80) as i8, a1 as i8, (b0 ^ 0x80) as i8, b1 as i8];
+            for (s, &w) in four.iter_mut().zip(&column) {
+                *s = s.wrapping_add(i32::from(w) * scale);
+            }
+        }
+    }
+
+    /// `Σ_j w[r][c0 + j] · x_j` over the columns from `c0` (wrapping, as [`dot_i8`]): the
+    /// scalar path, bit-identical to the kernels, in either storage.
+    pub fn row_dot(&self, r: usize, c0: usize, x: &[i16]) -> i32 {
+        if !self.in_row_quads() {
+            return dot_i8(self.row_i8(r).get(c0..).unwrap_or(&[]), x);
+        }
+        let n = self.cols.saturating_sub(c0).min(x.len());
+        (0..n).fold(0i32, |acc, j| {
+            acc.wrapping_add(self.weight(r, c0 + j) * i32::from(x[j]))
         })
     }
 
@@ -494,7 +655,7 @@ impl<'a> QLinear<'a> {
     /// `r < rows` (`new` checked `rows · stride`), so one comparison and one slice check remain.
     #[inline]
     fn row_bytes(&self, r: usize) -> &'a [u8] {
-        if r >= self.rows {
+        if r >= self.rows || self.in_row_quads() {
             return &[];
         }
         let len = self.cols * self.elem_bytes();
@@ -505,17 +666,28 @@ impl<'a> QLinear<'a> {
     /// Rows `first .. first + count` as a layer of their own (`None` when out of range).
     pub fn row_range(&self, first: usize, count: usize) -> Option<Self> {
         let end = first.checked_add(count).filter(|&e| e <= self.rows)?;
-        let stride = row_stride(self.cols, self.elem_bytes());
+        let weights = if self.in_row_quads() {
+            // Whole quads only: `first` a multiple of 4.
+            if !first.is_multiple_of(4) {
+                return None;
+            }
+            let quad = quad_stride(self.cols);
+            self.weights.get(first / 4 * quad..end.div_ceil(4) * quad)?
+        } else {
+            let stride = row_stride(self.cols, self.elem_bytes());
+            self.weights.get(first * stride..end * stride)?
+        };
         Some(QLinear {
             rows: count,
             requant: self.requant.get(first..end)?,
-            weights: self.weights.get(first * stride..end * stride)?,
+            weights,
             bias: self.bias.get(first..end)?,
             ..*self
         })
     }
 
-    /// Row `r` of an `i8` layer (empty when out of range).
+    /// Row `r` of an `i8` layer stored row after row (empty when out of range, and for a
+    /// layer in row quads).
     #[inline]
     pub fn row_i8(&self, r: usize) -> &'a [i8] {
         bytemuck::cast_slice(self.row_bytes(r))
@@ -548,8 +720,12 @@ impl<'a> QLinear<'a> {
     /// of running a scalar tail.
     #[inline]
     pub fn rows_i8(&self) -> impl Iterator<Item = &'a [i8]> + 'a {
-        self.weights
-            .chunks_exact(row_stride(self.cols, self.elem_bytes()))
+        let rows = if self.in_row_quads() {
+            &[][..]
+        } else {
+            self.weights
+        };
+        rows.chunks_exact(row_stride(self.cols, self.elem_bytes()))
             .map(|row| -> &'a [i8] { bytemuck::cast_slice(row) })
     }
 
@@ -566,6 +742,20 @@ impl<'a> QLinear<'a> {
             pairs: self.requant,
             bias: self.bias,
         });
+        if self.in_row_quads() {
+            let quad = quad_stride(self.cols);
+            let finished = x
+                .quad_sums(self.weights, quad, stride, finish, out)
+                .unwrap_or_else(|| {
+                    for (r, o) in out.iter_mut().enumerate() {
+                        *o = self.row_dot(r, 0, x.values());
+                    }
+                    0
+                });
+            let rest = out.get_mut(finished..).unwrap_or(&mut []);
+            self.finish_rows(finished, rest);
+            return;
+        }
         if let Some(finished) = x.layer_sums(self.weights, stride, stride, finish, out) {
             let rest = out.get_mut(finished..).unwrap_or(&mut []);
             self.finish_rows(finished, rest);
@@ -668,6 +858,17 @@ fn relu_i16(v: i32) -> i16 {
 }
 
 impl<'a> QNet<'a> {
+    /// `x` as an operand of this network's `i8` layers: packed for row quads when the file
+    /// stores them so (numeric kind 3), else as [`Operand::new`] does.
+    #[inline]
+    fn operand<'x>(&self, x: &'x [i16], buf: &'x mut [u32]) -> Operand<'x> {
+        if self.fc1.in_row_quads() {
+            Operand::pairs(x, buf)
+        } else {
+            Operand::new(x, buf)
+        }
+    }
+
     /// One step up to the new hidden state: reads `h` (Q0.15) and writes `h'` into it, for
     /// agent `agent_id` after `last_action` (`None` at the first step); `obs` is Q3.12. `H`
     /// bounds `d_h` and `d_e` (the caller has checked every length, id and action; mismatched
@@ -702,7 +903,7 @@ impl<'a> QNet<'a> {
         // columns, so that whole fc1 rows can multiply it (a longer one never reaches here).
         let obs = obs.get(..self.fc1_layout.obs_end).unwrap_or(obs);
         let mut obs_words = [0u32; OBS_WORDS];
-        let obs = Operand::new(obs, &mut obs_words);
+        let obs = self.operand(obs, &mut obs_words);
         // Intention encoder: l = f_φ(ReLU(f_ξ(o))), both Q3.12.
         let mut acc = [0i32; H];
         let mut embed = [0i16; H];
@@ -717,7 +918,7 @@ impl<'a> QNet<'a> {
                 for (e, &a) in embed.iter_mut().zip(acc.iter()) {
                     *e = relu_i16(a);
                 }
-                f_phi.forward_i8(&Operand::new(embed, &mut words), acc);
+                f_phi.forward_i8(&self.operand(embed, &mut words), acc);
                 let l = l.get_mut(..d_e).unwrap_or(&mut []);
                 for (v, &a) in l.iter_mut().zip(acc.iter()) {
                     *v = saturate_i16(a);
@@ -738,7 +939,7 @@ impl<'a> QNet<'a> {
         // Each row's sum: observation columns, the one-hot columns, then the intention
         // columns, in this fixed order; then requantisation, bias and ReLU in one pass.
         let l_start = layout.intention_start();
-        let l = Operand::new(l, &mut words);
+        let l = self.operand(l, &mut words);
         let sums = acc.get_mut(..y.len()).unwrap_or(&mut []);
         let row_sum = |row: &[i8], obs_sum: i32, l_sum: i32| -> i32 {
             obs_sum
@@ -757,6 +958,11 @@ impl<'a> QNet<'a> {
         let weights = self.fc1.weights;
         let l_weights = weights.get(l_start..).unwrap_or(&[]);
         let l_row = stride.saturating_sub(l_start);
+        if self.fc1.in_row_quads() {
+            self.fc1_quads(&obs, &l, l_start, sums, l_sums);
+            self.fc1_finish(sums, l_sums, [action_col, agent_col], y);
+            return;
+        }
         // On the M4: the observation and intention parts, one loop over the layer each.
         if obs
             .layer_sums(weights, stride, stride, None, sums)
@@ -797,6 +1003,44 @@ impl<'a> QNet<'a> {
         }
     }
 
+    /// `fc1`'s observation and intention sums for a layer in row quads: one loop over the
+    /// layer each (the intention part from its column on, when that column is even), else
+    /// the scalar path.
+    #[inline(never)]
+    fn fc1_quads(
+        &self,
+        obs: &Operand<'_>,
+        l: &Operand<'_>,
+        l_start: usize,
+        sums: &mut [i32],
+        l_sums: &mut [i32],
+    ) {
+        let fc1 = &self.fc1;
+        let (stride, quad) = (row_stride(fc1.cols(), 1), quad_stride(fc1.cols()));
+        if obs
+            .quad_sums(fc1.weights, quad, stride, None, sums)
+            .is_none()
+        {
+            for (r, s) in sums.iter_mut().enumerate() {
+                *s = fc1.row_dot(r, 0, obs.values());
+            }
+        }
+        if l.values().is_empty() {
+            l_sums.fill(0);
+            return;
+        }
+        // Column c (even) of every row of a quad starts at byte 4c of the quad.
+        let from_l = fc1.weights.get(4 * l_start..).unwrap_or(&[]);
+        let row_len = stride.saturating_sub(l_start);
+        let fast =
+            l_start.is_multiple_of(2) && l.quad_sums(from_l, quad, row_len, None, l_sums).is_some();
+        if !fast {
+            for (r, s) in l_sums.iter_mut().enumerate() {
+                *s = fc1.row_dot(r, l_start, l.values());
+            }
+        }
+    }
+
     /// `y = ReLU(requant(sums + one-hot columns + l_sums) + b)` for `fc1`'s rows, given the
     /// observation part's sums (`sums`, overwritten) and the intention part's (`l_sums`).
     /// Not generic: one copy, compiled with the runtime's optimisation settings.
@@ -808,12 +1052,11 @@ impl<'a> QNet<'a> {
         one_hot_cols: [Option<usize>; 2],
         y: &mut [i16],
     ) {
-        for ((sum, &l_sum), row) in sums.iter_mut().zip(l_sums).zip(self.fc1.rows_i8()) {
-            let one_hot = one_hot_cols.iter().fold(0i32, |acc, col| {
-                let w = col.and_then(|c| row.get(c)).map_or(0, |&w| i32::from(w));
-                acc.wrapping_add(w * ACT_ONE)
-            });
-            *sum = sum.wrapping_add(one_hot).wrapping_add(l_sum);
+        for (sum, &l_sum) in sums.iter_mut().zip(l_sums) {
+            *sum = sum.wrapping_add(l_sum);
+        }
+        for c in one_hot_cols.into_iter().flatten() {
+            self.fc1.add_column(c, ACT_ONE, sums);
         }
         self.fc1.finish_all(sums);
         for (y_k, &sum) in y.iter_mut().zip(sums.iter()) {
@@ -827,16 +1070,16 @@ impl<'a> QNet<'a> {
     fn gru_cell<const H: usize>(&self, y: &[i16], h: &mut [i16]) {
         let d_h = y.len();
         let mut y_words = [0u32; H];
-        let y = Operand::new(y, &mut y_words);
+        let y = self.operand(y, &mut y_words);
         let mut gi = [[0i32; 3]; H];
         let gi = gi.as_flattened_mut().get_mut(..3 * d_h).unwrap_or(&mut []);
         self.gru_ih.forward_i8(&y, gi);
         let mut gh = [[0i32; 3]; H];
         let gh = gh.as_flattened_mut().get_mut(..3 * d_h).unwrap_or(&mut []);
-        if self.gru_hh.elem_bytes() == 1 {
+        if self.gru_hh.elem_bytes() == 1 || !cfg!(feature = "int8-rows") {
             // W_hh in i8 (numeric kind 2): h is one more operand of the i8 kernels.
             let mut h_words = [0u32; H];
-            self.gru_hh.forward_i8(&Operand::new(h, &mut h_words), gh);
+            self.gru_hh.forward_i8(&self.operand(h, &mut h_words), gh);
         } else {
             self.gru_hh.forward_i16(h, gh);
         }
@@ -848,7 +1091,7 @@ impl<'a> QNet<'a> {
         if a >= self.fc2.rows() {
             return 0;
         }
-        self.fc2.finish(a, dot_i8(self.fc2.row_i8(a), h))
+        self.fc2.finish(a, self.fc2.row_dot(a, 0, h))
     }
 
     /// `out[k] = Q[first + k]` ([`q_value`](Self::q_value) of each, bit for bit) for the
@@ -859,10 +1102,10 @@ impl<'a> QNet<'a> {
         let rows = self.fc2.rows().saturating_sub(first).min(out.len());
         let (mine, rest) = out.split_at_mut(rows);
         rest.fill(0);
-        if cfg!(aps_dsp) {
+        if cfg!(aps_dsp) || self.fc2.in_row_quads() {
             if let Some(layer) = self.fc2.row_range(first, rows) {
                 let mut words = [0u32; OBS_WORDS];
-                layer.forward_i8(&Operand::new(h, &mut words), mine);
+                layer.forward_i8(&self.operand(h, &mut words), mine);
                 return;
             }
         }

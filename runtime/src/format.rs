@@ -81,6 +81,11 @@ pub enum NumericKind {
     /// 2: the integer path of kind 1 with `W_hh` in `i8` as well (smaller and faster on a
     /// microcontroller; decisions bit-identical to kind 1 quantised with 8 recurrent bits).
     Int8Compact,
+    /// 3: kind 2's numbers (every weight `i8`, the same pairs and biases) with each weight
+    /// tensor's rows stored in quads, two rows per halfword
+    /// ([`crate::fixed::quad_offset`]), so that on the Cortex-M4 one `SMLAD` does four
+    /// multiply-accumulates' worth of work with one `SXTB16`; decisions bit-identical to kind 2.
+    Int8Interleaved,
 }
 
 impl NumericKind {
@@ -90,12 +95,27 @@ impl NumericKind {
             NumericKind::F32 => 0,
             NumericKind::Int8 => 1,
             NumericKind::Int8Compact => 2,
+            NumericKind::Int8Interleaved => 3,
         }
     }
 
-    /// Whether the tensors are integers (kinds 1 and 2: the integer path of [`crate::fixed`]).
+    /// Whether the tensors are integers (kinds 1, 2 and 3: the integer path of
+    /// [`crate::fixed`]).
     pub const fn is_integer(self) -> bool {
-        matches!(self, NumericKind::Int8 | NumericKind::Int8Compact)
+        matches!(
+            self,
+            NumericKind::Int8 | NumericKind::Int8Compact | NumericKind::Int8Interleaved
+        )
+    }
+
+    /// Whether this build loads the kind: f32 always, kinds 1 and 2 with the feature
+    /// `int8-rows`, kind 3 with `int8-quads` (both default; firmware picks one).
+    pub const fn is_built(self) -> bool {
+        match self {
+            NumericKind::F32 => true,
+            NumericKind::Int8 | NumericKind::Int8Compact => cfg!(feature = "int8-rows"),
+            NumericKind::Int8Interleaved => cfg!(feature = "int8-quads"),
+        }
     }
 
     /// The kind for a header byte, if this build knows it.
@@ -104,6 +124,7 @@ impl NumericKind {
             0 => Some(NumericKind::F32),
             1 => Some(NumericKind::Int8),
             2 => Some(NumericKind::Int8Compact),
+            3 => Some(NumericKind::Int8Interleaved),
             _ => None,
         }
     }
@@ -112,24 +133,25 @@ impl NumericKind {
     pub const fn element_bytes(self, id: TensorId) -> usize {
         match (self, id) {
             (NumericKind::F32, _) => 4,
-            (NumericKind::Int8 | NumericKind::Int8Compact, id) if (id as u8) % 2 == 1 => 4,
+            (_, id) if (id as u8) % 2 == 1 => 4,
             (NumericKind::Int8, TensorId::GruWeightHh) => 2,
-            (NumericKind::Int8 | NumericKind::Int8Compact, _) => 1,
+            (NumericKind::Int8 | NumericKind::Int8Compact | NumericKind::Int8Interleaved, _) => 1,
         }
     }
 
     /// Bytes tensor `id` of `shape` takes in the tensor section: `4 · rows · cols` for f32;
     /// for int8, a bias is `4 · rows` (`i32`) and a weight `rows · (8 + row_stride)` (one
-    /// `(i32 m, i32 shift)` pair per row, then the rows, each zero-padded to 4 bytes).
+    /// `(i32 m, i32 shift)` pair per row, then the rows, each zero-padded to 4 bytes); in
+    /// kind 3 the pairs are followed by `⌈rows / 4⌉` quads of `4 · row_stride` bytes.
     pub fn tensor_bytes(self, id: TensorId, shape: Shape) -> u64 {
         let elem = self.element_bytes(id) as u64;
+        let stride = (u64::from(shape.cols) * elem).div_ceil(4) * 4;
+        let rows = u64::from(shape.rows);
         match self {
             NumericKind::F32 => shape.len() * 4,
-            NumericKind::Int8 | NumericKind::Int8Compact if id.is_bias() => shape.len() * 4,
-            NumericKind::Int8 | NumericKind::Int8Compact => {
-                let stride = (u64::from(shape.cols) * elem).div_ceil(4) * 4;
-                u64::from(shape.rows) * (8 + stride)
-            }
+            _ if id.is_bias() => shape.len() * 4,
+            NumericKind::Int8 | NumericKind::Int8Compact => rows * (8 + stride),
+            NumericKind::Int8Interleaved => rows * 8 + rows.div_ceil(4) * 4 * stride,
         }
     }
 }
@@ -614,8 +636,9 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
     if !rest.is_empty() {
         return Err(LoadError::MalformedHeader);
     }
-    let numeric_kind =
-        NumericKind::from_u8(header.numeric_kind).ok_or(LoadError::UnsupportedNumericKind {
+    let numeric_kind = NumericKind::from_u8(header.numeric_kind)
+        .filter(|kind| kind.is_built())
+        .ok_or(LoadError::UnsupportedNumericKind {
             found: header.numeric_kind,
         })?;
     let spec = ModelSpec {
@@ -703,7 +726,7 @@ pub fn parse(bytes: &[u8]) -> Result<ParsedFile<'_>, LoadError> {
                     return Err(LoadError::NonFiniteWeight { tensor: id, index });
                 }
             }
-            NumericKind::Int8 | NumericKind::Int8Compact => {
+            NumericKind::Int8 | NumericKind::Int8Compact | NumericKind::Int8Interleaved => {
                 check_int8_tensor(numeric_kind, id, shape, data)?
             }
         }
@@ -746,6 +769,27 @@ fn check_int8_tensor(
     }
     let stride = fixed::row_stride(cols, elem);
     let body = data.get(rows * 8..).unwrap_or(&[]);
+    let quads = kind == NumericKind::Int8Interleaved;
+    if (quads && cfg!(feature = "int8-quads")) || !cfg!(feature = "int8-rows") {
+        // Every byte outside the rows and columns holds the value 0 (a low byte 0x80, a high
+        // byte 0x00); the row named is the first of its quad.
+        let quad = fixed::quad_stride(cols);
+        for (q, bytes) in body.chunks_exact(quad).enumerate() {
+            for (i, &b) in bytes.iter().enumerate() {
+                let (pair, lane) = ((i / 4) % 2, i % 4);
+                let col = (i / 8) * 2 + lane / 2;
+                let row = 4 * q + 2 * pair + lane % 2;
+                let zero = if lane % 2 == 1 { 0x00 } else { 0x80 };
+                if (row >= rows || col >= cols) && b != zero {
+                    return Err(LoadError::InvalidQuantization {
+                        tensor: id,
+                        row: 4 * q,
+                    });
+                }
+            }
+        }
+        return Ok(());
+    }
     if stride > cols * elem {
         for (row, r) in body.chunks_exact(stride).enumerate() {
             if r.get(cols * elem..)

@@ -164,10 +164,20 @@ impl<'a> Policy<'a> {
         let fc1_layout = Fc1Layout::new(&spec);
         let kind = spec.numeric_kind;
         let net = match kind {
-            NumericKind::Int8 | NumericKind::Int8Compact => {
+            NumericKind::Int8 | NumericKind::Int8Compact | NumericKind::Int8Interleaved => {
                 let q = |(w, b, rows, cols): (TensorId, TensorId, usize, usize)| {
                     let elem = kind.element_bytes(w);
-                    QLinear::new(bytes_of(w), bytes_of(b), rows, cols, elem).ok_or(internal)
+                    // (`parse` refused the kinds this build does not load: the constant
+                    // features leave the other layout's constructor out.)
+                    let quads = kind == NumericKind::Int8Interleaved;
+                    let layer = if (quads && cfg!(feature = "int8-quads"))
+                        || !cfg!(feature = "int8-rows")
+                    {
+                        QLinear::in_quads(bytes_of(w), bytes_of(b), rows, cols)
+                    } else {
+                        QLinear::new(bytes_of(w), bytes_of(b), rows, cols, elem)
+                    };
+                    layer.ok_or(internal)
                 };
                 let encoder = if spec.features.intention_encoder {
                     Some((q(encoder_ids[0])?, q(encoder_ids[1])?))

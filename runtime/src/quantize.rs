@@ -31,6 +31,10 @@ pub struct QuantizeOptions {
     /// recurrent bytes and the `i8` kernels for it. Its decisions are bit-identical to kind 1
     /// with the same `recurrent_bits` (≤ 8).
     pub compact_recurrent: bool,
+    /// With `compact_recurrent`: store the rows in quads, numeric kind 3
+    /// ([`NumericKind::Int8Interleaved`]), the layout of the Cortex-M4's fastest kernel.
+    /// The same numbers as kind 2, so the same decisions, bit for bit.
+    pub row_quads: bool,
 }
 
 impl Default for QuantizeOptions {
@@ -38,6 +42,7 @@ impl Default for QuantizeOptions {
         QuantizeOptions {
             recurrent_bits: 16,
             compact_recurrent: false,
+            row_quads: false,
         }
     }
 }
@@ -47,6 +52,14 @@ impl QuantizeOptions {
     pub const COMPACT: QuantizeOptions = QuantizeOptions {
         recurrent_bits: 8,
         compact_recurrent: true,
+        row_quads: false,
+    };
+
+    /// Numeric kind 3: kind 2's numbers with the rows stored in quads.
+    pub const INTERLEAVED: QuantizeOptions = QuantizeOptions {
+        recurrent_bits: 8,
+        compact_recurrent: true,
+        row_quads: true,
     };
 }
 
@@ -76,7 +89,12 @@ pub fn quantize_int8_with(
     };
     // Every length, presence and finiteness check of the f32 writer.
     format::write_f32(&f32_spec, weights)?;
-    let (kind, recurrent_bits) = if options.compact_recurrent {
+    let (kind, recurrent_bits) = if options.compact_recurrent && options.row_quads {
+        (
+            NumericKind::Int8Interleaved,
+            options.recurrent_bits.clamp(2, 8),
+        )
+    } else if options.compact_recurrent {
         (NumericKind::Int8Compact, options.recurrent_bits.clamp(2, 8))
     } else {
         (NumericKind::Int8, options.recurrent_bits.clamp(2, 16))
@@ -149,9 +167,34 @@ pub fn quantize_int8_with(
             body.resize(start + fixed::row_stride(cols, elem), 0);
         }
         data.extend_from_slice(&pairs);
-        data.extend_from_slice(&body);
+        if kind == NumericKind::Int8Interleaved {
+            data.extend_from_slice(&to_row_quads(&body, rows, cols));
+        } else {
+            data.extend_from_slice(&body);
+        }
     }
     write_raw_bytes(&int_spec.header(), &data)
+}
+
+/// Row-major `i8` rows (each padded to [`fixed::row_stride`]) re-laid out in row quads
+/// ([`fixed::quad_offset`]): low bytes `+ 128`, and every byte outside the rows and columns
+/// the value 0.
+fn to_row_quads(body: &[u8], rows: usize, cols: usize) -> Vec<u8> {
+    let stride = fixed::row_stride(cols, 1);
+    let quad = fixed::quad_stride(cols);
+    let mut out = std::vec![0u8; rows.div_ceil(4) * quad];
+    for r in 0..rows.div_ceil(4) * 4 {
+        for c in 0..stride {
+            let value = if r < rows && c < cols {
+                body[r * stride + c]
+            } else {
+                0
+            };
+            let (at, high) = fixed::quad_offset(cols, r, c);
+            out[at] = if high { value } else { value ^ 0x80 };
+        }
+    }
+    out
 }
 
 /// The Q31 multiplier and right shift of a positive real multiplier (see the module doc);

@@ -109,13 +109,28 @@ fn host_replay_of_the_int8_compact_firmware_episode_matches_the_recording() {
     replay_integer("int8_compact", runtime::format::NumericKind::Int8Compact);
 }
 
+/// The row-quad firmware (`run-qemu.sh int8-interleaved`): kind 3 replays kind 2's recorded
+/// episode, every action and Q.12 value bit for bit.
+#[test]
+fn host_replay_of_the_int8_interleaved_weights_matches_the_compact_recording() {
+    replay_integer_on(
+        "int8_interleaved",
+        "int8_compact",
+        runtime::format::NumericKind::Int8Interleaved,
+    );
+}
+
 fn replay_integer(name: &str, kind: runtime::format::NumericKind) {
-    let weights = data(&format!("weights_{name}.bin"));
+    replay_integer_on(name, name, kind);
+}
+
+fn replay_integer_on(weights_name: &str, episode_name: &str, kind: runtime::format::NumericKind) {
+    let weights = data(&format!("weights_{weights_name}.bin"));
     let policy = Policy::from_bytes(&weights).unwrap();
     assert_eq!(policy.numeric_kind(), kind);
     replay(
         &policy,
-        &data(&format!("episode_{name}.bin")),
+        &data(&format!("episode_{episode_name}.bin")),
         b"APSQ",
         2,
         |c| i16::from_le_bytes([c[0], c[1]]),
@@ -139,4 +154,6 @@ fn committed_int8_weights_are_the_quantised_f32_weights() {
     assert_eq!(q, data("weights_int8.bin"));
     let c = quantize_int8_file(&data("weights.bin"), &QuantizeOptions::COMPACT).unwrap();
     assert_eq!(c, data("weights_int8_compact.bin"));
+    let i = quantize_int8_file(&data("weights.bin"), &QuantizeOptions::INTERLEAVED).unwrap();
+    assert_eq!(i, data("weights_int8_interleaved.bin"));
 }

@@ -119,6 +119,58 @@ proptest! {
         }
     }
 
+    /// The row-quad kernel (numeric kind 3) against the row-major portable sums: any rows
+    /// (a partial last quad included), columns and values, with and without finishing.
+    #[test]
+    fn quad_sums_equal_the_portable_row_sums(
+        rows in 0usize..11,
+        x in proptest::collection::vec(any::<i16>(), 0..40),
+        values in proptest::collection::vec(any::<i8>(), 11 * 40),
+    ) {
+        let cols = x.len();
+        let w = |r: usize, c: usize| values[r * 40 + c];
+        let quads = quad_bytes(rows, cols, w);
+        let mut buf = vec![0u32; packed_len(cols)];
+        let packed = dsp::pack_pairs(&x, &mut buf);
+        let stride = fixed::quad_stride(cols);
+        let mut out = vec![i32::MIN; rows];
+        let groups = cols.div_ceil(4);
+        let finished = dsp::quad_sums(&quads, stride, packed, groups, None, &mut out);
+        prop_assert_eq!(finished, Some(0));
+        let sums: Vec<i32> = (0..rows)
+            .map(|r| {
+                let row: Vec<i8> = (0..cols).map(|c| w(r, c)).collect();
+                fixed::dot_i8(&row, &x)
+            })
+            .collect();
+        prop_assert_eq!(&out, &sums);
+        let (pairs, bias) = finishing(rows);
+        let finish = dsp::HighWordFinish { pairs: &pairs, bias: &bias };
+        let mut out = vec![i32::MIN; rows];
+        let finished = dsp::quad_sums(&quads, stride, packed, groups, Some(finish), &mut out);
+        prop_assert_eq!(finished, Some(rows / 4 * 4));
+        for r in 0..rows {
+            let want = if r < rows / 4 * 4 {
+                let m = i32::from_le_bytes(pairs[r][..4].try_into().unwrap());
+                let shift = u32::from_le_bytes(pairs[r][4..].try_into().unwrap());
+                fixed::requantize(sums[r], m, shift).saturating_add(i32::from_le_bytes(bias[r]))
+            } else {
+                sums[r]
+            };
+            prop_assert_eq!(out[r], want, "finished row {} of {}", r, rows);
+        }
+        // A misaligned layer is refused (the scalar path serves it), with nothing written.
+        let mut words = vec![0u32; quads.len() / 4 + 1];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        bytes[1..=quads.len()].copy_from_slice(&quads);
+        let mut out = vec![7i32; rows];
+        let refused = dsp::quad_sums(&bytes[1..=quads.len()], stride, packed, groups, None, &mut out);
+        if !quads.is_empty() {
+            prop_assert_eq!(refused, None);
+            prop_assert!(out.iter().all(|&v| v == 7));
+        }
+    }
+
     #[test]
     fn smlald_i16_kernel_equals_the_portable_one(
         rows in proptest::collection::vec(proptest::collection::vec(any::<i16>(), 0..48), 3),
@@ -133,6 +185,59 @@ proptest! {
         }).collect();
         let views = [0, 1, 2].map(|k| I16Le::new(&bytes[k][offset..], n));
         prop_assert_eq!(dsp::dot3_i16(views, &x), fixed::dot3_i16(views, &x));
+    }
+}
+
+/// A `rows × cols` layer of values `w(r, c)` in row quads, laid out from
+/// [`fixed::quad_offset`]'s definition (padding the value 0).
+fn quad_bytes(rows: usize, cols: usize, w: impl Fn(usize, usize) -> i8) -> Vec<u8> {
+    let stride = fixed::quad_stride(cols);
+    let mut out = vec![0u8; rows.div_ceil(4) * stride];
+    for r in 0..rows.div_ceil(4) * 4 {
+        for c in 0..fixed::row_stride(cols, 1) {
+            let v = if r < rows && c < cols { w(r, c) } else { 0 };
+            let (at, high) = fixed::quad_offset(cols, r, c);
+            out[at] = if high { v as u8 } else { (v as u8) ^ 0x80 };
+        }
+    }
+    out
+}
+
+/// Requantisation pairs (every shift in 33..=62) and biases near `i32::MAX` for `rows` rows.
+fn finishing(rows: usize) -> (Vec<[u8; 8]>, Vec<[u8; 4]>) {
+    let pairs = (0..rows)
+        .map(|r| {
+            let (m, shift) = (0x2345_6789 - 7919 * r as i32, 33 + (r as i32 * 5) % 30);
+            let mut p = [0u8; 8];
+            p[..4].copy_from_slice(&m.to_le_bytes());
+            p[4..].copy_from_slice(&shift.to_le_bytes());
+            p
+        })
+        .collect();
+    let bias = (0..rows)
+        .map(|r| (i32::MAX - 3 * r as i32).to_le_bytes())
+        .collect();
+    (pairs, bias)
+}
+
+/// The quad kernel's wrapping sums are exact at the extremes too: every product −128 · −32768
+/// over the longest row the format allows, where the intermediate `(a + 128) + 256 b` sums
+/// leave `i32` and come back.
+#[test]
+fn quad_sums_are_exact_at_the_extremes() {
+    let n = fixed::MAX_INT8_COLS;
+    let x = vec![i16::MIN; n];
+    let mut buf = vec![0u32; packed_len(n)];
+    let packed = dsp::pack_pairs(&x, &mut buf);
+    for (weight, want) in [
+        (i8::MIN, 128 * 32768 * n as i32),
+        (i8::MAX, -127 * 32768 * n as i32),
+    ] {
+        let quads = quad_bytes(5, n, |_, _| weight);
+        let mut out = [0i32; 5];
+        let stride = fixed::quad_stride(n);
+        dsp::quad_sums(&quads, stride, packed, n.div_ceil(4), None, &mut out).unwrap();
+        assert_eq!(out, [want; 5]);
     }
 }
 

@@ -299,6 +299,7 @@ fn int16_recurrent_weights_drift_less_than_int8_ones() {
             &QuantizeOptions {
                 recurrent_bits: bits,
                 compact_recurrent: false,
+                row_quads: false,
             },
         )
         .unwrap();
@@ -330,6 +331,7 @@ fn compact_kind_decides_like_eight_recurrent_bits_in_i16() {
             &QuantizeOptions {
                 recurrent_bits: 8,
                 compact_recurrent: false,
+                row_quads: false,
             },
         )
         .unwrap();
@@ -342,12 +344,62 @@ fn compact_kind_decides_like_eight_recurrent_bits_in_i16() {
             Policy::from_bytes(&compact).unwrap(),
         );
         assert_eq!(pc.numeric_kind(), runtime::format::NumericKind::Int8Compact);
+        assert_same_decisions(&pw, &pc, dims, seed);
+    }
+}
+
+/// Numeric kind 3 is kind 2 with the rows stored in quads: the same actions, Q.12 values and
+/// Q0.15 states, bit for bit, on the portable twin of the M4's quad kernel (and on the M4,
+/// `firmware/run-qemu.sh int8-interleaved`), including row counts that leave a partial quad,
+/// odd column counts and an intention part that starts at an odd column (the scalar path).
+#[test]
+fn interleaved_kind_decides_like_the_compact_kind() {
+    // (d_o, n_actions, n_agents, d_h, d_e), seed
+    type Case = ((usize, usize, usize, usize, usize), u64);
+    let cases: [Case; 5] = [
+        ((75, 8, 3, 64, 64), 5),
+        ((9, 4, 3, 7, 6), 2),
+        ((80, 14, 8, 33, 16), 8),
+        ((10, 5, 2, 13, 9), 4),
+        ((127, 11, 5, 64, 64), 6),
+    ];
+    for (dims, seed) in cases {
+        let d = |v: usize| u32::try_from(v).unwrap();
+        let spec = common::spec(d(dims.0), d(dims.1), d(dims.2), d(dims.3), d(dims.4));
+        let f32_file = random_model(&spec, seed).unwrap();
+        let compact = quantize_int8_file(&f32_file, &QuantizeOptions::COMPACT).unwrap();
+        let quads = quantize_int8_file(&f32_file, &QuantizeOptions::INTERLEAVED).unwrap();
+        let (pc, pq) = (
+            Policy::from_bytes(&compact).unwrap(),
+            Policy::from_bytes(&quads).unwrap(),
+        );
+        assert_eq!(
+            pq.numeric_kind(),
+            runtime::format::NumericKind::Int8Interleaved
+        );
+        if dims.3 % 4 == 0 && dims.1 % 4 == 0 {
+            // Whole quads: the same bytes, re-laid out.
+            assert_eq!(compact.len(), quads.len(), "{dims:?}");
+        }
+        assert_same_decisions(&pc, &pq, dims, seed);
+    }
+}
+
+/// Two integer policies of one model decide alike over 40 steps of synthetic observations:
+/// actions, every Q.12 value and every Q0.15 state, bit for bit.
+fn assert_same_decisions(
+    pw: &Policy<'_>,
+    pc: &Policy<'_>,
+    dims: (usize, usize, usize, usize, usize),
+    seed: u64,
+) {
+    {
         let n_agents = dims.2;
         let mut sw: Vec<AgentState<64>> = (0..n_agents)
-            .map(|_| AgentState::new(&pw).unwrap())
+            .map(|_| AgentState::new(pw).unwrap())
             .collect();
         let mut sc: Vec<AgentState<64>> = (0..n_agents)
-            .map(|_| AgentState::new(&pc).unwrap())
+            .map(|_| AgentState::new(pc).unwrap())
             .collect();
         let mut rng = SplitMix64::new(seed);
         let mut last = vec![None; n_agents];
@@ -457,6 +509,7 @@ fn quantiser_is_deterministic_and_recurrent_bits_change_only_w_hh() {
     let eight_bits = QuantizeOptions {
         recurrent_bits: 8,
         compact_recurrent: false,
+        row_quads: false,
     };
     let c = quantize_int8_file(&f32_file, &eight_bits).unwrap();
     assert_eq!(a.len(), c.len());

@@ -7,8 +7,8 @@ mod common;
 
 use common::{bless, golden_path, tiny_bytes, tiny_spec};
 use runtime::format::{
-    self, parse, reseal, write_raw, Crc32, Header, ModelSpec, NumericKind, Shape, TensorEntry,
-    TensorId, FORMAT_VERSION, MAGIC,
+    self, parse, reseal, write_raw, Crc32, Header, ModelSpec, NumericKind, QuantizeOptions, Shape,
+    TensorEntry, TensorId, FORMAT_VERSION, MAGIC,
 };
 use runtime::{Dim, LoadError, Policy, WriteError};
 
@@ -260,11 +260,12 @@ fn a_tensor_section_of_the_wrong_size_is_a_size_mismatch() {
 #[test]
 fn an_unknown_numeric_kind_is_refused() {
     let mut header = tiny_header();
-    header.numeric_kind = 3; // 0 = f32, 1 = int8 and 2 = int8 compact are the known kinds
+    // 0 = f32, 1 = int8, 2 = int8 compact and 3 = int8 interleaved are the known kinds
+    header.numeric_kind = 4;
     let bytes = write_raw(&header, &tiny_data(0)).unwrap();
     assert_eq!(
         parse(&bytes).unwrap_err(),
-        LoadError::UnsupportedNumericKind { found: 3 }
+        LoadError::UnsupportedNumericKind { found: 4 }
     );
 }
 
@@ -487,6 +488,50 @@ fn bad_requantisation_pairs_and_padding_are_refused() {
     assert_eq!(parse(&patched(87, &[1])).unwrap_err(), bad);
     // A weight byte itself may be anything (-128 included).
     assert!(parse(&patched(84, &[0x80])).is_ok());
+}
+
+/// Numeric kind 3 stores each weight tensor's rows in quads: the tiny model's `f_ξ` (2 × 2)
+/// becomes its 16 pair bytes, then one quad of 16 bytes whose rows 2 and 3 and columns 2 and
+/// 3 are padding holding the value 0 (low bytes 0x80, high bytes 0x00); any other padding
+/// byte is refused, naming the quad's first row, and a weight byte may be anything.
+#[test]
+fn row_quads_hold_their_padding_as_the_value_zero() {
+    let bytes = format::quantize_int8_file(&tiny_bytes(), &QuantizeOptions::INTERLEAVED).unwrap();
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    assert_eq!(policy.numeric_kind(), NumericKind::Int8Interleaved);
+    let f_xi = NumericKind::Int8Interleaved
+        .tensor_bytes(TensorId::InputEncoderWeight, Shape { rows: 2, cols: 2 });
+    assert_eq!(f_xi, 2 * 8 + 16);
+    // The quad: 80..84 word A of columns 0, 1 (rows 0, 1), 84..88 word B (rows 2, 3: padding),
+    // 88..96 columns 2, 3 (padding).
+    assert_eq!(
+        &bytes[84..96],
+        &[0x80, 0, 0x80, 0, 0x80, 0, 0x80, 0, 0x80, 0, 0x80, 0]
+    );
+    let lows_and_highs = [bytes[80] ^ 0x80, bytes[81], bytes[82] ^ 0x80, bytes[83]];
+    let row_major = tiny_int8_bytes();
+    // Row-major kind 1 stores row 0 at 80..82 and row 1 at 84..86 (the same levels).
+    assert_eq!(
+        lows_and_highs,
+        [row_major[80], row_major[84], row_major[81], row_major[85]]
+    );
+    let patched = |at: usize, v: u8| {
+        let mut b = bytes.clone();
+        b[at] = v;
+        reseal(&mut b);
+        b
+    };
+    let bad = LoadError::InvalidQuantization {
+        tensor: TensorId::InputEncoderWeight,
+        row: 0,
+    };
+    assert_eq!(parse(&patched(85, 1)).unwrap_err(), bad);
+    assert_eq!(parse(&patched(84, 0)).unwrap_err(), bad);
+    assert_eq!(parse(&patched(95, 0x80)).unwrap_err(), bad);
+    for v in [0x00, 0x7f, 0x80, 0xff] {
+        assert!(parse(&patched(80, v)).is_ok());
+        assert!(parse(&patched(83, v)).is_ok());
+    }
 }
 
 #[test]

@@ -297,6 +297,10 @@ fn random_act_arguments_never_panic() {
 fn int8_files_with_extreme_values_never_panic() {
     int8_file_with_extreme_values_never_panics(QuantizeOptions::default(), NumericKind::Int8);
     int8_file_with_extreme_values_never_panics(QuantizeOptions::COMPACT, NumericKind::Int8Compact);
+    int8_file_with_extreme_values_never_panics(
+        QuantizeOptions::INTERLEAVED,
+        NumericKind::Int8Interleaved,
+    );
 }
 
 fn int8_file_with_extreme_values_never_panics(options: QuantizeOptions, kind: NumericKind) {
@@ -359,7 +363,13 @@ fn int8_file_with_extreme_values_never_panics(options: QuantizeOptions, kind: Nu
                     b[at + 8 * r + 4..at + 8 * r + 8].copy_from_slice(&shift.to_le_bytes());
                     let row = at + 8 * rows + r * stride;
                     for k in 0..cols * elem {
-                        b[row + k] = *w.next().unwrap();
+                        // Row quads (kind 3) keep row r's element k elsewhere.
+                        let at = if kind == NumericKind::Int8Interleaved {
+                            at + 8 * rows + runtime::fixed::quad_offset(cols, r, k).0
+                        } else {
+                            row + k
+                        };
+                        b[at] = *w.next().unwrap();
                     }
                 }
             }

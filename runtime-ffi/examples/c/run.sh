@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds the staticlib, compiles the C example with gcc, runs it on the firmware's demo data
-# (f32, int8 and int8-compact weights) and diffs its output with the Rust runtime's decisions. Exit status
+# (f32, int8, int8-compact and int8-interleaved weights) and diffs its output with the Rust runtime's decisions. Exit status
 # non-zero on any build failure, action mismatch or output difference.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/../../.." && pwd)"
@@ -14,8 +14,9 @@ trap 'rm -rf "$out"' EXIT
 gcc -std=c99 -O2 -Wall -Wextra -Werror -I runtime-ffi/include runtime-ffi/examples/c/main.c \
   "$target_dir/release/libaps_runtime.a" -lpthread -ldl -lm -o "$out/aps_demo"
 
-for variant in f32 int8 int8_compact; do
+for variant in f32 int8 int8_compact int8_interleaved; do
   case $variant in
+    int8_interleaved) w=firmware/data/weights_int8_interleaved.bin; e=firmware/data/episode_int8_compact.bin ;;
     f32) w=firmware/data/weights.bin; e=firmware/data/episode.bin ;;
     *) w=firmware/data/weights_$variant.bin; e=firmware/data/episode_$variant.bin ;;
   esac
