@@ -677,22 +677,21 @@ fn quad_rows(
     }
 }
 
-/// One group of four columns of a quad (16 multiply-accumulates): `LDRD` of the two value
-/// pairs, `LDRD` of rows 0/1 and 2/3 for columns 0 and 1, four `SMLAD` and two `SXTB16`, the
-/// same for columns 2 and 3.
+/// One group of four columns of a quad (16 multiply-accumulates, 14 instructions): `LDRD` of
+/// the two value pairs, one `LDM` of the group's four weight words (rows 0/1 and 2/3 for
+/// columns 0 and 1, then for columns 2 and 3), eight `SMLAD` and four `SXTB16`.
 #[cfg(aps_dsp)]
 macro_rules! quad_group {
     () => {
         concat!(
             "ldrd r9, r10, [r5], #8\n",
-            "ldrd r11, r12, [r3], #8\n",
-            "smlad r0, r11, r9, r0\n",
-            "sxtb16 r11, r11, ror #8\n",
-            "smlad r1, r11, r9, r1\n",
-            "smlad r2, r12, r9, r2\n",
-            "sxtb16 r12, r12, ror #8\n",
-            "smlad r4, r12, r9, r4\n",
-            "ldrd r11, r12, [r3], #8\n",
+            "ldmia r3!, {{r6, r7, r11, r12}}\n",
+            "smlad r0, r6, r9, r0\n",
+            "sxtb16 r6, r6, ror #8\n",
+            "smlad r1, r6, r9, r1\n",
+            "smlad r2, r7, r9, r2\n",
+            "sxtb16 r7, r7, ror #8\n",
+            "smlad r4, r7, r9, r4\n",
             "smlad r0, r11, r10, r0\n",
             "sxtb16 r11, r11, ror #8\n",
             "smlad r1, r11, r10, r1\n",
@@ -704,7 +703,7 @@ macro_rules! quad_group {
 }
 
 /// [`quad_sums`]' whole quads on the M4: one `asm!` loop over the layer, a quad per outer
-/// iteration, first `groups % 4` single groups, then four groups per inner iteration (62
+/// iteration, first `groups % 4` single groups, then four groups per inner iteration (58
 /// instructions for 64 MACs), then the
 /// corrections (4 instructions per quad), the requantisation when asked (8 per row) and one
 /// `STM` of the four sums.
@@ -755,10 +754,13 @@ fn quad_rows(
     // words, both exclusively borrowed here. With `finish` it also reads `4 · quads` pairs
     // (8 bytes each, `LDRD`: `quad_sums` passes only 4-byte aligned pairs) and biases (`LDR`)
     // from `finish`'s slices, whose lengths are checked above. Every register it changes is
-    // declared (inputs consumed as `=> _`, the others `out`), the flags too; no stack.
+    // declared (inputs consumed as `=> _`, the others `out`), the flags too. `r6` and `r7`,
+    // which Rust reserves (base and frame pointer) and the `LDM` needs, are pushed on entry and
+    // popped before the end: 8 bytes of stack, nothing else read or written there.
     #[allow(unsafe_code)]
     unsafe {
         core::arch::asm!(
+            "push {{r6, r7}}",
             "2:",
             "ldr r5, [lr]",
             "ldr r8, [lr, #4]",
@@ -812,6 +814,7 @@ fn quad_rows(
             "subs r10, r10, #1",
             "str r10, [lr, #12]",
             "bne 2b",
+            "pop {{r6, r7}}",
             in("lr") state.as_mut_ptr(),
             inout("r3") weights.as_ptr() => _,
             out("r0") _,
@@ -824,7 +827,7 @@ fn quad_rows(
             out("r10") _,
             out("r11") _,
             out("r12") _,
-            options(nostack),
+            options(),
         );
     }
 }
