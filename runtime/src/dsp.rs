@@ -628,10 +628,13 @@ pub fn quad_sums(
     let (computed, beyond) = out.split_at_mut(rows);
     beyond.fill(0);
     let (whole, rest) = computed.split_at_mut(rows / 4 * 4);
+    // (The M4 reads the pairs with `LDRD` and four biases with one `LDM`: both need 4-byte
+    // aligned addresses, which a weights file's tensors have.)
     let finish = finish.filter(|f| {
         f.pairs.len() >= whole.len()
             && f.bias.len() >= whole.len()
             && (f.pairs.as_ptr() as usize).is_multiple_of(4)
+            && (f.bias.as_ptr() as usize).is_multiple_of(4)
     });
     let packed = (words, correction);
     quad_rows(weights, quad_stride, packed, groups, finish, whole);
@@ -702,10 +705,51 @@ macro_rules! quad_group {
     };
 }
 
+/// Requantises the sum in `$acc` with the next pair (`r5`, post-incremented) and adds the bias
+/// in `$bias` (7 instructions): `((hi(acc · m) >> (s − 33)) + 1) >> 1` is
+/// `(hi + 2^(s−33)) >> (s − 32)` (both floor an exact quotient), so the result is
+/// [`crate::fixed::requantize_high_word`]'s.
+#[cfg(aps_dsp)]
+macro_rules! quad_finish {
+    ($acc:literal, $bias:literal) => {
+        concat!(
+            "ldrd r10, r11, [r5], #8\n",
+            "smmul ",
+            $acc,
+            ", ",
+            $acc,
+            ", r10\n",
+            "sub r11, r11, #33\n",
+            "asr ",
+            $acc,
+            ", ",
+            $acc,
+            ", r11\n",
+            "add ",
+            $acc,
+            ", ",
+            $acc,
+            ", #1\n",
+            "asr ",
+            $acc,
+            ", ",
+            $acc,
+            ", #1\n",
+            "qadd ",
+            $acc,
+            ", ",
+            $acc,
+            ", ",
+            $bias,
+            "\n",
+        )
+    };
+}
+
 /// [`quad_sums`]' whole quads on the M4: one `asm!` loop over the layer, a quad per outer
 /// iteration, first `groups % 4` single groups, then four groups per inner iteration (58
 /// instructions for 64 MACs), then the
-/// corrections (4 instructions per quad), the requantisation when asked (8 per row) and one
+/// corrections (4 instructions per quad), the requantisation when asked (7 per row) and one
 /// `STM` of the four sums.
 #[cfg(aps_dsp)]
 #[inline(never)]
@@ -753,7 +797,8 @@ fn quad_rows(
     // `4 · quads` words of `out` (`STM` of the four sums, aligned `i32`s) and the `state`
     // words, both exclusively borrowed here. With `finish` it also reads `4 · quads` pairs
     // (8 bytes each, `LDRD`: `quad_sums` passes only 4-byte aligned pairs) and biases (`LDR`)
-    // from `finish`'s slices, whose lengths are checked above. Every register it changes is
+    // from `finish`'s slices, whose lengths are checked above (four biases per `LDM`: the
+    // bias pointer is 4-byte aligned too). Every register it changes is
     // declared (inputs consumed as `=> _`, the others `out`), the flags too. `r6` and `r7`,
     // which Rust reserves (base and frame pointer) and the `LDM` needs, are pushed on entry and
     // popped before the end: 8 bytes of stack, nothing else read or written there.
@@ -797,11 +842,11 @@ fn quad_rows(
             "cmp r5, #0",
             "beq 6f",
             "ldr r12, [lr, #24]",
-            "movs r11, #1",
-            finish_row!("r0"),
-            finish_row!("r1"),
-            finish_row!("r2"),
-            finish_row!("r4"),
+            "ldmia r12!, {{r6, r7, r8, r9}}",
+            quad_finish!("r0", "r6"),
+            quad_finish!("r1", "r7"),
+            quad_finish!("r2", "r8"),
+            quad_finish!("r4", "r9"),
             "str r5, [lr, #20]",
             "str r12, [lr, #24]",
             "6:",

@@ -196,6 +196,16 @@ pub fn mul_q15(a: i32, b: i32) -> i32 {
     saturate_i32((i64::from(a) * i64::from(b) + (1 << 14)) >> STATE_FRAC_BITS)
 }
 
+/// [`mul_q15`] for the GRU's `z · (h − n)`: `z` a gate in `0..=32768` and `d` in
+/// `−65536..=65535` (a Q0.15 state minus a tanh), where the product and its rounding fit
+/// `i32` (`32768 · 65535 + 2^14 < 2^31`, `32768 · −65536 = −2^31`) and need no saturation, so
+/// 32-bit arithmetic gives [`mul_q15`]'s result (`tests/fixed.rs` checks the whole range's
+/// corners). Other arguments give an unspecified value, never a panic.
+#[inline]
+pub fn mul_q15_gate(z: i32, d: i32) -> i32 {
+    z.wrapping_mul(d).wrapping_add(1 << 14) >> STATE_FRAC_BITS
+}
+
 /// `Σ_j w[j] · x[j]` over the common prefix, in index order, wrapping on overflow (which
 /// cannot happen for `len ≤` [`MAX_INT8_COLS`]).
 pub fn dot_i8(w: &[i8], x: &[i16]) -> i32 {
@@ -611,15 +621,27 @@ impl<'a> QLinear<'a> {
             return;
         }
         // Rows 4q .. 4q + 4 of column c: the low and high byte of word A, then of word B.
-        let first = quad_offset(self.cols, 0, c).0;
-        let quads = self.weights.get(first..).unwrap_or(&[]);
-        for (four, q) in sums.chunks_mut(4).zip(quads.chunks(quad_stride(self.cols))) {
-            let Some(&[a0, a1, _, _, b0, b1]) = q.first_chunk::<6>() else {
-                break;
+        let (first, quad) = (quad_offset(self.cols, 0, c).0, quad_stride(self.cols));
+        let (whole, last) = sums.as_chunks_mut::<4>();
+        let at = |q: usize| {
+            self.weights
+                .get(first + q * quad..)
+                .and_then(|b| b.first_chunk::<6>())
+        };
+        let value = |b: u8, high: bool| i32::from(if high { b } else { b ^ 0x80 } as i8) * scale;
+        for (q, four) in whole.iter_mut().enumerate() {
+            let Some(&[a0, a1, _, _, b0, b1]) = at(q) else {
+                return;
             };
-            let column = [(a0 ^ 0x80) as i8, a1 as i8, (b0 ^ 0x80) as i8, b1 as i8];
-            for (s, &w) in four.iter_mut().zip(&column) {
-                *s = s.wrapping_add(i32::from(w) * scale);
+            four[0] = four[0].wrapping_add(value(a0, false));
+            four[1] = four[1].wrapping_add(value(a1, true));
+            four[2] = four[2].wrapping_add(value(b0, false));
+            four[3] = four[3].wrapping_add(value(b1, true));
+        }
+        if let Some(b) = at(whole.len()) {
+            let bytes = [(b[0], false), (b[1], true), (b[4], false), (b[5], true)];
+            for (s, (b, high)) in last.iter_mut().zip(bytes) {
+                *s = s.wrapping_add(value(b, high));
             }
         }
     }
@@ -861,7 +883,7 @@ impl<'a> QNet<'a> {
     /// `x` as an operand of this network's `i8` layers: packed for row quads when the file
     /// stores them so (numeric kind 3), else as [`Operand::new`] does.
     #[inline]
-    fn operand<'x>(&self, x: &'x [i16], buf: &'x mut [u32]) -> Operand<'x> {
+    pub fn operand<'x>(&self, x: &'x [i16], buf: &'x mut [u32]) -> Operand<'x> {
         if self.fc1.in_row_quads() {
             Operand::pairs(x, buf)
         } else {
@@ -1097,20 +1119,27 @@ impl<'a> QNet<'a> {
     /// `out[k] = Q[first + k]` ([`q_value`](Self::q_value) of each, bit for bit) for the
     /// actions in range; the rest of `out` is 0. On the M4 one pass of the layer loop over
     /// those rows of `fc2`, elsewhere one `q_value` per action.
-    #[inline(never)]
     pub fn q_values_from(&self, first: usize, h: &[i16], out: &mut [i32]) {
+        let mut words = [0u32; OBS_WORDS];
+        self.q_values_of(first, &self.operand(h, &mut words), out);
+    }
+
+    /// [`q_values_from`](Self::q_values_from) with `h` already an operand of this network
+    /// ([`operand`](Self::operand)), so that a caller asking for many chunks of actions packs
+    /// it once, in a buffer of its own size.
+    #[inline(never)]
+    pub fn q_values_of(&self, first: usize, h: &Operand<'_>, out: &mut [i32]) {
         let rows = self.fc2.rows().saturating_sub(first).min(out.len());
         let (mine, rest) = out.split_at_mut(rows);
         rest.fill(0);
         if cfg!(aps_dsp) || self.fc2.in_row_quads() {
             if let Some(layer) = self.fc2.row_range(first, rows) {
-                let mut words = [0u32; OBS_WORDS];
-                layer.forward_i8(&self.operand(h, &mut words), mine);
+                layer.forward_i8(h, mine);
                 return;
             }
         }
         for (k, q) in mine.iter_mut().enumerate() {
-            *q = self.q_value(first + k, h);
+            *q = self.q_value(first + k, h.values());
         }
     }
 }
@@ -1132,7 +1161,7 @@ fn gru_gates(gi: &[i32], gh: &[i32], h: &mut [i16]) {
         let z = sigmoid_q15(z_pre.0.saturating_add(*z_pre.1));
         let n = tanh_q15(i_n.saturating_add(mul_q15(r, h_n)));
         // Every gate has read the old h (the layers above), so h_j is updated in place.
-        *h_j = saturate_i16(n.saturating_add(mul_q15(z, i32::from(*h_j) - n)));
+        *h_j = saturate_i16(n.saturating_add(mul_q15_gate(z, i32::from(*h_j) - n)));
     }
 }
 

@@ -860,11 +860,14 @@ impl<'a> Policy<'a> {
         net.step::<H>(obs_q12, agent_id, last_action, state.hidden_q15_mut());
         let h = state.hidden_q15();
         // Q-values a chunk of actions at a time (one pass of the M4's layer loop per chunk).
+        // h is packed once (`H` words hold the packing of d_h ≤ H values).
         const Q_CHUNK: usize = 24;
         let mut chunk = [0i32; Q_CHUNK];
+        let mut words = [0u32; H];
+        let h = net.operand(h, &mut words);
         let q = (0..self.n_actions()).map(|a| {
             if a % Q_CHUNK == 0 {
-                net.q_values_from(a, h, &mut chunk);
+                net.q_values_of(a, &h, &mut chunk);
             }
             let v = chunk[a % Q_CHUNK];
             sink(a, v);

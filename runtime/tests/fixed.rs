@@ -547,3 +547,32 @@ fn quantiser_is_deterministic_and_recurrent_bits_change_only_w_hh() {
     );
     assert_eq!(runtime::format::quantize_int8(&spec, &weights).unwrap(), a);
 }
+
+/// The GRU's 32-bit `z · (h − n)` equals the saturating 64-bit [`fixed::mul_q15`] over its
+/// whole domain's corners and a sweep inside it.
+#[test]
+fn gate_product_in_32_bits_equals_mul_q15_on_its_domain() {
+    let zs = [0, 1, 2, 16_383, 16_384, 32_767, 32_768];
+    let ds = [
+        -65_536, -65_535, -32_769, -2, -1, 0, 1, 2, 32_768, 65_534, 65_535,
+    ];
+    for &z in &zs {
+        for &d in &ds {
+            assert_eq!(
+                fixed::mul_q15_gate(z, d),
+                fixed::mul_q15(z, d),
+                "z {z} d {d}"
+            );
+        }
+    }
+    let mut rng = SplitMix64::new(17);
+    for _ in 0..200_000 {
+        let z = (rng.next_u64() % 32_769) as i32;
+        let d = (rng.next_u64() % 131_072) as i32 - 65_536;
+        assert_eq!(
+            fixed::mul_q15_gate(z, d),
+            fixed::mul_q15(z, d),
+            "z {z} d {d}"
+        );
+    }
+}
