@@ -3,7 +3,8 @@
 //! recorded decision in order (the recorded last action fed in, hidden state reset at `t = 0`),
 //! median and fastest pass in ns per decision, the passes of the variants alternating. Timed:
 //! f32 with the column kernels (`Policy::with_column_storage`), with the default (lane)
-//! kernels and with the reference kernels, the int8 quantisation of the same file (f32 observations in),
+//! kernels and with the reference kernels, the int8 quantisations of the same file (kinds 1, 2
+//! and 3, f32 observations in),
 //! and `Policy::act_batch` over `--batch` slots (decisions per second). Prints one JSON object.
 //!
 //! ```text
@@ -15,7 +16,7 @@ use std::time::Instant;
 
 use runtime::columns::VectorUnit;
 use runtime::float::F32Kernels;
-use runtime::format::quantize_int8_file;
+use runtime::format::{quantize_int8_file, QuantizeOptions};
 use runtime::{AgentState, Batch, Policy};
 use serde_json::{json, Value};
 
@@ -176,12 +177,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let policy = Policy::from_bytes(&bytes)?;
     let int8_bytes = quantize_int8_file(&bytes, &Default::default())?;
     let int8 = Policy::from_bytes(&int8_bytes)?;
+    let compact_bytes = quantize_int8_file(&bytes, &QuantizeOptions::COMPACT)?;
+    let compact = Policy::from_bytes(&compact_bytes)?;
+    let quads_bytes = quantize_int8_file(&bytes, &QuantizeOptions::INTERLEAVED)?;
+    let quads = Policy::from_bytes(&quads_bytes)?;
     let reference = policy.with_f32_kernels(F32Kernels::Reference);
     let lanes = policy.with_f32_kernels(F32Kernels::Lanes);
     let mut storage = vec![0.0f32; policy.column_storage_len()];
     let columns = policy.with_column_storage(&mut storage)?;
     let unit = columns.vector_unit().unwrap_or(VectorUnit::Baseline);
-    let singles = time_passes(&[columns, lanes, reference, int8], &rows, repeats)?;
+    let variants = [columns, lanes, reference, int8, compact, quads];
+    let singles = time_passes(&variants, &rows, repeats)?;
     let batches = time_batch(&[columns, lanes, reference], &rows, batch, repeats)?;
     // The column kernels on every vector unit this processor has (same bits on each).
     let mut units = serde_json::Map::new();
@@ -204,6 +210,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "f32_lanes": singles[1],
         "f32_reference": singles[2],
         "int8_f32_obs": singles[3],
+        "int8_compact_f32_obs": singles[4],
+        "int8_interleaved_f32_obs": singles[5],
         "batch_f32_columns": batches[0],
         "batch_f32_lanes": batches[1],
         "batch_f32_reference": batches[2],
