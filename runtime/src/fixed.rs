@@ -534,21 +534,40 @@ impl<'a> QLinear<'a> {
         if weight.len() != total || bias.len() != rows.checked_mul(4)? {
             return None;
         }
-        let (requant, weights) = weight.split_at(pairs);
+        // elem_bytes is 1 or 2, checked above.
+        Some(Self::from_parts(
+            weight,
+            bias,
+            (rows, cols),
+            elem_bytes as u8,
+            false,
+        ))
+    }
+
+    /// The view of `weight` (its `rows` pairs, then the rows' storage) and `bias`, whose
+    /// lengths the caller has checked.
+    fn from_parts(
+        weight: &'a [u8],
+        bias: &'a [u8],
+        (rows, cols): (usize, usize),
+        elem_bytes: u8,
+        quads: bool,
+    ) -> Self {
+        let (requant, weights) = weight.split_at(rows * 8);
         let requant = requant.as_chunks::<8>().0;
         let high_word = requant
             .iter()
             .all(|pair| HIGH_WORD_SHIFTS.contains(&decode_pair(pair).1));
-        Some(QLinear {
+        QLinear {
             rows,
             cols,
-            elem_bytes: elem_bytes as u8, // 1 or 2, checked above
+            elem_bytes,
             requant,
             weights,
             bias: bias.as_chunks::<4>().0,
             high_word,
-            quads: false,
-        })
+            quads,
+        }
     }
 
     /// A view of an `i8` layer stored in row quads (numeric kind 3): `rows` pairs, then
@@ -562,21 +581,7 @@ impl<'a> QLinear<'a> {
         if weight.len() != pairs.checked_add(body)? || bias.len() != rows.checked_mul(4)? {
             return None;
         }
-        let (requant, weights) = weight.split_at(pairs);
-        let requant = requant.as_chunks::<8>().0;
-        let high_word = requant
-            .iter()
-            .all(|pair| HIGH_WORD_SHIFTS.contains(&decode_pair(pair).1));
-        Some(QLinear {
-            rows,
-            cols,
-            elem_bytes: 1,
-            requant,
-            weights,
-            bias: bias.as_chunks::<4>().0,
-            high_word,
-            quads: true,
-        })
+        Some(Self::from_parts(weight, bias, (rows, cols), 1, true))
     }
 
     /// Whether the rows are stored in row quads (numeric kind 3). A constant in a build with

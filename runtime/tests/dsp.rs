@@ -87,16 +87,7 @@ proptest! {
         }
         // Finishing in the same pass: the rows of whole triples come out requantised (every
         // shift in 33..=62) and biased, as `fixed::requantize` plus a saturating bias.
-        let pairs: Vec<[u8; 8]> = (0..rows)
-            .map(|r| {
-                let (m, shift) = (0x2345_6789 - 7919 * r as i32, 33 + (r as i32 * 5) % 30);
-                let mut p = [0u8; 8];
-                p[..4].copy_from_slice(&m.to_le_bytes());
-                p[4..].copy_from_slice(&shift.to_le_bytes());
-                p
-            })
-            .collect();
-        let bias: Vec<[u8; 4]> = (0..rows).map(|r| (i32::MAX - 3 * r as i32).to_le_bytes()).collect();
+        let (pairs, bias) = finishing(rows);
         let finish = dsp::HighWordFinish { pairs: &pairs, bias: &bias };
         let mut out = vec![i32::MIN; rows];
         let finished = dsp::layer_sums(weights, stride, packed, cols.div_ceil(4), Some(finish), &mut out);
