@@ -494,6 +494,7 @@ fn bad_requantisation_pairs_and_padding_are_refused() {
 /// becomes its 16 pair bytes, then one quad of 16 bytes whose rows 2 and 3 and columns 2 and
 /// 3 are padding holding the value 0 (low bytes 0x80, high bytes 0x00); any other padding
 /// byte is refused, naming the quad's first row, and a weight byte may be anything.
+#[cfg(feature = "int8-quads")]
 #[test]
 fn row_quads_hold_their_padding_as_the_value_zero() {
     let bytes = format::quantize_int8_file(&tiny_bytes(), &QuantizeOptions::INTERLEAVED).unwrap();
@@ -532,6 +533,25 @@ fn row_quads_hold_their_padding_as_the_value_zero() {
         assert!(parse(&patched(80, v)).is_ok());
         assert!(parse(&patched(83, v)).is_ok());
     }
+}
+
+/// A build without the feature `int8-quads` (firmware whose weights are row-major) refuses a
+/// kind-3 file by its kind, before anything else is read. CI runs this file once with
+/// `--no-default-features --features std,int8-rows`.
+#[cfg(not(feature = "int8-quads"))]
+#[test]
+fn a_kind_left_out_of_the_build_is_refused() {
+    let bytes = format::quantize_int8_file(&tiny_bytes(), &QuantizeOptions::INTERLEAVED).unwrap();
+    assert_eq!(
+        parse(&bytes).unwrap_err(),
+        LoadError::UnsupportedNumericKind { found: 3 }
+    );
+    assert!(matches!(
+        Policy::from_bytes(&bytes),
+        Err(LoadError::UnsupportedNumericKind { found: 3 })
+    ));
+    // The kinds it was built for still load.
+    assert!(Policy::from_bytes(&tiny_int8_bytes()).is_ok());
 }
 
 #[test]
