@@ -23,7 +23,8 @@ macro_rules! preset {
 }
 
 /// Every map preset, with the maps it applies to.
-pub const MAP_PRESETS: [(&[&str], Preset); 7] = [
+pub const MAP_PRESETS: [(&[&str], Preset); 8] = [
+    (&["3m"], preset!("3m.toml")),
     (&["3s_vs_5z"], preset!("3s_vs_5z.toml")),
     (&["5m_vs_6m"], preset!("5m_vs_6m.toml")),
     (&["3s5z_vs_3s6z"], preset!("3s5z_vs_3s6z.toml")),
@@ -110,6 +111,13 @@ mod tests {
         let mut cfg = Config::default();
         apply(&mut cfg, &for_map("3s5z_vs_3s6z").unwrap()).unwrap();
         assert_eq!(cfg.rnn_hidden_dim, 256);
-        assert_eq!(for_map("3m"), None);
+        let mut cfg = Config::quickstart();
+        let default_map = for_map(&cfg.map).unwrap();
+        apply(&mut cfg, &default_map).unwrap();
+        assert_eq!(
+            cfg.batch_size, 128,
+            "the default run trains with pymarl2's batch"
+        );
+        assert_eq!(for_map("2s3z"), None);
     }
 }
