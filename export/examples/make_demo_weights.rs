@@ -12,7 +12,9 @@
 //! Inputs of `--trained WEIGHTS RECORDING`: an f32 `weights.bin` (e.g. from `trainer run`) and a
 //! `trainer eval --record` JSONL; its first episode's observations and masks are used, and the
 //! host's actions must equal the recorded (trainer's) ones, or the tool fails.
-//! Without `--trained`: d_o 75, 8 actions, 3 agents, d_h 64, d_e 64, every input feature on,
+//! Without `--trained`: d_o 75, 8 actions, 3 agents, d_h 64, d_e 64 (or the five numbers of
+//! `APS_DEMO_DIMS="d_o,n_actions,n_agents,d_h,d_e"`, to check the firmware's kernels on other
+//! shapes), every input feature on,
 //! weights from `runtime::testing::random_model` with seed 2026, 20 steps of smooth synthetic
 //! observations in [-1, 1] and random masks with at least one action available.
 //!
@@ -54,13 +56,24 @@ type Source = (Vec<u8>, Inputs, Option<Vec<Vec<usize>>>);
 
 /// The random demo model and its synthetic inputs.
 fn synthetic() -> Result<Source, Box<dyn std::error::Error>> {
+    let dims: Vec<u32> = match std::env::var("APS_DEMO_DIMS") {
+        Ok(v) => v
+            .split(',')
+            .map(|d| d.trim().parse::<u32>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("APS_DEMO_DIMS={v:?}: {e}"))?,
+        Err(_) => vec![75, 8, 3, 64, 64],
+    };
+    let &[obs_dim, n_actions, n_agents, d_h, d_e] = dims.as_slice() else {
+        return Err("APS_DEMO_DIMS needs five numbers: d_o,n_actions,n_agents,d_h,d_e".into());
+    };
     let spec = ModelSpec {
         numeric_kind: NumericKind::F32,
-        obs_dim: 75,
-        n_actions: 8,
-        n_agents: 3,
-        d_h: 64,
-        d_e: 64,
+        obs_dim,
+        n_actions,
+        n_agents,
+        d_h,
+        d_e,
         features: InputFeatures {
             last_action: true,
             agent_id: true,
@@ -68,7 +81,7 @@ fn synthetic() -> Result<Source, Box<dyn std::error::Error>> {
         },
     };
     let weights = random_model(&spec, SEED)?;
-    let (n_agents, obs_dim, n_actions) = (3usize, 75usize, 8usize);
+    let (n_agents, obs_dim, n_actions) = (n_agents as usize, obs_dim as usize, n_actions as usize);
     let mut rng = SplitMix64::new(SEED + 1);
     let inputs = (0..STEPS as usize)
         .map(|step| {

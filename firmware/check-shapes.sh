@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The firmware's integer kernels on model shapes other than the committed policy's: random
+# models (export/examples/make_demo_weights with APS_DEMO_DIMS) whose row counts leave partial
+# quads and triples, whose widths leave 1-3 groups of four before the unrolled loops, and whose
+# intention columns start at an odd and at an even fc1 column. Each runs under QEMU as
+# int8-interleaved (numeric kind 3) and int8-compact (kind 2), in a scratch copy of this
+# directory with the generated data; exit status non-zero on any difference from the host.
+#   firmware/check-shapes.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+cargo build -q --release -p aps-export --example make_demo_weights
+gen="${CARGO_TARGET_DIR:-$root/target}/release/examples/make_demo_weights"
+case $gen in /*) ;; *) gen="$root/$gen" ;; esac
+for shape in 77,11,3,36,21 70,9,5,40,22; do
+  work=$(mktemp -d)
+  cp -r firmware/.cargo firmware/Cargo.toml firmware/Cargo.lock firmware/build.rs \
+    firmware/device.x firmware/memory.x firmware/run-qemu.sh firmware/src "$work/"
+  mkdir "$work/data"
+  APS_DEMO_DIMS=$shape "$gen" "$work/data" >/dev/null
+  sed -i "s#path = \"../runtime\"#path = \"$root/runtime\"#" "$work/Cargo.toml"
+  for variant in int8-interleaved int8-compact; do
+    echo "check-shapes.sh: d_o,actions,agents,d_h,d_e = $shape, $variant"
+    # (A budget for these small models is meaningless: the real one is checked by run-qemu.sh.)
+    (cd "$work" && CARGO_TARGET_DIR="$work/target" APS_FLASH_BUDGET=999999 bash run-qemu.sh "$variant") \
+      | grep -E "^(policy|instructions per decision|PASS|FAIL)" \
+      || { echo "check-shapes.sh: ERROR: $variant on $shape" >&2; exit 1; }
+  done
+  rm -rf "$work"
+done
+echo "check-shapes.sh: PASS"
