@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The firmware's integer kernels on model shapes other than the committed policy's: random
-# models (export/examples/make_demo_weights with APS_DEMO_DIMS) whose row counts leave partial
-# quads and triples, whose widths leave 1-3 groups of four before the unrolled loops, and whose
+# The firmware's kernels on model shapes other than the committed policy's: random models
+# (export/examples/make_demo_weights with APS_DEMO_DIMS) whose row counts leave partial quads
+# and triples, whose widths leave 1-3 groups of four before the unrolled loops, and whose
 # intention columns start at an odd and at an even fc1 column. Each runs under QEMU as
-# int8-interleaved (numeric kind 3) and int8-compact (kind 2), in a scratch copy of this
-# directory with the generated data; exit status non-zero on any difference from the host.
+# int8-interleaved (numeric kind 3), int8-compact (kind 2) and f32 (the FPU kernels), in a
+# scratch copy of this directory with the generated data; exit status non-zero on any
+# difference from the host.
 #   firmware/check-shapes.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,7 +20,7 @@ for shape in 77,11,3,36,21 70,9,5,40,22; do
   mkdir "$work/data"
   APS_DEMO_DIMS=$shape "$gen" "$work/data" >/dev/null
   sed -i "s#path = \"../runtime\"#path = \"$root/runtime\"#" "$work/Cargo.toml"
-  for variant in int8-interleaved int8-compact; do
+  for variant in int8-interleaved int8-compact f32; do
     echo "check-shapes.sh: d_o,actions,agents,d_h,d_e = $shape, $variant"
     # (A budget for these small models is meaningless: the real one is checked by run-qemu.sh.)
     (cd "$work" && CARGO_TARGET_DIR="$work/target" APS_FLASH_BUDGET=999999 bash run-qemu.sh "$variant") \
