@@ -99,13 +99,7 @@ proptest! {
         let whole = out.len().min(held);
         prop_assert_eq!(finished, whole / 3 * 3);
         for r in 0..rows {
-            let want = if r < finished {
-                let m = i32::from_le_bytes(pairs[r][..4].try_into().unwrap());
-                let shift = u32::from_le_bytes(pairs[r][4..].try_into().unwrap());
-                fixed::requantize(sums[r], m, shift).saturating_add(i32::from_le_bytes(bias[r]))
-            } else {
-                sums[r]
-            };
+            let want = if r < finished { finished_row(&pairs, &bias, r, sums[r]) } else { sums[r] };
             prop_assert_eq!(out[r], want, "finished row {} of {}", r, rows);
         }
     }
@@ -141,13 +135,7 @@ proptest! {
         let finished = dsp::quad_sums(&quads, stride, packed, groups, Some(finish), &mut out);
         prop_assert_eq!(finished, Some(rows / 4 * 4));
         for r in 0..rows {
-            let want = if r < rows / 4 * 4 {
-                let m = i32::from_le_bytes(pairs[r][..4].try_into().unwrap());
-                let shift = u32::from_le_bytes(pairs[r][4..].try_into().unwrap());
-                fixed::requantize(sums[r], m, shift).saturating_add(i32::from_le_bytes(bias[r]))
-            } else {
-                sums[r]
-            };
+            let want = if r < rows / 4 * 4 { finished_row(&pairs, &bias, r, sums[r]) } else { sums[r] };
             prop_assert_eq!(out[r], want, "finished row {} of {}", r, rows);
         }
         // A misaligned layer is refused (the scalar path serves it), with nothing written.
@@ -192,6 +180,13 @@ fn quad_bytes(rows: usize, cols: usize, w: impl Fn(usize, usize) -> i8) -> Vec<u
         }
     }
     out
+}
+
+/// Row `r`'s sum requantised with its pair and biased, as the kernels' finishing should give it.
+fn finished_row(pairs: &[[u8; 8]], bias: &[[u8; 4]], r: usize, sum: i32) -> i32 {
+    let m = i32::from_le_bytes(pairs[r][..4].try_into().unwrap());
+    let shift = u32::from_le_bytes(pairs[r][4..].try_into().unwrap());
+    fixed::requantize(sum, m, shift).saturating_add(i32::from_le_bytes(bias[r]))
 }
 
 /// Requantisation pairs (every shift in 33..=62) and biases near `i32::MAX` for `rows` rows.
