@@ -11,21 +11,29 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 cargo build -q --release -p aps-export --example make_demo_weights
-gen="${CARGO_TARGET_DIR:-$root/target}/release/examples/make_demo_weights"
-case $gen in /*) ;; *) gen="$root/$gen" ;; esac
+target="${CARGO_TARGET_DIR:-$root/target}"
+case $target in /*) ;; *) target="$root/$target" ;; esac
+gen="$target/release/examples/make_demo_weights"
+# One target directory for every shape (the dependencies build once); the firmware crate itself
+# is cleaned before each shape, and each run must report the shape it was built for.
+fw_target="$target/check-shapes"
 for shape in 77,11,3,36,21 70,9,5,40,22; do
+  IFS=, read -r d_o actions agents d_h d_e <<<"$shape"
   work=$(mktemp -d)
   cp -r firmware/.cargo firmware/Cargo.toml firmware/Cargo.lock firmware/build.rs \
     firmware/device.x firmware/memory.x firmware/run-qemu.sh firmware/src "$work/"
   mkdir "$work/data"
   APS_DEMO_DIMS=$shape "$gen" "$work/data" >/dev/null
   sed -i "s#path = \"../runtime\"#path = \"$root/runtime\"#" "$work/Cargo.toml"
+  cargo clean -q --manifest-path "$work/Cargo.toml" --target-dir "$fw_target" -p aps-firmware-demo
   for variant in int8-interleaved int8-compact f32; do
     echo "check-shapes.sh: d_o,actions,agents,d_h,d_e = $shape, $variant"
     # (A budget for these small models is meaningless: the real one is checked by run-qemu.sh.)
-    (cd "$work" && CARGO_TARGET_DIR="$work/target" APS_FLASH_BUDGET=999999 bash run-qemu.sh "$variant") \
-      | grep -E "^(policy|instructions per decision|PASS|FAIL)" \
-      || { echo "check-shapes.sh: ERROR: $variant on $shape" >&2; exit 1; }
+    out=$(cd "$work" && CARGO_TARGET_DIR="$fw_target" APS_FLASH_BUDGET=999999 bash run-qemu.sh "$variant") \
+      || { echo "$out" | tail -20; echo "check-shapes.sh: ERROR: $variant on $shape" >&2; exit 1; }
+    echo "$out" | grep -E "^(policy|instructions per decision|PASS)"
+    echo "$out" | grep -q "^policy: d_o $d_o actions $actions agents $agents d_h $d_h d_e $d_e;" \
+      || { echo "check-shapes.sh: ERROR: the $variant build does not hold the $shape model" >&2; exit 1; }
   done
   rm -rf "$work"
 done
