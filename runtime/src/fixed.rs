@@ -1122,16 +1122,10 @@ impl<'a> QNet<'a> {
     }
 
     /// `out[k] = Q[first + k]` ([`q_value`](Self::q_value) of each, bit for bit) for the
-    /// actions in range; the rest of `out` is 0. On the M4 one pass of the layer loop over
-    /// those rows of `fc2`, elsewhere one `q_value` per action.
-    pub fn q_values_from(&self, first: usize, h: &[i16], out: &mut [i32]) {
-        let mut words = [0u32; OBS_WORDS];
-        self.q_values_of(first, &self.operand(h, &mut words), out);
-    }
-
-    /// [`q_values_from`](Self::q_values_from) with `h` already an operand of this network
-    /// ([`operand`](Self::operand)), so that a caller asking for many chunks of actions packs
-    /// it once, in a buffer of its own size.
+    /// actions in range, with `h` an operand of this network ([`operand`](Self::operand),
+    /// packed once by a caller that asks for many chunks of actions); the rest of `out` is 0.
+    /// On the M4 (and for row quads) one pass of the layer loop over those rows of `fc2`,
+    /// elsewhere one `q_value` per action.
     #[inline(never)]
     pub fn q_values_of(&self, first: usize, h: &Operand<'_>, out: &mut [i32]) {
         let rows = self.fc2.rows().saturating_sub(first).min(out.len());
