@@ -52,7 +52,13 @@ print(f"{weights}: {rust['decisions']} recorded decisions, {rust['macs_per_decis
       f"recording: actions {check['action_agreement']:.4f}, max |dQ| {check['max_abs_dq']:.1e}")
 print("| path | ns/decision (median) | fastest pass | vs onnxruntime |")
 print("| --- | --- | --- | --- |")
-rows = [("onnxruntime, 1 thread", ort), ("runtime f32, column kernels", rust["f32_columns"]),
+# `f32_columns` alternates its passes with five other variants (each pass then starts with the
+# weights out of the nearest caches and the vector unit cold); `columns_by_vector_unit` times the
+# column kernels' passes back to back, as onnx_check.py times onnxruntime's.
+warm = rust["columns_by_vector_unit"][rust["vector_unit"]]["single"]
+rows = [("onnxruntime, 1 thread", ort),
+        ("runtime f32, column kernels, passes back to back", warm),
+        ("runtime f32, column kernels, alternating with the other variants", rust["f32_columns"]),
         ("runtime f32, lane kernels", rust["f32_lanes"]),
         ("runtime f32, reference kernels", rust["f32_reference"]),
         ("runtime int8 (f32 obs in)", rust["int8_f32_obs"])]
@@ -67,7 +73,8 @@ print(f"column kernels by vector unit (detected: {rust['vector_unit']}):")
 for unit, v in rust["columns_by_vector_unit"].items():
     print(f"  {unit}: {ns(v['single']):.0f} ns/decision, act_batch "
           f"{v['batch']['decisions_per_s_median']:,.0f} decisions/s")
-print(f"ratio onnxruntime / runtime f32 (columns): {ns(ort) / ns(rust['f32_columns']):.1f}; "
+print(f"ratio onnxruntime / runtime f32 (columns, back to back): {ns(ort) / ns(warm):.1f}; "
+      f"(columns, alternating): {ns(ort) / ns(rust['f32_columns']):.1f}; "
       f"(lanes): {ns(ort) / ns(rust['f32_lanes']):.1f}; columns vs lanes: "
       f"{ns(rust['f32_lanes']) / ns(rust['f32_columns']):.2f}x, vs reference: "
       f"{ns(rust['f32_reference']) / ns(rust['f32_columns']):.2f}x")

@@ -15,8 +15,8 @@
 // Agents that [`aps_act_batch`] converts per pass (its stack buffers); any `n` is accepted.
 #define APS_BATCH_CHUNK 16
 
-// Size of [`ApsPolicy`] in `u64` words (512 bytes).
-#define APS_POLICY_STORAGE_WORDS 64
+// Size of [`ApsPolicy`] in `u64` words (1024 bytes).
+#define APS_POLICY_STORAGE_WORDS 128
 
 // Size of [`ApsAgentState`] in `u64` words (552 bytes).
 #define APS_AGENT_STATE_WORDS 69
@@ -134,7 +134,7 @@ typedef struct ApsAgentState {
   uint64_t words[APS_AGENT_STATE_WORDS];
 } ApsAgentState;
 
-// Bytes of [`ApsPolicy`] (512), for callers that allocate it dynamically.
+// Bytes of [`ApsPolicy`] (1024), for callers that allocate it dynamically.
 size_t aps_policy_storage_size(void);
 
 // Bytes of [`ApsAgentState`] (552).

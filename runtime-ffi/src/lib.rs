@@ -3,7 +3,7 @@
 //! and take decisions; every function returns an [`ApsStatus`].
 //!
 //! # Storage (nothing is allocated)
-//! - [`ApsPolicy`]: an opaque block of [`APS_POLICY_STORAGE_WORDS`] `u64` words (512 bytes,
+//! - [`ApsPolicy`]: an opaque block of [`APS_POLICY_STORAGE_WORDS`] `u64` words (1024 bytes,
 //!   8-byte aligned as any `uint64_t` array), filled by [`aps_policy_load`]. The policy
 //!   **borrows the weights bytes**: they must stay valid and unchanged while the policy is
 //!   used (flash, a static array or a buffer the caller keeps).
@@ -32,8 +32,8 @@ pub const APS_MAX_HIDDEN: usize = 128;
 pub const APS_MAX_ACTIONS: usize = 256;
 /// Agents that [`aps_act_batch`] converts per pass (its stack buffers); any `n` is accepted.
 pub const APS_BATCH_CHUNK: usize = 16;
-/// Size of [`ApsPolicy`] in `u64` words (512 bytes).
-pub const APS_POLICY_STORAGE_WORDS: usize = 64;
+/// Size of [`ApsPolicy`] in `u64` words (1024 bytes).
+pub const APS_POLICY_STORAGE_WORDS: usize = 128;
 /// Size of [`ApsAgentState`] in `u64` words (552 bytes).
 pub const APS_AGENT_STATE_WORDS: usize = 69;
 
@@ -317,7 +317,7 @@ unsafe fn state_mut<'a>(
     Ok(unsafe { &mut (*s.cast::<StateCell>()).state })
 }
 
-/// Bytes of [`ApsPolicy`] (512), for callers that allocate it dynamically.
+/// Bytes of [`ApsPolicy`] (1024), for callers that allocate it dynamically.
 #[no_mangle]
 pub extern "C" fn aps_policy_storage_size() -> usize {
     size_of::<ApsPolicy>()

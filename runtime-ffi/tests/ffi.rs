@@ -34,7 +34,7 @@ fn zeroed_state() -> ApsAgentState {
 
 #[test]
 fn sizes_are_the_documented_ones() {
-    assert_eq!(aps_policy_storage_size(), 512);
+    assert_eq!(aps_policy_storage_size(), 1024);
     assert_eq!(aps_agent_state_size(), 552);
 }
 

@@ -8,7 +8,7 @@
 //! of the input bits on every target; they differ from each other by reordered f32 sums.
 
 #[cfg(feature = "columns")]
-use crate::columns::{ColumnNet, VectorUnit};
+use crate::columns::ColumnNet;
 use crate::format::Fc1Layout;
 use crate::kernels::{self, F32Le, GruParams, MatrixLe};
 use crate::lanes;
@@ -165,23 +165,34 @@ pub struct F32Net<'a> {
     pub fc2: LinearLe<'a>,
     /// The summation order of every layer.
     pub kernels: F32Kernels,
-    /// The column storage written by [`columns::fill`], when the caller gave one (needed by
-    /// [`F32Kernels::Columns`]).
-    pub columns: Option<&'a [f32]>,
-    /// The vector unit [`F32Kernels::Columns`] runs on.
+    /// The layers in the column storage written by [`columns::fill`](crate::columns::fill),
+    /// with the vector unit they run on, when the caller gave one (needed by
+    /// [`F32Kernels::Columns`]). Cut once, when the storage is given, not per decision.
     #[cfg(feature = "columns")]
-    pub vector_unit: VectorUnit,
+    pub columns: Option<ColumnNet<'a>>,
 }
 
 impl<'a> F32Net<'a> {
     /// The column-major view of the layers, when [`F32Kernels::Columns`] runs.
     #[cfg(feature = "columns")]
     #[inline(always)]
-    pub(crate) fn column_net(&self) -> Option<ColumnNet<'a>> {
-        match (self.kernels, self.columns) {
-            (F32Kernels::Columns, Some(storage)) => ColumnNet::view(self, storage),
+    pub(crate) fn column_net(&self) -> Option<&ColumnNet<'a>> {
+        match (self.kernels, &self.columns) {
+            (F32Kernels::Columns, Some(net)) => Some(net),
             _ => None,
         }
+    }
+
+    /// Whether the caller gave column storage (so [`F32Kernels::Columns`] can run).
+    #[cfg(feature = "columns")]
+    pub(crate) fn has_columns(&self) -> bool {
+        self.columns.is_some()
+    }
+
+    /// Without the `columns` feature no policy has column storage.
+    #[cfg(not(feature = "columns"))]
+    pub(crate) fn has_columns(&self) -> bool {
+        false
     }
 
     /// Without the `columns` feature no policy has column storage.

@@ -217,9 +217,8 @@ impl<'a> Policy<'a> {
                     },
                     fc2: linear(fc2)?,
                     kernels: F32Kernels::DEFAULT,
-                    columns: None,
                     #[cfg(feature = "columns")]
-                    vector_unit: columns::VectorUnit::Baseline,
+                    columns: None,
                 })
             }
         };
@@ -256,7 +255,7 @@ impl<'a> Policy<'a> {
     #[must_use]
     pub fn with_f32_kernels(mut self, kernels: F32Kernels) -> Self {
         if let Net::F32(net) = &mut self.net {
-            if kernels != F32Kernels::Columns || net.columns.is_some() {
+            if kernels != F32Kernels::Columns || net.has_columns() {
                 net.kernels = kernels;
             }
         }
@@ -333,10 +332,13 @@ impl<'a> Policy<'a> {
             net,
         } = self;
         let net = match net {
-            Net::F32(mut net) => {
-                net.columns = Some(storage);
-                net.kernels = F32Kernels::Columns;
-                net.vector_unit = columns::VectorUnit::detected();
+            Net::F32(net) => {
+                let mut net: F32Net<'s> = net;
+                net.columns =
+                    columns::ColumnNet::view(&net, storage, columns::VectorUnit::detected());
+                if net.columns.is_some() {
+                    net.kernels = F32Kernels::Columns;
+                }
                 Net::F32(net)
             }
             Net::Int8(q) => Net::Int8(q),
@@ -371,8 +373,11 @@ impl<'a> Policy<'a> {
     /// is for measuring them; int8 policies are unchanged.
     #[must_use]
     pub fn with_vector_unit(mut self, unit: columns::VectorUnit) -> Self {
-        if let Net::F32(net) = &mut self.net {
-            net.vector_unit = unit.available();
+        if let Net::F32(F32Net {
+            columns: Some(net), ..
+        }) = &mut self.net
+        {
+            net.unit = unit.available();
         }
         self
     }
@@ -381,7 +386,7 @@ impl<'a> Policy<'a> {
     /// The vector unit of the column kernels, when they run (`None` otherwise).
     pub fn vector_unit(&self) -> Option<columns::VectorUnit> {
         match &self.net {
-            Net::F32(net) if net.column_net().is_some() => Some(net.vector_unit),
+            Net::F32(net) => net.column_net().map(|c| c.unit),
             _ => None,
         }
     }

@@ -73,6 +73,42 @@ proptest! {
     }
 }
 
+/// `columns::exp` builds `2^n` from the rounding constant's bits; that gives the bits of the
+/// plain `n as i32` construction on every input (every 97th f32 bit pattern, both signs, and
+/// the clamping edges), so the step's bits did not change with it.
+#[test]
+fn exp_exponent_from_bits_equals_the_integer_conversion() {
+    fn exp_by_cast(x: f32) -> f32 {
+        let x = x.clamp(-87.0, 88.0);
+        const ROUND: f32 = 12_582_912.0;
+        let n = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
+        let r = (x - n * 0.693_145_75) - n * 1.428_606_8e-6;
+        let p = 1.0
+            + r * (1.0
+                + r * (0.5
+                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+        f32::from_bits(((n as i32 + 127) as u32) << 23) * p
+    }
+    let edges = [
+        -87.0f32, 88.0, -86.999, 87.999, 0.0, -0.0, 1e-30, -1e-30, 0.5, -0.5,
+    ];
+    let patterns = (0..u32::MAX / 1009).map(|i| f32::from_bits(i * 1009));
+    let mut checked = 0u32;
+    for x in edges.into_iter().chain(patterns) {
+        if x.is_nan() {
+            assert!(columns::exp(x).is_nan());
+            continue;
+        }
+        assert_eq!(
+            columns::exp(x).to_bits(),
+            exp_by_cast(x).to_bits(),
+            "x = {x:e}"
+        );
+        checked += 1;
+    }
+    assert!(checked > 4_000_000);
+}
+
 /// `columns::exp` within 2.5 ε relative (3e-7) of `e^x` (f64) over its range, and saturating outside it;
 /// `sigmoid`/`tanh` within 2.5e-7 of libm's everywhere the GRU meets them.
 #[test]
@@ -253,7 +289,14 @@ fn column_storage_is_checked() {
     let bytes = random_model(&s, 1).unwrap();
     let policy = Policy::from_bytes(&bytes).unwrap();
     let needed = policy.column_storage_len();
-    assert_eq!(needed as u64 * 4, policy.weight_bytes());
+    // The weights once more, each column and bias padded to 16 elements, a header and slack:
+    // here 5 layers (no encoder) of at most 15 padding elements per column and bias.
+    let weights = (policy.weight_bytes() / 4) as usize;
+    assert!(needed >= weights + 16, "{needed} vs {weights}");
+    assert!(
+        needed <= weights + 16 + 15 * (8 + 10 + 3 + 1) * 4,
+        "{needed} vs {weights}"
+    );
     let mut short = vec![0.0f32; needed - 1];
     match policy.with_column_storage(&mut short) {
         Err(LoadError::ColumnStorageTooShort { needed: n, actual }) => {
@@ -298,7 +341,29 @@ fn filled_storage_is_checked_before_use() {
     let pair = common::closed_loop(&s, b, a, 5);
     assert_eq!((pair.max_dq, pair.max_dh), (0.0, 0.0), "bit-identical");
     drop(pair);
-    assert_eq!(filled, direct);
+    // Filled at another address, the layers may start elsewhere; they hold the same values.
+    let layers = |v: &[f32]| v[v[0].to_bits() as usize..].to_vec();
+    let (start, direct_start) = (filled[0].to_bits() as usize, direct[0].to_bits() as usize);
+    assert!((1..=16).contains(&start) && (1..=16).contains(&direct_start));
+    assert_eq!(
+        filled.as_ptr().wrapping_add(start) as usize % 64,
+        0,
+        "layers on a line"
+    );
+    let tail = filled.len() - 16;
+    assert_eq!(layers(&filled)[..tail], layers(&direct)[..tail]);
+    // A copy at another address (its layers perhaps unaligned) runs exactly as the original.
+    let copy = filled.clone();
+    let c = policy.with_filled_column_storage(&copy).unwrap();
+    let pair = common::closed_loop(&s, c, b, 5);
+    assert_eq!((pair.max_dq, pair.max_dh), (0.0, 0.0), "bit-identical");
+    drop(pair);
+    let mut no_header = filled.clone();
+    no_header[0] = 0.0;
+    assert!(matches!(
+        policy.with_filled_column_storage(&no_header),
+        Err(LoadError::ColumnStorageMismatch { index: 0 })
+    ));
 
     let mut changed = filled.clone();
     changed[1234] = f32::from_bits(changed[1234].to_bits() ^ 1);
@@ -308,10 +373,10 @@ fn filled_storage_is_checked_before_use() {
     }
     let other = random_model(&s, 13).unwrap();
     let other = Policy::from_bytes(&other).unwrap();
-    assert!(matches!(
-        other.with_filled_column_storage(&filled),
-        Err(LoadError::ColumnStorageMismatch { index: 0 })
-    ));
+    match other.with_filled_column_storage(&filled) {
+        Err(LoadError::ColumnStorageMismatch { index }) => assert_eq!(index, start),
+        other => panic!("expected ColumnStorageMismatch, got {other:?}"),
+    }
     assert!(matches!(
         policy.with_filled_column_storage(&filled[..10]),
         Err(LoadError::ColumnStorageTooShort { .. })

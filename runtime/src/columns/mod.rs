@@ -22,9 +22,14 @@
 //!   on the tested models (`tests/columns.rs`). The result is still a function of the input
 //!   bits alone (no fused multiply-add, no reassociation, no table), the same on every target.
 //!
-//! The storage layout, in `f32` elements, layer after layer (`ξ`, `φ` when the model has the
-//! intention encoder; then `fc1`, `W_ih`, `W_hh`, `fc2`): `wᵀ` (`cols × rows`) then the bias
-//! (`rows`). [`storage_len`] gives its length; [`fill`] writes it from the file's layers.
+//! The storage layout, in `f32` elements: a header (element 0: the offset `s` of the layers,
+//! as bits), slack up to the first 64-byte boundary after it, then from `s` layer after layer
+//! (`ξ`, `φ` when the model has the intention encoder; then `fc1`, `W_ih`, `W_hh`, `fc2`): `wᵀ`
+//! (`cols` columns of `rows` elements) then the bias (`rows`), every column and the bias
+//! padded with zeros to whole 64-byte lines. So every block's vector loads are aligned
+//! wherever the caller's storage lies (unaligned ones cost 1.6× per decision), and a copy at
+//! another address still reads right. [`storage_len`] gives its length; [`fill`] writes it
+//! from the file's layers.
 
 mod vector_unit;
 
@@ -37,22 +42,60 @@ use crate::kernels;
 /// Outputs summed together in registers (8 SSE / 4 AVX registers of accumulators).
 pub const BLOCK: usize = 32;
 
-/// A layer in column storage: `wᵀ` `[cols][rows]` and the bias `[rows]`.
+/// f32 elements per 64-byte cache line: the storage puts every column on a line boundary, so
+/// that no vector load of a block straddles two lines (a misaligned AVX-512 load touches two
+/// lines every time: 1.6× slower decisions, measured).
+const LINE: usize = 16;
+
+/// Elements between consecutive columns of a layer of `rows` outputs in the storage: `rows`
+/// rounded up to whole cache lines.
+fn column_stride(rows: usize) -> usize {
+    rows.div_ceil(LINE).saturating_mul(LINE)
+}
+
+/// Elements of one layer in the storage: `cols` columns and the bias, each padded to
+/// [`column_stride`].
+fn section_len(rows: usize, cols: usize) -> usize {
+    column_stride(rows).saturating_mul(cols.saturating_add(1))
+}
+
+/// Where [`fill`] starts the layers in `storage`: its first element after the header (element
+/// 0) on a 64-byte boundary, `1..=LINE` (`f32` storage is always 4-byte aligned).
+fn aligned_start(storage: &[f32]) -> usize {
+    let after_header = storage.get(1..).unwrap_or(&[]);
+    match after_header.as_ptr().align_offset(LINE * 4) {
+        off if off < LINE => 1 + off,
+        _ => 1,
+    }
+}
+
+/// Where the layers start in filled storage: its header (element 0) holds the offset's bits,
+/// so a copy at another address still reads right (if perhaps unaligned). `None` for a header
+/// [`fill`] does not write.
+fn recorded_start(storage: &[f32]) -> Option<usize> {
+    let start = storage.first()?.to_bits() as usize;
+    (1..=LINE).contains(&start).then_some(start)
+}
+
+/// A layer in column storage: `wᵀ` `[cols][stride]` (column `j` holds `W[..][j]` in its first
+/// `rows` elements) and the bias `[rows]`.
 #[derive(Debug, Clone, Copy)]
 pub struct ColumnLinear<'a> {
     wt: &'a [f32],
     bias: &'a [f32],
     rows: usize,
+    stride: usize,
 }
 
 impl<'a> ColumnLinear<'a> {
-    /// A layer of `rows` outputs from `wt` (`[cols][rows]`: `cols = wt.len() / rows`) and
-    /// `bias` (`[rows]`), or `None` when the lengths do not fit.
+    /// A layer of `rows` outputs from `wt` (`[cols][rows]`, dense: `cols = wt.len() / rows`)
+    /// and `bias` (`[rows]`), or `None` when the lengths do not fit.
     pub fn new(wt: &'a [f32], bias: &'a [f32], rows: usize) -> Option<Self> {
         (rows > 0 && wt.len().is_multiple_of(rows) && bias.len() == rows).then_some(ColumnLinear {
             wt,
             bias,
             rows,
+            stride: rows,
         })
     }
 
@@ -63,7 +106,7 @@ impl<'a> ColumnLinear<'a> {
 
     /// Column `j` of `W` (`W[..][j]`, contiguous); empty when out of range.
     fn column(&self, j: usize) -> &'a [f32] {
-        let start = j.saturating_mul(self.rows);
+        let start = j.saturating_mul(self.stride);
         self.wt
             .get(start..start.saturating_add(self.rows))
             .unwrap_or(&[])
@@ -95,20 +138,15 @@ impl<'a> ColumnLinear<'a> {
         let xs = xs.map(|x| x.get(..len).unwrap_or(&[]));
         let columns = self
             .wt
-            .get(col0.saturating_mul(self.rows)..)
+            .get(col0.saturating_mul(self.stride)..)
             .unwrap_or(&[])
-            .chunks_exact(self.rows)
+            .chunks_exact(self.stride)
             .take(len);
         if K == 1 {
-            // One input (a single decision): zipped, so no per-column index check.
+            // One input (a single decision): zipped, so no per-column index check, and the
+            // sums in a local array (through `acc`'s reference LLVM keeps them in memory).
             if let (Some(x), Some(acc)) = (xs.first(), acc.first_mut()) {
-                for (column, &xj) in columns.zip(*x) {
-                    if let Some(w) = column.get(row0..).and_then(|c| c.first_chunk::<B>()) {
-                        for k in 0..B {
-                            acc[k] += w[k] * xj;
-                        }
-                    }
-                }
+                *acc = sums_from([0.0; B], columns, x, row0);
             }
             return acc;
         }
@@ -268,36 +306,62 @@ fn layers<'n, 'a>(net: &'n F32Net<'a>) -> impl Iterator<Item = LinearLe<'a>> + '
     ])
 }
 
-/// f32 elements of `net`'s column storage: `Σ (rows·cols + rows)` over its layers.
+/// f32 elements of `net`'s column storage: a header element (where the layers start), up to
+/// `LINE − 1` elements of slack so that they can start on a 64-byte boundary wherever the
+/// storage lies, and every layer's section (its columns and bias, each padded to whole cache
+/// lines).
 pub fn storage_len(net: &F32Net<'_>) -> usize {
     layers(net)
-        .map(|l| l.rows().saturating_mul(l.cols()).saturating_add(l.rows()))
-        .fold(0usize, usize::saturating_add)
+        .map(|l| section_len(l.rows(), l.cols()))
+        .fold(LINE, usize::saturating_add)
 }
 
-/// Writes `net`'s transposed layers into the front of `storage`; `false` (nothing written)
-/// when `storage` is shorter than [`storage_len`]. Extra elements are left untouched.
+/// What [`fill`] writes into one layer's section, element by element: `W[r][j]` at
+/// `j·stride + r`, the bias after the last column, zeros in the padding.
+fn section_value(layer: &LinearLe<'_>, index: usize) -> f32 {
+    let stride = column_stride(layer.rows());
+    let (j, r) = (index / stride, index % stride);
+    if r >= layer.rows() {
+        0.0
+    } else if j < layer.cols() {
+        layer.w.row(r).get(j).unwrap_or(0.0)
+    } else {
+        layer.b.get(r).unwrap_or(0.0)
+    }
+}
+
+/// Writes `net`'s transposed layers into `storage`, from its first 64-byte boundary after the
+/// header (element 0, which records where); `false` (nothing written) when `storage` is
+/// shorter than [`storage_len`]. The slack before the layers and the elements after them are
+/// left untouched. Where the layers start depends on the storage's address: a copy elsewhere
+/// still runs (the header says where they are) but its loads may be unaligned.
 pub fn fill(net: &F32Net<'_>, storage: &mut [f32]) -> bool {
     if storage.len() < storage_len(net) {
         return false;
     }
-    let mut rest: &mut [f32] = storage;
+    let start = aligned_start(storage);
+    if let Some(header) = storage.first_mut() {
+        *header = f32::from_bits(start as u32);
+    }
+    let mut rest: &mut [f32] = storage.get_mut(start..).unwrap_or(&mut []);
     for layer in layers(net) {
         let (rows, cols) = (layer.rows(), layer.cols());
-        let Some((wt, tail)) = core::mem::take(&mut rest).split_at_mut_checked(rows * cols) else {
-            return false;
-        };
-        let Some((bias, tail)) = tail.split_at_mut_checked(rows) else {
+        let Some((section, tail)) =
+            core::mem::take(&mut rest).split_at_mut_checked(section_len(rows, cols))
+        else {
             return false;
         };
         rest = tail;
+        section.fill(0.0);
+        let stride = column_stride(rows);
         for r in 0..rows {
             for (j, w) in layer.w.row(r).iter().enumerate() {
-                if let Some(slot) = wt.get_mut(j * rows + r) {
+                if let Some(slot) = section.get_mut(j * stride + r) {
                     *slot = w;
                 }
             }
         }
+        let bias = section.get_mut(cols * stride..).unwrap_or(&mut []);
         for (slot, b) in bias.iter_mut().zip(layer.b.iter()) {
             *slot = b;
         }
@@ -305,25 +369,22 @@ pub fn fill(net: &F32Net<'_>, storage: &mut [f32]) -> bool {
     true
 }
 
-/// The first element of `storage` that differs (in bits) from what [`fill`] writes for `net`,
-/// or `None` when it holds exactly that (a storage shorter than [`storage_len`] differs at
-/// its length).
+/// The index of the first element of `storage` that differs (in bits) from what [`fill`]
+/// writes for `net` (the header, then the layers where the header says they start; the slack
+/// is not compared), or `None` when it holds exactly that (a storage shorter than
+/// [`storage_len`] differs at its length).
 pub fn first_difference(net: &F32Net<'_>, storage: &[f32]) -> Option<usize> {
-    let mut at = 0usize;
+    if storage.len() < storage_len(net) {
+        return Some(storage.len());
+    }
+    let Some(mut at) = recorded_start(storage) else {
+        return Some(0);
+    };
     for layer in layers(net) {
-        let rows = layer.rows();
-        for j in 0..layer.cols() {
-            for r in 0..rows {
-                let want = layer.w.row(r).get(j).unwrap_or(0.0);
-                match storage.get(at) {
-                    Some(v) if v.to_bits() == want.to_bits() => at += 1,
-                    _ => return Some(at),
-                }
-            }
-        }
-        for b in layer.b.iter() {
+        for index in 0..section_len(layer.rows(), layer.cols()) {
+            let want = section_value(&layer, index);
             match storage.get(at) {
-                Some(v) if v.to_bits() == b.to_bits() => at += 1,
+                Some(v) if v.to_bits() == want.to_bits() => at += 1,
                 _ => return Some(at),
             }
         }
@@ -334,14 +395,20 @@ pub fn first_difference(net: &F32Net<'_>, storage: &[f32]) -> Option<usize> {
 impl<'a> ColumnNet<'a> {
     /// The layers of `net` in `storage` written by [`fill`] (no copy), or `None` when
     /// `storage` is shorter than [`storage_len`].
-    pub fn view(net: &F32Net<'_>, storage: &'a [f32]) -> Option<Self> {
-        let mut rest = storage;
+    pub fn view(net: &F32Net<'_>, storage: &'a [f32], unit: VectorUnit) -> Option<Self> {
+        let mut rest = storage.get(recorded_start(storage)?..)?;
         let mut cut = |layer: LinearLe<'_>| -> Option<ColumnLinear<'a>> {
-            let rows = layer.rows();
-            let (wt, tail) = rest.split_at_checked(rows.checked_mul(layer.cols())?)?;
-            let (bias, tail) = tail.split_at_checked(rows)?;
+            let (rows, cols) = (layer.rows(), layer.cols());
+            let stride = column_stride(rows);
+            let (section, tail) = rest.split_at_checked(section_len(rows, cols))?;
             rest = tail;
-            Some(ColumnLinear { wt, bias, rows })
+            let (wt, bias) = section.split_at_checked(stride.checked_mul(cols)?)?;
+            Some(ColumnLinear {
+                wt,
+                bias: bias.get(..rows)?,
+                rows,
+                stride,
+            })
         };
         let encoder = match &net.encoder {
             Some((xi, phi)) => Some((cut(*xi)?, cut(*phi)?)),
@@ -364,7 +431,7 @@ impl<'a> ColumnNet<'a> {
             gru_ih,
             gru_hh,
             fc2,
-            unit: net.vector_unit,
+            unit,
         })
     }
 }
@@ -400,8 +467,8 @@ impl ColumnNet<'_> {
         match self.unit {
             #[cfg(all(feature = "std", target_arch = "x86_64"))]
             VectorUnit::Avx512 => vector_unit::step_avx512::<H>(self, input, h),
-            // One agent on AVX2 measured slower than on SSE2 (4.6 against 3.6 µs per 3m
-            // decision): its 16 `ymm` registers spill at every block size tried.
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            VectorUnit::Avx2 => vector_unit::step_avx2::<H>(self, input, h),
             _ => self.step_group::<H, 1, BLOCK>([input], [h]),
         }
     }
@@ -485,9 +552,14 @@ impl ColumnNet<'_> {
         self.fc2.row_value(a, h)
     }
 
-    /// All Q-values `fc2(h)` into `q[..n_actions]` (fewer when `q` is shorter).
+    /// All Q-values `fc2(h)` into `q[..n_actions]` (fewer when `q` is shorter), on the step's
+    /// vector unit (the same bits on every one).
     pub fn q_values(&self, h: &[f32], q: &mut [f32]) {
-        self.fc2.forward(h, q);
+        match self.unit {
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            VectorUnit::Avx512 => vector_unit::q_values_avx512(self, h, q),
+            _ => self.fc2.forward(h, q),
+        }
     }
 }
 
@@ -597,8 +669,26 @@ impl<const K: usize> GruGroup<'_, '_, K> {
     #[inline(always)]
     fn gate_sums<const N: usize>(&self, g: usize, u0: usize) -> ([[f32; N]; K], [[f32; N]; K]) {
         let row0 = g * self.units + u0;
-        let mut i = self.ih.group_sums::<N, K>(row0, 0, self.xs);
-        let mut h = self.hh.group_sums::<N, K>(row0, 0, self.hs);
+        let (mut i, mut h) = if K == 1 && N >= 64 {
+            // One agent on a wide unit: the two sums side by side (two independent chains per
+            // output), each still in the reference's order.
+            let mut i = [[0.0f32; N]; K];
+            let mut h = [[0.0f32; N]; K];
+            if let (Some(x), Some(hx), Some(i0), Some(h0)) = (
+                self.xs.first(),
+                self.hs.first(),
+                i.first_mut(),
+                h.first_mut(),
+            ) {
+                (*i0, *h0) = dual_sums::<N>((self.ih, 0, x), (self.hh, 0, hx), row0);
+            }
+            (i, h)
+        } else {
+            (
+                self.ih.group_sums::<N, K>(row0, 0, self.xs),
+                self.hh.group_sums::<N, K>(row0, 0, self.hs),
+            )
+        };
         let (bi, bh) = (self.ih.bias_block::<N>(row0), self.hh.bias_block::<N>(row0));
         for (i, h) in i.iter_mut().zip(h.iter_mut()) {
             for k in 0..N {
@@ -647,6 +737,82 @@ impl<const K: usize> Blocks<K> for GruGroup<'_, '_, K> {
     }
 }
 
+/// `acc[k] + Σ_j column_j[row0 + k]·x[j]` for `k < N` over the zipped columns and inputs, in
+/// increasing `j` (columns too short for the block contribute nothing). The sums are a local
+/// array: through a reference to the caller's, LLVM keeps them in memory.
+#[inline(always)]
+fn sums_from<'w, const N: usize>(
+    mut acc: [f32; N],
+    columns: impl Iterator<Item = &'w [f32]>,
+    x: &[f32],
+    row0: usize,
+) -> [f32; N] {
+    for (column, &xj) in columns.zip(x) {
+        if let Some(w) = column.get(row0..).and_then(|c| c.first_chunk::<N>()) {
+            for k in 0..N {
+                acc[k] += w[k] * xj;
+            }
+        }
+    }
+    acc
+}
+
+/// One operand of [`dual_sums`]: a layer, its first column, and the inputs from there.
+type Operand<'s, 'a> = (&'s ColumnLinear<'a>, usize, &'s [f32]);
+
+/// For each operand `(layer, col0, x)`, `Σ_j layer.W[row0 + k][col0 + j]·x[j]` for `k < N`,
+/// each in increasing `j` (the bits of two [`ColumnLinear::block_sums`]), the two chains
+/// interleaved over their common columns so that the processor has twice the independent
+/// additions in flight; the longer one then finishes alone.
+#[inline(always)]
+fn dual_sums<const N: usize>(
+    a: Operand<'_, '_>,
+    b: Operand<'_, '_>,
+    row0: usize,
+) -> ([f32; N], [f32; N]) {
+    let ((la, col_a, xa), (lb, col_b, xb)) = (a, b);
+    if la.stride == 0 || lb.stride == 0 {
+        return (
+            la.block_sums::<N>(row0, col_a, xa),
+            lb.block_sums::<N>(row0, col_b, xb),
+        );
+    }
+    let common = xa.len().min(xb.len());
+    fn columns<'w>(l: &ColumnLinear<'w>, col0: usize, common: usize) -> (&'w [f32], &'w [f32]) {
+        let w = l.wt.get(col0.saturating_mul(l.stride)..).unwrap_or(&[]);
+        w.split_at(common.saturating_mul(l.stride).min(w.len()))
+    }
+    let ((wa, wa_rest), (wb, wb_rest)) = (columns(la, col_a, common), columns(lb, col_b, common));
+    let ((xa, xa_rest), (xb, xb_rest)) = (xa.split_at(common), xb.split_at(common));
+    let mut sa = [0.0f32; N];
+    let mut sb = [0.0f32; N];
+    let pairs = wa.chunks_exact(la.stride).zip(wb.chunks_exact(lb.stride));
+    for ((ca, cb), (&x1, &x2)) in pairs.zip(xa.iter().zip(xb)) {
+        let wa = ca.get(row0..).and_then(|c| c.first_chunk::<N>());
+        let wb = cb.get(row0..).and_then(|c| c.first_chunk::<N>());
+        if let (Some(wa), Some(wb)) = (wa, wb) {
+            for k in 0..N {
+                sa[k] += wa[k] * x1;
+                sb[k] += wb[k] * x2;
+            }
+        } else {
+            if let Some(wa) = wa {
+                for k in 0..N {
+                    sa[k] += wa[k] * x1;
+                }
+            }
+            if let Some(wb) = wb {
+                for k in 0..N {
+                    sb[k] += wb[k] * x2;
+                }
+            }
+        }
+    }
+    let sa = sums_from(sa, wa_rest.chunks_exact(la.stride), xa_rest, row0);
+    let sb = sums_from(sb, wb_rest.chunks_exact(lb.stride), xb_rest, row0);
+    (sa, sb)
+}
+
 /// `e^x` for the activations: Cody–Waite reduction `x = n·ln 2 + r` (`|r| ≤ ln 2 / 2`), a
 /// degree-6 Taylor polynomial for `e^r`, and `2^n` built in the exponent bits. Branch-free
 /// (the compiler vectorises it over a block); the input is clamped to `[−87, 88]`, so the
@@ -658,7 +824,8 @@ pub fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
     // n = round(x / ln 2) by the 1.5·2^23 trick (exact for |x / ln 2| < 2^22).
     const ROUND: f32 = 12_582_912.0;
-    let n = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
+    let shifted = x * core::f32::consts::LOG2_E + ROUND; // 1.5·2^23 + n, exactly
+    let n = shifted - ROUND;
     // ln 2 split so that n·LN2_HI is exact for |n| ≤ 128.
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
@@ -667,9 +834,13 @@ pub fn exp(x: f32) -> f32 {
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    // 2^n for n in [−126, 127]: the exponent field. `as i32` maps NaN to 0 (the product stays
-    // NaN through p).
-    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // 2^n for n in [−126, 127]: the exponent field. `shifted` holds n in its low mantissa bits
+    // (its bits are those of 1.5·2^23 plus n), so integer operations get it: `n as i32` is a
+    // saturating conversion that the compiler does not vectorise (a scalar `cvttss2si`, two
+    // compares and two moves per lane: a tenth of a decision). For NaN the bits are garbage,
+    // and the product stays NaN through p.
+    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    let two_n = f32::from_bits(n_bits.wrapping_add(127) << 23);
     two_n * p
 }
 

@@ -69,6 +69,41 @@ pub(super) fn step_avx512<const H: usize>(
     }
 }
 
+/// One agent on AVX2: 64 outputs per block (eight `ymm` accumulators; 2.9 against the
+/// baseline's 4.7 µs per 3m decision, session 16).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+pub(super) fn step_avx2<const H: usize>(net: &ColumnNet<'_>, input: StepInput<'_>, h: &mut [f32]) {
+    #[target_feature(enable = "avx2")]
+    fn run<const H: usize>(net: &ColumnNet<'_>, input: StepInput<'_>, h: &mut [f32]) {
+        net.step_group::<H, 1, 64>([input], [h]);
+    }
+    if VectorUnit::Avx2.available() != VectorUnit::Avx2 {
+        return net.step_group::<H, 1, { super::BLOCK }>([input], [h]);
+    }
+    #[allow(unsafe_code)]
+    // SAFETY: the processor has AVX2 (checked just above).
+    unsafe {
+        run::<H>(net, input, h)
+    }
+}
+
+/// One agent's Q-values on AVX-512F (`fc2`, blocks of up to 64 outputs).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+pub(super) fn q_values_avx512(net: &ColumnNet<'_>, h: &[f32], q: &mut [f32]) {
+    #[target_feature(enable = "avx512f")]
+    fn run(net: &ColumnNet<'_>, h: &[f32], q: &mut [f32]) {
+        net.fc2.forward_group::<64, 1>([h], [q]);
+    }
+    if VectorUnit::Avx512.available() != VectorUnit::Avx512 {
+        return net.fc2.forward(h, q);
+    }
+    #[allow(unsafe_code)]
+    // SAFETY: the processor has AVX-512F (checked just above).
+    unsafe {
+        run(net, h, q)
+    }
+}
+
 /// Four agents on AVX-512F: 32 outputs × 4 agents in 8 of the 32 `zmm` registers.
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 pub(super) fn group4_avx512<const H: usize>(
