@@ -264,8 +264,9 @@ impl<'a> Policy<'a> {
 
     #[cfg(feature = "columns")]
     /// f32 elements of the storage [`with_column_storage`](Self::with_column_storage) needs:
-    /// the weights and biases once more (`weight_bytes / 4` for an f32 policy), 0 for an int8
-    /// policy.
+    /// the weights and biases once more, each column padded to whole 64-byte lines, and 16
+    /// elements of header and slack (44 704 for the 3m agent's 44 168 parameters), 0 for an
+    /// int8 policy.
     pub fn column_storage_len(&self) -> usize {
         match &self.net {
             Net::F32(net) => columns::storage_len(net),
