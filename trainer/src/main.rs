@@ -102,10 +102,16 @@ enum Command {
         /// Run directories, or directories holding them.
         #[arg(required = true)]
         runs: Vec<PathBuf>,
-        /// Score each run by its last test win at or before this t_env instead.
+        /// Score each run by its last test win at or before this t_env instead (with --auc:
+        /// integrate its tests up to this t_env).
         #[arg(long)]
         at: Option<u64>,
-        /// Also write report.md, report.json and the figures (curves_/bars_/sensitivity_<map>.svg).
+        /// Score each run by the area under its test-win curve (the mean of its test win
+        /// rates, 0–1): how fast it learns, not only where it ends.
+        #[arg(long)]
+        auc: bool,
+        /// Also write report.md, report.json, report_auc.md (the test-win AUC of the finished
+        /// runs) and the figures (curves_/bars_/sensitivity_<map>.svg).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -455,20 +461,36 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Plot(plot) => run_plot(plot)?,
-        Command::Report { runs, at, out } => {
+        Command::Report { runs, at, auc, out } => {
+            use trainer::report::Scoring;
+            let scoring = match (auc, at) {
+                (true, until) => Scoring::Auc { until },
+                (false, Some(t)) => Scoring::At(t),
+                (false, None) => Scoring::Final,
+            };
             let trainer::report::Collected { scores, skipped } =
-                trainer::report::collect(&runs, at)?;
+                trainer::report::collect(&runs, scoring)?;
             for (dir, reason) in &skipped {
                 eprintln!("skipped {}: {reason}", dir.display());
             }
             let rows = trainer::report::rows(&scores, trainer::report::BOOTSTRAP_REPS);
-            let what = at.map_or("final win".to_string(), |t| format!("test win at {t}"));
+            let what = scoring.describe();
             let table = trainer::report::markdown(&rows, &what);
             print!("{table}");
             if let Some(dir) = out {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 std::fs::write(dir.join("report.md"), &table)?;
+                if !matches!(scoring, Scoring::Auc { .. }) {
+                    // The same runs by how fast they learned (finished runs, whole curves).
+                    let auc = Scoring::Auc { until: None };
+                    if let Ok(c) = trainer::report::collect(&runs, auc) {
+                        let auc_rows =
+                            trainer::report::rows(&c.scores, trainer::report::BOOTSTRAP_REPS);
+                        let auc_table = trainer::report::markdown(&auc_rows, &auc.describe());
+                        std::fs::write(dir.join("report_auc.md"), auc_table)?;
+                    }
+                }
                 std::fs::write(
                     dir.join("report.json"),
                     serde_json::to_string_pretty(&rows)?,

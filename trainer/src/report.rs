@@ -1,5 +1,7 @@
 //! `trainer report`: per (map, algorithm) the final-evaluation median, IQM with a 95 %
 //! stratified-bootstrap interval, and the probability of improvement over QMIX, as Markdown.
+//! [`Scoring`] picks the score: the final evaluation, the last test at a step, or the area
+//! under the test-win curve (how fast a run learns, not only where it ends).
 //!
 //! Runs are grouped by their config's map and a label: the algorithm, plus the override set
 //! when the run directory is a sweep's `<map>__<algo>__<set>__seed<S>` with a set other than
@@ -25,13 +27,42 @@ pub struct RunScore {
     pub map: String,
     /// Algorithm (and override set).
     pub label: String,
-    /// The score: the final evaluation's win rate, or with `--at` the last test win at or
-    /// before that step.
+    /// The score ([`Scoring`]).
     pub score: f64,
     /// APS: the teacher's attention entropy at the last checkpoint (`final_attention_entropy`).
     pub attention_entropy: Option<f64>,
     /// The run's λ_i and λ_c (config values; what the variant zeroes is not applied here).
     pub lambdas: (f64, f64),
+}
+
+/// How [`collect`] scores a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scoring {
+    /// The final evaluation's win rate (`final_test_battle_won_mean`; finished runs only).
+    Final,
+    /// The last test win at or before this `t_env`.
+    At(u64),
+    /// The normalised area under the test-win curve: the mean of the run's test win rates
+    /// (tests are evenly spaced, every `test_interval` steps), so 0–1; 1 means won from the
+    /// first test on. Up to `until` (the tests at or before it, for runs that got there), or
+    /// over the whole run (finished runs only). Two runs that end level but learn at different
+    /// speeds differ here.
+    Auc {
+        /// The last `t_env` counted.
+        until: Option<u64>,
+    },
+}
+
+impl Scoring {
+    /// What the score is, for the table's header.
+    pub fn describe(self) -> String {
+        match self {
+            Scoring::Final => "final win".into(),
+            Scoring::At(t) => format!("test win at {t}"),
+            Scoring::Auc { until: None } => "test-win AUC".into(),
+            Scoring::Auc { until: Some(t) } => format!("test-win AUC to {t}"),
+        }
+    }
 }
 
 /// The scored runs, and the run directories without a score yet with the reason.
@@ -91,11 +122,12 @@ fn label_of(dir: &Path, cfg: &Config) -> String {
 }
 
 /// The run's score, and its final attention entropy when it logged one.
-fn score_of(dir: &Path, at: Option<u64>) -> Result<(f64, Option<f64>), String> {
+fn score_of(dir: &Path, scoring: Scoring) -> Result<(f64, Option<f64>), String> {
     let text = std::fs::read_to_string(dir.join("metrics.jsonl")).map_err(|e| e.to_string())?;
     let mut final_win = None;
     let mut entropy = None;
-    let mut test_at = None;
+    let mut tests = Vec::new(); // (t_env, test win)
+    let mut last_t = 0u64;
     for (k, line) in text.lines().enumerate() {
         let v: serde_json::Value =
             serde_json::from_str(line).map_err(|e| format!("metrics.jsonl line {}: {e}", k + 1))?;
@@ -103,24 +135,47 @@ fn score_of(dir: &Path, at: Option<u64>) -> Result<(f64, Option<f64>), String> {
             final_win = Some(w);
             entropy = v["final_attention_entropy"].as_f64();
         }
-        if let (Some(at), Some(t), Some(w)) =
-            (at, v["t_env"].as_u64(), v["test_battle_won_mean"].as_f64())
-        {
-            if t <= at {
-                test_at = Some(w);
+        if let Some(t) = v["t_env"].as_u64() {
+            last_t = last_t.max(t);
+            if let Some(w) = v["test_battle_won_mean"].as_f64() {
+                tests.push((t, w));
             }
         }
     }
-    let score = match at {
-        Some(t) => test_at.ok_or_else(|| format!("no test at or before t_env {t}")),
-        None => final_win.ok_or_else(|| "no final evaluation (final_test_battle_won_mean)".into()),
-    }?;
+    let no_final = || "no final evaluation (final_test_battle_won_mean)".to_string();
+    let score = match scoring {
+        Scoring::Final => final_win.ok_or_else(no_final)?,
+        Scoring::At(at) => tests
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= at)
+            .map(|&(_, w)| w)
+            .ok_or_else(|| format!("no test at or before t_env {at}"))?,
+        Scoring::Auc { until } => {
+            match until {
+                Some(t) if last_t < t && final_win.is_none() => {
+                    return Err(format!("reached t_env {last_t}, not {t}"))
+                }
+                None if final_win.is_none() => return Err(no_final()),
+                _ => {}
+            }
+            let counted: Vec<f64> = tests
+                .iter()
+                .filter(|(t, _)| until.is_none_or(|u| *t <= u))
+                .map(|&(_, w)| w)
+                .collect();
+            if counted.is_empty() {
+                return Err("no test to integrate".into());
+            }
+            counted.iter().sum::<f64>() / counted.len() as f64
+        }
+    };
     Ok((score, entropy))
 }
 
 /// Every run directory at or directly under `paths`, scored; runs without a score yet (no
 /// final evaluation: unfinished) are returned apart with the reason.
-pub fn collect(paths: &[PathBuf], at: Option<u64>) -> Result<Collected, ReportError> {
+pub fn collect(paths: &[PathBuf], scoring: Scoring) -> Result<Collected, ReportError> {
     let mut dirs = Vec::new();
     for p in paths {
         if p.join("config.toml").is_file() {
@@ -140,7 +195,7 @@ pub fn collect(paths: &[PathBuf], at: Option<u64>) -> Result<Collected, ReportEr
             path: dir.display().to_string(),
             reason: e.to_string(),
         })?;
-        match score_of(&dir, at) {
+        match score_of(&dir, scoring) {
             Ok((score, attention_entropy)) => scores.push(RunScore {
                 map: cfg.map.clone(),
                 label: label_of(&dir, &cfg),
@@ -328,6 +383,60 @@ fn sensitivity(scores: &[&RunScore], reps: usize) -> (Vec<ScorePoint>, Vec<Score
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A metrics file with tests every 100 steps (wins `tests`) and, when given, a final
+    /// evaluation.
+    fn metrics_dir(tests: &[f64], final_win: Option<f64>) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let mut lines: Vec<String> = tests
+            .iter()
+            .enumerate()
+            .map(|(k, w)| format!(r#"{{"t_env": {}, "test_battle_won_mean": {w}}}"#, 100 * k))
+            .collect();
+        lines.insert(1, r#"{"t_env": 50, "loss": 1.0}"#.into());
+        if let Some(w) = final_win {
+            lines.push(format!(
+                r#"{{"t_env": {}, "final_test_battle_won_mean": {w}}}"#,
+                100 * tests.len()
+            ));
+        }
+        std::fs::write(dir.path().join("metrics.jsonl"), lines.join("\n")).unwrap();
+        dir
+    }
+
+    /// The test-win AUC is the mean of the tests (up to `until` when given), needs a finished
+    /// run or one that reached `until`, and ranks a run that learns sooner above one that
+    /// ends level later.
+    #[test]
+    fn auc_scores_learning_speed() {
+        let fast = metrics_dir(&[0.0, 1.0, 1.0, 1.0], Some(1.0));
+        let slow = metrics_dir(&[0.0, 0.0, 0.0, 1.0], Some(1.0));
+        let score = |d: &tempfile::TempDir, s: Scoring| score_of(d.path(), s).map(|x| x.0);
+        let auc = Scoring::Auc { until: None };
+        assert_eq!(score(&fast, auc), Ok(0.75));
+        assert_eq!(score(&slow, auc), Ok(0.25));
+        assert_eq!(score(&fast, Scoring::Final), score(&slow, Scoring::Final));
+        assert_eq!(score(&slow, Scoring::Auc { until: Some(200) }), Ok(0.0));
+        assert_eq!(
+            score(&fast, Scoring::Auc { until: Some(250) }),
+            Ok(2.0 / 3.0)
+        );
+        assert_eq!(score(&fast, Scoring::At(250)), Ok(1.0));
+        let unfinished = metrics_dir(&[0.0, 0.5], None);
+        assert!(score(&unfinished, auc)
+            .unwrap_err()
+            .contains("no final evaluation"));
+        assert_eq!(
+            score(&unfinished, Scoring::Auc { until: Some(100) }),
+            Ok(0.25)
+        );
+        let short = score(&unfinished, Scoring::Auc { until: Some(300) }).unwrap_err();
+        assert!(short.contains("reached t_env 100, not 300"), "{short}");
+        assert_eq!(
+            Scoring::Auc { until: Some(5) }.describe(),
+            "test-win AUC to 5"
+        );
+    }
 
     #[test]
     fn labels_follow_sweep_names() {

@@ -1,9 +1,10 @@
-//! The tables in `docs/results/comparison/*/report/report.md` are what `trainer report` makes
-//! of the committed runs beside them: regenerating each gives the same Markdown, byte for byte.
+//! The tables in `docs/results/comparison/*/report/report.md` (final evaluation) and
+//! `report_auc.md` (test-win AUC) are what `trainer report` makes of the committed runs beside
+//! them: regenerating each gives the same Markdown, byte for byte.
 
 use std::path::Path;
 
-use trainer::report::{collect, markdown, rows, BOOTSTRAP_REPS};
+use trainer::report::{collect, markdown, rows, Scoring, BOOTSTRAP_REPS};
 
 #[test]
 fn committed_comparison_reports_regenerate_exactly() {
@@ -15,22 +16,34 @@ fn committed_comparison_reports_regenerate_exactly() {
         let Ok(want) = std::fs::read_to_string(&committed) else {
             continue;
         };
-        let collected = collect(std::slice::from_ref(&family), None).unwrap();
-        assert!(
-            collected.skipped.is_empty(),
-            "{}: unfinished runs committed: {:?}",
-            family.display(),
-            collected.skipped
-        );
-        let got = markdown(&rows(&collected.scores, BOOTSTRAP_REPS), "final win");
-        assert_eq!(
-            got,
-            want,
-            "{} is stale: regenerate it with `trainer report {} --out {}`",
-            committed.display(),
-            family.display(),
-            family.join("report").display()
-        );
+        let table = |scoring: Scoring| {
+            let collected = collect(std::slice::from_ref(&family), scoring).unwrap();
+            assert!(
+                collected.skipped.is_empty(),
+                "{}: unfinished runs committed: {:?}",
+                family.display(),
+                collected.skipped
+            );
+            markdown(
+                &rows(&collected.scores, BOOTSTRAP_REPS),
+                &scoring.describe(),
+            )
+        };
+        let auc = family.join("report/report_auc.md");
+        let mut pairs = vec![(committed, want, Scoring::Final)];
+        if let Ok(want_auc) = std::fs::read_to_string(&auc) {
+            pairs.push((auc, want_auc, Scoring::Auc { until: None }));
+        }
+        for (path, want, scoring) in pairs {
+            assert_eq!(
+                table(scoring),
+                want,
+                "{} is stale: regenerate it with `trainer report {} --out {}`",
+                path.display(),
+                family.display(),
+                family.join("report").display()
+            );
+        }
         checked += 1;
     }
     assert!(checked >= 1, "no committed report under {}", root.display());
