@@ -69,11 +69,16 @@ for _ in $(seq 1 480); do
 done
 case $(task0) in *'"running"'*) ;; *) fail "task 0 never ran with a checkpoint: $(task0)" ;; esac
 scontrol requeue "${JOB}_0" || fail "scontrol requeue ${JOB}_0"
+requeued_at=$(date +%s)
 echo "slurm_check: requeued task ${JOB}_0"
 # A requeued job waits for a begin time (about two minutes); once it is pending again, let it
-# start at once.
-for _ in $(seq 1 120); do
-    if [ "$(squeue -h -j "${JOB}_0" -o %t 2>/dev/null)" = PD ]; then
+# start sooner, but not within the requeue's own second and the next: slurmd revokes the old
+# instance's credential with a one-second timestamp and refuses ("Job credential revoked", the
+# task then fails for good) a new one stamped no later, which happened once in session 17 when
+# the task was pending and allocated again 0.6 s after the requeue.
+for _ in $(seq 1 240); do
+    if [ "$(squeue -h -j "${JOB}_0" -o %t 2>/dev/null)" = PD ] \
+        && [ "$(date +%s)" -ge $((requeued_at + 3)) ]; then
         scontrol update JobId="${JOB}_0" StartTime=now >/dev/null 2>&1 && break
     fi
     sleep 0.5
