@@ -10,10 +10,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
-cargo build -q --release -p aps-export --example make_demo_weights
+# The dev profile, as `cargo test --workspace` builds the examples: CI reuses that build instead
+# of compiling burn a second time in release (≈ 10 min on 2 cores). The generator only draws
+# seeded random weights, so its output is the same in either profile.
+cargo build -q -p aps-export --example make_demo_weights
 target="${CARGO_TARGET_DIR:-$root/target}"
 case $target in /*) ;; *) target="$root/$target" ;; esac
-gen="$target/release/examples/make_demo_weights"
+gen="$target/debug/examples/make_demo_weights"
 # One target directory for every shape (the dependencies build once); the firmware crate itself
 # is cleaned before each shape, and each run must report the shape it was built for.
 fw_target="$target/check-shapes"
