@@ -10,10 +10,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
-# The dev profile, as `cargo test --workspace` builds the examples: CI reuses that build instead
-# of compiling burn a second time in release (≈ 10 min on 2 cores). The generator only draws
-# seeded random weights, so its output is the same in either profile.
-cargo build -q -p aps-export --example make_demo_weights
+# Built as `cargo test --workspace` builds the examples (dev profile, the whole workspace's
+# features: `-p aps-export` alone would unify fewer features and rebuild burn), so CI reuses
+# that build instead of compiling burn again (in release: ≈ 10 min on 2 cores). The generator
+# only draws seeded random weights: its output is the same in any profile.
+cargo build -q --workspace --examples
 target="${CARGO_TARGET_DIR:-$root/target}"
 case $target in /*) ;; *) target="$root/$target" ;; esac
 gen="$target/debug/examples/make_demo_weights"
