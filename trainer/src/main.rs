@@ -111,7 +111,8 @@ enum Command {
         #[arg(long)]
         auc: bool,
         /// Also write report.md, report.json, report_auc.md (the test-win AUC of the finished
-        /// runs) and the figures (curves_/bars_/sensitivity_<map>.svg).
+        /// runs), runs.md (every finished run: final win, AUC, attention entropy) and the
+        /// figures (curves_/bars_/sensitivity_<map>.svg).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -481,15 +482,22 @@ fn main() -> anyhow::Result<()> {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 std::fs::write(dir.join("report.md"), &table)?;
+                // The same runs by how fast they learned (finished runs, whole curves).
+                let auc = Scoring::Auc { until: None };
+                let aucs = trainer::report::collect(&runs, auc).ok();
                 if !matches!(scoring, Scoring::Auc { .. }) {
-                    // The same runs by how fast they learned (finished runs, whole curves).
-                    let auc = Scoring::Auc { until: None };
-                    if let Ok(c) = trainer::report::collect(&runs, auc) {
+                    if let Some(c) = &aucs {
                         let auc_rows =
                             trainer::report::rows(&c.scores, trainer::report::BOOTSTRAP_REPS);
                         let auc_table = trainer::report::markdown(&auc_rows, &auc.describe());
                         std::fs::write(dir.join("report_auc.md"), auc_table)?;
                     }
+                }
+                // Every finished run on its own line (final win, AUC, attention entropy).
+                if let Ok(finals) = trainer::report::collect(&runs, Scoring::Final) {
+                    let aucs = aucs.map(|c| c.scores).unwrap_or_default();
+                    let per_run = trainer::report::runs_markdown(&finals.scores, &aucs);
+                    std::fs::write(dir.join("runs.md"), per_run)?;
                 }
                 std::fs::write(
                     dir.join("report.json"),

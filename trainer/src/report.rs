@@ -281,6 +281,34 @@ pub fn markdown(rows: &[ReportRow], what: &str) -> String {
     out
 }
 
+/// Every run on its own line: its final evaluation, its test-win AUC and, for APS, its
+/// teacher's attention entropy, so a run whose teacher selects partners (or collapses) is not
+/// hidden behind its arm's median. `finals` are the runs scored by [`Scoring::Final`], `aucs`
+/// the same runs by [`Scoring::Auc`] (matched by directory; `-` where a run has none). Sorted
+/// by map, label and run directory.
+pub fn runs_markdown(finals: &[RunScore], aucs: &[RunScore]) -> String {
+    let mut sorted: Vec<&RunScore> = finals.iter().collect();
+    sorted.sort_by(|a, b| (&a.map, &a.label, &a.dir).cmp(&(&b.map, &b.label, &b.dir)));
+    let mut out = String::from(
+        "| map | algorithm | run | final win | test-win AUC | attention entropy |\n|---|---|---|---|---|---|\n",
+    );
+    for r in sorted {
+        let auc = aucs.iter().find(|a| a.dir == r.dir).map(|a| a.score);
+        let run = r.dir.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        out += &format!(
+            "| {} | {} | {} | {:.3} | {} | {} |\n",
+            r.map,
+            r.label,
+            run,
+            r.score,
+            auc.map_or("-".into(), |a| format!("{a:.3}")),
+            r.attention_entropy
+                .map_or("-".into(), |h| format!("{h:.3}"))
+        );
+    }
+    out
+}
+
 /// The figures of `--out DIR`, per map: `curves_<map>.svg` (test win, median and 25–75 %
 /// band per algorithm: Fig. 2), `bars_<map>.svg` (IQM with 95 % CI per algorithm: Fig. 4) and,
 /// when APS ran with several λ_i or λ_c, `sensitivity_<map>.svg` (Fig. 5: λ_i varied at the
@@ -509,5 +537,43 @@ mod tests {
         assert_eq!(p("qmix"), None);
         assert!(markdown(&r, "final win").contains("| 3m | aps | 2 | 0.750 |"));
         assert!(markdown(&r, "final win").contains("| 0.900 |"));
+    }
+
+    /// The per-run table shows each run's own entropy (the arm's median would hide an outlier),
+    /// its AUC matched by directory, and `-` where a run has neither.
+    #[test]
+    fn runs_table_lists_every_run_with_its_own_entropy() {
+        let run = |dir: &str, label: &str, score: f64, h: Option<f64>| RunScore {
+            dir: PathBuf::from("fam").join(dir),
+            map: "3s_vs_5z".into(),
+            label: label.into(),
+            score,
+            attention_entropy: h,
+            lambdas: (0.1, 0.01),
+        };
+        let finals = [
+            run("b__aps__base__seed1", "aps", 0.9, Some(0.843)),
+            run("a__qmix__base__seed0", "qmix", 0.5, None),
+            run("b__aps__base__seed0", "aps", 1.0, Some(0.999)),
+        ];
+        let aucs = [
+            run("b__aps__base__seed0", "aps", 0.8, Some(0.999)),
+            run("a__qmix__base__seed0", "qmix", 0.4, None),
+        ];
+        let table = runs_markdown(&finals, &aucs);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 5, "{table}");
+        assert_eq!(
+            lines[2],
+            "| 3s_vs_5z | aps | b__aps__base__seed0 | 1.000 | 0.800 | 0.999 |"
+        );
+        assert_eq!(
+            lines[3],
+            "| 3s_vs_5z | aps | b__aps__base__seed1 | 0.900 | - | 0.843 |"
+        );
+        assert_eq!(
+            lines[4],
+            "| 3s_vs_5z | qmix | a__qmix__base__seed0 | 0.500 | 0.400 | - |"
+        );
     }
 }

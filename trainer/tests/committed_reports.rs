@@ -1,10 +1,10 @@
 //! The tables in `docs/results/comparison/*/report/report.md` (final evaluation) and
-//! `report_auc.md` (test-win AUC) are what `trainer report` makes of the committed runs beside
-//! them: regenerating each gives the same Markdown, byte for byte.
+//! `report_auc.md` (test-win AUC), and the per-run `runs.md`, are what `trainer report` makes
+//! of the committed runs beside them: regenerating each gives the same Markdown, byte for byte.
 
 use std::path::Path;
 
-use trainer::report::{collect, markdown, rows, Scoring, BOOTSTRAP_REPS};
+use trainer::report::{collect, markdown, rows, runs_markdown, Scoring, BOOTSTRAP_REPS};
 
 #[test]
 fn committed_comparison_reports_regenerate_exactly() {
@@ -33,6 +33,25 @@ fn committed_comparison_reports_regenerate_exactly() {
         let mut pairs = vec![(committed, want, Scoring::Final)];
         if let Ok(want_auc) = std::fs::read_to_string(&auc) {
             pairs.push((auc, want_auc, Scoring::Auc { until: None }));
+        }
+        let per_run = family.join("report/runs.md");
+        if let Ok(want_runs) = std::fs::read_to_string(&per_run) {
+            let scored = |scoring| {
+                collect(std::slice::from_ref(&family), scoring)
+                    .unwrap()
+                    .scores
+            };
+            assert_eq!(
+                runs_markdown(
+                    &scored(Scoring::Final),
+                    &scored(Scoring::Auc { until: None })
+                ),
+                want_runs,
+                "{} is stale: regenerate it with `trainer report {} --out {}`",
+                per_run.display(),
+                family.display(),
+                family.join("report").display()
+            );
         }
         for (path, want, scoring) in pairs {
             assert_eq!(
