@@ -464,28 +464,45 @@ fn host_name() -> String {
 }
 
 /// The live holder of a run (`running.json`), if any: a marker of this host counts only while
-/// its process exists (a killed run leaves a stale one); another host's marker is trusted.
+/// its process exists (a killed run leaves a stale one) and is the process that wrote it — the
+/// same boot and the same start time, so a pid the kernel has since given to another process
+/// (after a reboot, or a long session later) does not hold the run forever. Another host's
+/// marker is trusted.
 fn holder(dir: &Path) -> Option<serde_json::Value> {
     let marker = read_json(&dir.join(RUNNING))?;
-    if marker["host"].as_str() == Some(host_name().as_str()) {
-        let pid = marker["pid"].as_u64()?;
-        process_alive(pid).then_some(marker)
-    } else {
-        Some(marker)
+    if marker["host"].as_str() != Some(host_name().as_str()) {
+        return Some(marker);
+    }
+    if let (Some(boot), Some(now)) = (marker["boot"].as_str(), boot_id()) {
+        if boot != now {
+            return None;
+        }
+    }
+    let started = process_start(marker["pid"].as_u64()?)?;
+    match marker["started"].as_u64() {
+        Some(written) if written != started => None,
+        _ => Some(marker),
     }
 }
 
-/// Whether process `pid` of this host is alive: it exists and is not a zombie (a killed run
-/// whose parent has not reaped it yet).
-fn process_alive(pid: u64) -> bool {
-    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-        return false;
-    };
-    // `pid (comm) S ...`: the state follows the last `)`, since comm may contain one.
-    let state = stat
-        .rfind(')')
-        .and_then(|k| stat[k + 1..].trim_start().chars().next());
-    !matches!(state, Some('Z' | 'X') | None)
+/// This boot's id (`/proc/sys/kernel/random/boot_id`), where the kernel has one.
+fn boot_id() -> Option<String> {
+    std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .ok()
+        .map(|id| id.trim().to_string())
+}
+
+/// When process `pid` of this host started (clock ticks since boot), if it is alive: it exists
+/// and is not a zombie (a killed run whose parent has not reaped it yet).
+fn process_start(pid: u64) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // `pid (comm) S ppid ...`: the fields follow the last `)`, since comm may contain one; the
+    // state is field 3 and the start time field 22 (proc(5)).
+    let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
+    if matches!(fields.first(), Some(&("Z" | "X")) | None) {
+        return None;
+    }
+    fields.get(22 - 3)?.parse().ok()
 }
 
 /// Marks a run as held by this process for as long as the guard lives.
@@ -497,6 +514,8 @@ impl RunningGuard {
         let marker = serde_json::json!({
             "host": host_name(),
             "pid": std::process::id(),
+            "started": process_start(u64::from(std::process::id())),
+            "boot": boot_id(),
             "slurm_job": std::env::var("SLURM_JOB_ID").ok(),
         });
         let path = dir.join(RUNNING);
@@ -1022,14 +1041,46 @@ contra_partners_only = true
         let mut child = std::process::Command::new("true").spawn().unwrap();
         let pid = u64::from(child.id());
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-        while process_alive(pid) && std::time::Instant::now() < deadline {
+        while process_start(pid).is_some() && std::time::Instant::now() < deadline {
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
         assert!(
-            !process_alive(pid),
+            process_start(pid).is_none(),
             "an exited, unreaped child counts as alive"
         );
         child.wait().unwrap();
-        assert!(process_alive(u64::from(std::process::id())));
+        assert!(process_start(u64::from(std::process::id())).is_some());
+        // A live pid that is not the writer (the kernel reused it): a marker written by a
+        // process that started at another time, or in another boot, is stale.
+        let write = |m: serde_json::Value| {
+            std::fs::write(run.dir.join(RUNNING), m.to_string()).unwrap();
+        };
+        let started = process_start(1).expect("pid 1 has a start time");
+        let boot = boot_id();
+        let host = host_name();
+        write(serde_json::json!({"host": host, "pid": 1, "started": started, "boot": boot}));
+        assert!(holder(&run.dir).is_some());
+        write(serde_json::json!({"host": host, "pid": 1, "started": started + 1, "boot": boot}));
+        assert!(holder(&run.dir).is_none(), "a reused pid holds the run");
+        assert_eq!(status(&spec).unwrap()[0].state, "pending");
+        if boot.is_some() {
+            let other =
+                serde_json::json!({"host": host, "pid": 1, "started": started, "boot": "x"});
+            write(other);
+            assert!(
+                holder(&run.dir).is_none(),
+                "a marker of another boot holds the run"
+            );
+        }
+        // The marker this process writes is its own.
+        drop(RunningGuard::take(&run.dir).unwrap());
+        let guard = RunningGuard::take(&run.dir).unwrap();
+        let mine = holder(&run.dir).expect("this process holds the run");
+        assert_eq!(
+            mine["started"].as_u64(),
+            process_start(u64::from(std::process::id()))
+        );
+        drop(guard);
+        assert!(holder(&run.dir).is_none());
     }
 }
