@@ -1,7 +1,7 @@
 //! `trainer`: train, resume, evaluate, plot and benchmark QMIX / VDN / APS and its ablations.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -100,7 +100,7 @@ enum Command {
     /// final evaluations (or of the test win at --at), as Markdown.
     Report {
         /// Run directories, or directories holding them.
-        #[arg(required = true)]
+        #[arg(required_unless_present = "doc")]
         runs: Vec<PathBuf>,
         /// Score each run by its last test win at or before this t_env instead (with --auc:
         /// integrate its tests up to this t_env).
@@ -115,6 +115,11 @@ enum Command {
         /// figures (curves_/bars_/sensitivity_<map>.svg).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Instead, rewrite the tables a Markdown file marks (`<!-- trainer report DIR
+        /// [--auc|--at T|--runs] -->` … `<!-- end trainer report -->`, DIR relative to the
+        /// current directory) from their runs, as `trainer report` prints them.
+        #[arg(long, conflicts_with_all = ["runs", "at", "auc", "out"])]
+        doc: Option<PathBuf>,
     },
     /// Draw figures (SVG).
     #[command(subcommand)]
@@ -462,7 +467,25 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Plot(plot) => run_plot(plot)?,
-        Command::Report { runs, at, auc, out } => {
+        Command::Report { doc: Some(doc), .. } => {
+            let text = std::fs::read_to_string(&doc)
+                .with_context(|| format!("reading {}", doc.display()))?;
+            let (synced, blocks) = trainer::report::doc::sync(&text, Path::new("."))
+                .with_context(|| format!("{}", doc.display()))?;
+            if synced == text {
+                eprintln!("{}: {blocks} tables, all current", doc.display());
+            } else {
+                let tmp = doc.with_extension("md.tmp");
+                std::fs::write(&tmp, &synced)
+                    .with_context(|| format!("writing {}", tmp.display()))?;
+                std::fs::rename(&tmp, &doc)
+                    .with_context(|| format!("replacing {}", doc.display()))?;
+                eprintln!("{}: {blocks} tables, rewritten", doc.display());
+            }
+        }
+        Command::Report {
+            runs, at, auc, out, ..
+        } => {
             use trainer::report::Scoring;
             let scoring = match (auc, at) {
                 (true, until) => Scoring::Auc { until },

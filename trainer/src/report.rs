@@ -7,6 +7,8 @@
 //! when the run directory is a sweep's `<map>__<algo>__<set>__seed<S>` with a set other than
 //! `base` (so `3m__qmix__rs10__seed0` is `qmix/rs10`).
 
+pub mod doc;
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 

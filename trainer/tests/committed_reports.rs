@@ -67,3 +67,21 @@ fn committed_comparison_reports_regenerate_exactly() {
     }
     assert!(checked >= 1, "no committed report under {}", root.display());
 }
+
+/// `docs/results.md`'s generated tables (`<!-- trainer report … -->` blocks) are what
+/// `trainer report --doc docs/results.md` writes from the committed runs.
+#[test]
+fn results_md_tables_are_current() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let doc = repo.join("docs/results.md");
+    let text = std::fs::read_to_string(&doc).expect("docs/results.md exists");
+    let (synced, blocks) = trainer::report::doc::sync(&text, &repo).unwrap();
+    assert!(
+        blocks >= 1,
+        "docs/results.md marks no `trainer report` table"
+    );
+    assert!(
+        synced == text,
+        "docs/results.md has stale tables: run `trainer report --doc docs/results.md` from the repository root"
+    );
+}
