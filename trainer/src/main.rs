@@ -629,13 +629,19 @@ fn main() -> anyhow::Result<()> {
                 spec_path.display(),
                 spec.out.display()
             );
+            use trainer::sweep::Finished;
+            let held = std::sync::atomic::AtomicUsize::new(0);
             let on_finish = |name: &str, result: &trainer::sweep::RunOutcome| match result {
-                Ok(Some(s)) => eprintln!(
+                Ok(Finished::Trained(s)) => eprintln!(
                     "done {name}: t_env {}, final test win {}",
                     s.t_env,
                     s.final_test_win.map_or("-".into(), |w| format!("{w:.3}"))
                 ),
-                Ok(None) => eprintln!("skip {name}: already done"),
+                Ok(Finished::AlreadyDone) => eprintln!("skip {name}: already done"),
+                Ok(Finished::HeldElsewhere(holder)) => {
+                    held.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    eprintln!("skip {name}: another process is training it ({holder})");
+                }
                 Err(e) => eprintln!("FAILED {name}: {e}"),
             };
             // One run: in this process. More: one process per run (`sweep task`), so that
@@ -646,6 +652,14 @@ fn main() -> anyhow::Result<()> {
             } else {
                 trainer::sweep::run_local(&spec, jobs, &on_finish)?
             };
+            let held = held.into_inner();
+            if held > 0 {
+                eprintln!(
+                    "{held} of {total} runs were left to the processes training them; \
+                     `trainer sweep status {}` shows when they are done",
+                    spec_path.display()
+                );
+            }
             anyhow::ensure!(failed.is_empty(), "{} of {total} runs failed", failed.len());
         }
         Command::Bench {

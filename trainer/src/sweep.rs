@@ -571,8 +571,30 @@ fn run_one(run: &SweepRun) -> Result<Option<RunSummary>, SweepError> {
     Ok(Some(summary))
 }
 
-/// How one run of a sweep ended: its summary (`None`: it was already done) or the error.
-pub type RunOutcome = Result<Option<RunSummary>, String>;
+/// How one run of a sweep ended, when it did not fail.
+#[derive(Debug, Clone)]
+pub enum Finished {
+    /// Trained to its end by this sweep: its summary.
+    Trained(RunSummary),
+    /// It was done already.
+    AlreadyDone,
+    /// Another live process is training it (its `running.json`): left to that one. Two sweeps
+    /// over overlapping specs share the work this way.
+    HeldElsewhere(String),
+}
+
+/// How one run of a sweep ended: [`Finished`], or the error.
+pub type RunOutcome = Result<Finished, String>;
+
+/// A run's result as a sweep reports it: a run another process holds has not failed.
+fn outcome(result: Result<Option<RunSummary>, SweepError>) -> RunOutcome {
+    match result {
+        Ok(Some(summary)) => Ok(Finished::Trained(summary)),
+        Ok(None) => Ok(Finished::AlreadyDone),
+        Err(SweepError::Busy { holder, .. }) => Ok(Finished::HeldElsewhere(holder)),
+        Err(e) => Err(e.to_string()),
+    }
+}
 
 /// Runs every unfinished run of `spec`, `jobs` at a time, each in its own process: `exe sweep
 /// task SPEC --index I` (what a SLURM array task runs), its output in `<out>/logs/<run>.log`.
@@ -591,10 +613,14 @@ pub fn run_local_processes(
     let runs: Vec<(usize, SweepRun)> = spec.runs()?.into_iter().enumerate().collect();
     Ok(run_pool(runs, jobs, on_finish, |(index, run)| {
         if run.dir.join(DONE).is_file() {
-            return Ok(None);
+            return Ok(Finished::AlreadyDone);
+        }
+        if let Some(other) = holder(&run.dir) {
+            return Ok(Finished::HeldElsewhere(other.to_string()));
         }
         let log = logs.join(format!("{}.log", run.name));
-        run_in_process(exe, spec_path, *index, &log).and_then(|()| read_done(&run.dir).map(Some))
+        run_in_process(exe, spec_path, *index, &log)
+            .and_then(|()| read_done(&run.dir).map(Finished::Trained))
     }))
 }
 
@@ -692,7 +718,7 @@ pub fn run_local(
 ) -> Result<Vec<(String, String)>, SweepError> {
     std::fs::create_dir_all(&spec.out).map_err(io("create", &spec.out))?;
     Ok(run_pool(spec.runs()?, jobs, on_finish, |run| {
-        run_recording_failure(run).map_err(|e| e.to_string())
+        outcome(run_recording_failure(run))
     }))
 }
 
@@ -1014,6 +1040,56 @@ contra_partners_only = true
             .iter()
             .all(|l| !l.starts_with("#SBATCH")));
         assert_eq!(job.path, tmp.path().join("runs/x/slurm/sweep.sbatch"));
+    }
+
+    /// A sweep leaves a run that another live process trains to that process: reported as
+    /// held, not failed, its directory untouched, by both local executors.
+    #[test]
+    fn sweeps_leave_a_held_run_to_its_holder_and_do_not_fail_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let text = SPEC.replace("runs/x", &tmp.path().join("x").display().to_string());
+        let spec = SweepSpec::from_toml_str(&text, "spec.toml").unwrap();
+        let runs = spec.runs().unwrap();
+        // Every run but the first is done; the first is held by pid 1 (alive, this boot).
+        for run in &runs[1..] {
+            std::fs::create_dir_all(&run.dir).unwrap();
+            std::fs::write(run.dir.join(DONE), "{}").unwrap();
+        }
+        std::fs::create_dir_all(&runs[0].dir).unwrap();
+        let marker = serde_json::json!({
+            "host": host_name(), "pid": 1, "started": process_start(1), "boot": boot_id(),
+        });
+        std::fs::write(runs[0].dir.join(RUNNING), marker.to_string()).unwrap();
+        let seen = Mutex::new(Vec::new());
+        let record = |name: &str, result: &RunOutcome| {
+            let what = match result {
+                Ok(Finished::Trained(_)) => "trained".to_string(),
+                Ok(Finished::AlreadyDone) => "done".to_string(),
+                Ok(Finished::HeldElsewhere(h)) => format!("held {h}"),
+                Err(e) => format!("failed {e}"),
+            };
+            seen.lock().unwrap().push((name.to_string(), what));
+        };
+        let exe = Path::new("/nonexistent/trainer");
+        let failed = run_local(&spec, 1, &record).unwrap();
+        assert!(failed.is_empty(), "{failed:?}");
+        let failed = run_local_processes(&spec, Path::new("spec.toml"), exe, 2, &record).unwrap();
+        assert!(failed.is_empty(), "{failed:?}");
+        let seen = seen.into_inner().unwrap();
+        assert_eq!(seen.len(), 2 * runs.len());
+        for (name, what) in &seen {
+            if *name == runs[0].name {
+                assert!(
+                    what.starts_with("held ") && what.contains("\"pid\":1"),
+                    "{what}"
+                );
+            } else {
+                assert_eq!(what, "done", "{name}");
+            }
+        }
+        assert!(!runs[0].dir.join(FAILED).exists());
+        let left: Vec<_> = std::fs::read_dir(&runs[0].dir).unwrap().collect();
+        assert_eq!(left.len(), 1, "the held run's directory changed");
     }
 
     #[test]
