@@ -198,7 +198,8 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<ExitCode> {
             anyhow::bail!("ONNX export is f32 only: drop --quantize int8 or write --format bin")
         }
     };
-    std::fs::write(to, &bytes).with_context(|| format!("cannot write {}", to.display()))?;
+    trainer::atomic_file::write(to, &bytes)
+        .with_context(|| format!("cannot write {}", to.display()))?;
     let report = serde_json::json!({
         "wrote": to.display().to_string(),
         "format": format!("{:?}", args.format).to_lowercase(),

@@ -118,6 +118,9 @@ pub fn save(
     let state_path = tmp.join("state.json");
     let json = serde_json::to_string_pretty(state).expect("state serialises");
     std::fs::write(&state_path, json).map_err(io_err("write", &state_path))?;
+    // On disk before the rename makes the checkpoint visible (a crash of the machine, not only
+    // of the process, then finds either no checkpoint `t` or a whole one).
+    crate::atomic_file::sync_files_in(&tmp).map_err(io_err("sync", &tmp))?;
     if dest.exists() {
         std::fs::remove_dir_all(&dest).map_err(io_err("remove", &dest))?;
     }

@@ -198,9 +198,7 @@ impl DeployModel {
             path: path.to_path_buf(),
             source,
         };
-        let tmp = path.with_extension("bin.tmp");
-        std::fs::write(&tmp, &bytes).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)?;
+        crate::atomic_file::write(path, &bytes).map_err(io)?;
         Ok(bytes.len())
     }
 }

@@ -13,7 +13,7 @@
 //!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
 //! 3. [`learners`]: the [`learners::Learner`] seam, the Q-learning update and the PPO update.
 //! 4. [`run_dir`], [`metrics`], [`checkpoint`]: the run directory, `metrics.jsonl`'s
-//!    statistics, atomic checkpoints.
+//!    statistics, atomic checkpoints ([`atomic_file`]: every file rewritten in place).
 //! 5. [`runners`]: N environments stepped together, one batched forward per step.
 //! 6. [`setup`]: a run's parts from its config, and [`setup::load_run`].
 //! 7. [`training`]: the loop (actor/learner overlap with a fixed one-update lag), resume, eval;
@@ -27,6 +27,7 @@
 
 pub mod agents;
 pub mod aps;
+pub mod atomic_file;
 pub mod bench;
 pub mod checkpoint;
 pub mod components;

@@ -475,10 +475,7 @@ fn main() -> anyhow::Result<()> {
             if synced == text {
                 eprintln!("{}: {blocks} tables, all current", doc.display());
             } else {
-                let tmp = doc.with_extension("md.tmp");
-                std::fs::write(&tmp, &synced)
-                    .with_context(|| format!("writing {}", tmp.display()))?;
-                std::fs::rename(&tmp, &doc)
+                trainer::atomic_file::write(&doc, &synced)
                     .with_context(|| format!("replacing {}", doc.display()))?;
                 eprintln!("{}: {blocks} tables, rewritten", doc.display());
             }

@@ -92,7 +92,7 @@ impl RunDir {
             root: root.to_path_buf(),
         };
         let path = dir.config_path();
-        std::fs::write(&path, cfg.to_toml()).map_err(io_err("write", &path))?;
+        crate::atomic_file::write(&path, cfg.to_toml()).map_err(io_err("write", &path))?;
         Ok(dir)
     }
 
@@ -145,7 +145,7 @@ impl RunDir {
     pub fn write_env_info(&self, info: &envs::EnvInfo) -> Result<(), RunDirError> {
         let path = self.env_info_path();
         let text = serde_json::to_string_pretty(info).expect("EnvInfo serialises");
-        std::fs::write(&path, text + "\n").map_err(io_err("write", &path))
+        crate::atomic_file::write(&path, text + "\n").map_err(io_err("write", &path))
     }
 
     /// The dimensions in `env_info.json`.

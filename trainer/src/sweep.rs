@@ -519,7 +519,7 @@ impl RunningGuard {
             "slurm_job": std::env::var("SLURM_JOB_ID").ok(),
         });
         let path = dir.join(RUNNING);
-        std::fs::write(&path, marker.to_string()).map_err(io("write", &path))?;
+        crate::atomic_file::write(&path, marker.to_string()).map_err(io("write", &path))?;
         Ok(Self(path))
     }
 }
@@ -565,9 +565,8 @@ fn run_one(run: &SweepRun) -> Result<Option<RunSummary>, SweepError> {
         source,
     })?;
     let text = serde_json::to_string_pretty(&summary).expect("a summary serialises");
-    let tmp = run.dir.join("done.json.tmp");
-    std::fs::write(&tmp, text).map_err(io("write", &tmp))?;
-    std::fs::rename(&tmp, run.dir.join(DONE)).map_err(io("rename", &tmp))?;
+    let done = run.dir.join(DONE);
+    crate::atomic_file::write(&done, text).map_err(io("write", &done))?;
     Ok(Some(summary))
 }
 

@@ -180,7 +180,8 @@ pub fn resume_with(
     let mut cfg = dir.config()?;
     if let Some(t) = t_max {
         cfg.t_max = t;
-        std::fs::write(dir.config_path(), cfg.to_toml())
+        // Atomic: a kill here must not leave a run that cannot be resumed.
+        crate::atomic_file::write(&dir.config_path(), cfg.to_toml())
             .map_err(crate::run_dir::io_err("write", &dir.config_path()))?;
     }
     cfg.validate()?;

@@ -7,6 +7,7 @@
 use burn::module::Module;
 use burn::nn::Linear;
 use burn::tensor::activation::{relu, sigmoid, tanh};
+use burn::tensor::module::linear;
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
@@ -143,6 +144,30 @@ impl RnnAgent {
         }
     }
 
+    /// `fc1` of [`encode_input`](Self::encode_input)'s output, without building the
+    /// concatenation: `x W_x + l W_l + b` with `W_x`, `W_l` the rows of `fc1`'s weight for the
+    /// input and for `l`. Equal to `fc1.forward(encode_input(x).0)` up to rounding; the learner's
+    /// batched unrolls use it because autodiff then computes no gradient for the input's
+    /// columns (only `l` needs one) and copies no `[R, d_in + d_e]` matrix.
+    ///
+    /// # Shapes
+    /// - `x`: `[R, d_in]` → (`[R, H]` before the ReLU, `Some(([R, d_e], [R, d_e]))` with APS)
+    pub fn fc1_of_input(&self, x: Tensor<2>) -> (Tensor<2>, Option<Intention>) {
+        let Some(encoder) = &self.intention else {
+            return (self.fc1.forward(x), None);
+        };
+        let d_in = x.dims()[1];
+        let obs = x.clone().narrow(1, 0, self.obs_dim); // [R, d_o]
+        let (obs_embedding, intention) = encoder.forward(obs); // [R, d_e] each
+        let w = self.fc1.weight.val(); // [d_in + d_e, H]
+        let d_e = w.dims()[0] - d_in;
+        let w_x = w.clone().narrow(0, 0, d_in); // [d_in, H]
+        let w_l = w.narrow(0, d_in, d_e); // [d_e, H]
+        let bias = self.fc1.bias.as_ref().map(|b| b.val()); // [H]
+        let y = linear(x, w_x, bias) + intention.clone().matmul(w_l); // [R, H]
+        (y, Some((obs_embedding, intention)))
+    }
+
     /// The recurrent part of one step: the new hidden state.
     ///
     /// # Shapes
@@ -220,6 +245,34 @@ mod tests {
             let n = (gi[4 + j] + r * gh[4 + j]).tanh();
             let expect = (1.0 - z) * n + z * h[j];
             assert!((out[j] - expect).abs() < 1e-5, "{} vs {expect}", out[j]);
+        }
+    }
+
+    #[test]
+    fn fc1_of_input_equals_fc1_of_the_concatenated_input() {
+        use burn::tensor::Distribution;
+        let device = Device::flex();
+        let (d_in, d_o, d_e, h) = (11, 7, 5, 6);
+        let x = Tensor::<2>::random([9, d_in], Distribution::Uniform(-1.0, 1.0), &device);
+        for agent in [
+            RnnAgent::new(d_in, h, 4, &mut rng_for(3, 0), &device),
+            RnnAgent::with_intention(d_in, d_o, d_e, h, 4, &mut rng_for(3, 0), &device),
+        ] {
+            let (split, split_int) = agent.fc1_of_input(x.clone());
+            let (cat, cat_int) = agent.encode_input(x.clone());
+            let reference = agent.fc1.forward(cat);
+            assert_eq!(split.dims(), [9, h]);
+            let worst = to_vec(split)
+                .iter()
+                .zip(to_vec(reference))
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-6, "differs by {worst}");
+            assert_eq!(split_int.is_some(), agent.intention.is_some());
+            if let (Some((o1, l1)), Some((o2, l2))) = (split_int, cat_int) {
+                assert_eq!(to_vec(o1), to_vec(o2));
+                assert_eq!(to_vec(l1), to_vec(l2));
+            }
         }
     }
 

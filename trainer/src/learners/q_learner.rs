@@ -439,8 +439,8 @@ impl QLearner {
         ad: &Device,
     ) -> (Tensor<4>, Recurrence, Option<AuxJob>) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
-        let (x_all, intention) = agent.encode_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, d_in (+ d_e)]
-        let gi_all = agent.rnn.ih.forward(relu(agent.fc1.forward(x_all))); // [(T+1)·B·n, 3H]
+        let (y_all, intention) = agent.fc1_of_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, H]
+        let gi_all = agent.rnn.ih.forward(relu(y_all)); // [(T+1)·B·n, 3H]
         let recurrence = Recurrence::forward(agent, gi_all, rows, t1, threads, ad);
         let h_leaf = recurrence.hidden(); // [(T+1)·B·n, H]
 
@@ -501,8 +501,8 @@ impl QLearner {
         threads: usize,
     ) -> Tensor<4> {
         let (t1, rows) = (bt.steps, b * n);
-        let (x_all, _) = agent.encode_input(bt.inputs_all.clone()); // [(T+1)·B·n, d_in (+ d_e)]
-        let y_all = relu(agent.fc1.forward(x_all)); // [(T+1)·B·n, H]
+        let (y_all, _) = agent.fc1_of_input(bt.inputs_all.clone()); // [(T+1)·B·n, H]
+        let y_all = relu(y_all); // [(T+1)·B·n, H]
         let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
         let h_all = gru_sequence::hidden_states(agent, gi_all, rows, t1, threads); // [(T+1)·B·n, H]
         let a = agent.fc2.weight.dims()[1];
