@@ -18,7 +18,9 @@ use crate::config::Config;
 use crate::plot::curves;
 use crate::plot::scores::{self, ScorePoint};
 use crate::plot::PlotError;
-use crate::stats::{iqm, median, probability_of_improvement, stratified_bootstrap_ci};
+use crate::stats::{
+    independent_bootstrap_ci, iqm, median, probability_of_improvement, stratified_bootstrap_ci,
+};
 
 /// One run's scores.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -93,6 +95,10 @@ pub struct ReportRow {
     pub iqm_ci: (f64, f64),
     /// `P(this > QMIX)` on the same map, when QMIX runs exist and this is not QMIX.
     pub p_improve_over_qmix: Option<f64>,
+    /// Its 95 % interval (both arms resampled independently, rliable's
+    /// `StratifiedIndependentBootstrap`): above 0.5 as a whole is an improvement the seeds
+    /// support; straddling 0.5 is not.
+    pub p_improve_ci: Option<(f64, f64)>,
     /// Median of the runs' attention entropies (APS runs that logged one).
     pub attention_entropy: Option<f64>,
 }
@@ -240,7 +246,10 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
                 .map(|(_, set)| (map.clone(), format!("qmix/{set}")))
                 .filter(|key| groups.contains_key(key));
             let baseline = same_set.unwrap_or_else(|| (map.clone(), "qmix".to_string()));
-            let qmix = groups.get(&baseline);
+            let qmix = groups
+                .get(&baseline)
+                .filter(|_| *label != baseline.1)
+                .map(|q| vec![q.clone()]);
             ReportRow {
                 map: map.clone(),
                 label: label.clone(),
@@ -248,9 +257,10 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
                 median: median(v),
                 iqm: iqm(&tasks),
                 iqm_ci: stratified_bootstrap_ci(&tasks, iqm, reps, 0.95, 0),
-                p_improve_over_qmix: qmix
-                    .filter(|_| *label != baseline.1)
-                    .map(|q| probability_of_improvement(&tasks, std::slice::from_ref(q))),
+                p_improve_over_qmix: qmix.as_ref().map(|q| probability_of_improvement(&tasks, q)),
+                p_improve_ci: qmix.as_ref().map(|q| {
+                    independent_bootstrap_ci(&tasks, q, probability_of_improvement, reps, 0.95, 0)
+                }),
                 attention_entropy: entropies
                     .get(&(map.clone(), label.clone()))
                     .map(|h| median(h)),
@@ -262,7 +272,7 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[ReportRow], what: &str) -> String {
     let mut out = format!(
-        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> QMIX) | attention entropy |\n|---|---|---|---|---|---|---|---|\n"
+        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> QMIX) [95 % CI] | attention entropy |\n|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         out += &format!(
@@ -274,8 +284,11 @@ pub fn markdown(rows: &[ReportRow], what: &str) -> String {
             r.iqm,
             r.iqm_ci.0,
             r.iqm_ci.1,
-            r.p_improve_over_qmix
-                .map_or("-".into(), |p| format!("{p:.2}")),
+            match (r.p_improve_over_qmix, r.p_improve_ci) {
+                (Some(p), Some((lo, hi))) => format!("{p:.2} [{lo:.2}, {hi:.2}]"),
+                (Some(p), None) => format!("{p:.2}"),
+                _ => "-".into(),
+            },
             r.attention_entropy
                 .map_or("-".into(), |h| format!("{h:.3}"))
         );
@@ -508,9 +521,12 @@ mod tests {
             .unwrap();
         assert_eq!((aps3m.n, aps3m.median), (2, 0.75));
         assert_eq!(aps3m.p_improve_over_qmix, Some(1.0));
+        // Resamples of {0.7, 0.8} against {0.5, 0.6} are always above.
+        assert_eq!(aps3m.p_improve_ci, Some((1.0, 1.0)));
+        assert!(markdown(&r, "final win").contains("| 1.00 [1.00, 1.00] |"));
         assert!(r
             .iter()
-            .all(|x| x.label != "qmix" || x.p_improve_over_qmix.is_none()));
+            .all(|x| x.label != "qmix" || (x.p_improve_over_qmix, x.p_improve_ci) == (None, None)));
         assert!(r
             .iter()
             .find(|x| x.map == "2s3z")

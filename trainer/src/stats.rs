@@ -9,6 +9,9 @@
 //!   mean); with one task that is the mean over runs, so per-task tables use [`median`].
 //! - [`stratified_bootstrap_ci`]: percentile interval of a statistic under rliable's
 //!   `StratifiedBootstrap` (runs resampled with replacement within each task).
+//! - [`independent_bootstrap_ci`]: the same for a statistic of two samples, each resampled on
+//!   its own (rliable's `StratifiedIndependentBootstrap`, used for the probability of
+//!   improvement's interval).
 //! - [`probability_of_improvement`]: mean over tasks of `P(X > Y) + ½ P(X = Y)` (the
 //!   Mann–Whitney U statistic over `n_x · n_y`, 0.5 for identical samples).
 
@@ -62,19 +65,47 @@ pub fn stratified_bootstrap_ci(
     seed: u64,
 ) -> (f64, f64) {
     let mut rng = rng_for(seed, 0xB007);
-    let mut values: Vec<f64> = (0..reps)
+    let values = (0..reps)
+        .map(|_| statistic(&resample(scores, &mut rng)))
+        .collect();
+    interval(values, level)
+}
+
+/// The `level` percentile interval of a two-sample `statistic` (e.g.
+/// [`probability_of_improvement`]) when `x` and `y` are resampled independently, each within
+/// its tasks: rliable's `StratifiedIndependentBootstrap`. Seeded, deterministic.
+pub fn independent_bootstrap_ci(
+    x: &[Vec<f64>],
+    y: &[Vec<f64>],
+    statistic: impl Fn(&[Vec<f64>], &[Vec<f64>]) -> f64,
+    reps: usize,
+    level: f64,
+    seed: u64,
+) -> (f64, f64) {
+    let mut rng = rng_for(seed, 0xB008);
+    let values = (0..reps)
         .map(|_| {
-            let sample: Vec<Vec<f64>> = scores
-                .iter()
-                .map(|task| {
-                    (0..task.len())
-                        .map(|_| task[rng.random_range(0..task.len())])
-                        .collect()
-                })
-                .collect();
-            statistic(&sample)
+            let xs = resample(x, &mut rng);
+            statistic(&xs, &resample(y, &mut rng))
         })
         .collect();
+    interval(values, level)
+}
+
+/// One stratified resample: every task's runs drawn with replacement, as many as it has.
+fn resample(scores: &[Vec<f64>], rng: &mut impl Rng) -> Vec<Vec<f64>> {
+    scores
+        .iter()
+        .map(|task| {
+            (0..task.len())
+                .map(|_| task[rng.random_range(0..task.len())])
+                .collect()
+        })
+        .collect()
+}
+
+/// The central `level` percentile interval of `values`.
+fn interval(mut values: Vec<f64>, level: f64) -> (f64, f64) {
     values.sort_by(f64::total_cmp);
     let tail = (1.0 - level) / 2.0;
     (percentile(&values, tail), percentile(&values, 1.0 - tail))
@@ -142,5 +173,29 @@ mod tests {
         let est = iqm(&scores);
         assert!(ci.0 <= est && est <= ci.1, "{ci:?} vs {est}");
         assert_eq!(ci, stratified_bootstrap_ci(&scores, iqm, 2000, 0.95, 3));
+    }
+
+    #[test]
+    fn improvement_interval_brackets_the_estimate_and_reaches_the_extremes() {
+        let x = vec![vec![0.80, 0.74, 0.79, 0.71, 0.81, 0.76]];
+        let y = vec![vec![0.77, 0.72, 0.78, 0.70, 0.75, 0.80]];
+        let ci = independent_bootstrap_ci(&x, &y, probability_of_improvement, 4000, 0.95, 1);
+        let est = probability_of_improvement(&x, &y);
+        assert!(ci.0 < est && est < ci.1, "{ci:?} vs {est}");
+        // Interleaved samples: the interval straddles 0.5 and stays inside (0, 1).
+        assert!(0.0 < ci.0 && ci.0 < 0.5 && 0.5 < ci.1 && ci.1 < 1.0, "{ci:?} ({est})");
+        assert_eq!(
+            ci,
+            independent_bootstrap_ci(&x, &y, probability_of_improvement, 4000, 0.95, 1)
+        );
+        // Every x above every y: every resample says 1.
+        let low = vec![vec![0.1, 0.2, 0.3]];
+        let high = vec![vec![0.6, 0.7, 0.9]];
+        let all = independent_bootstrap_ci(&high, &low, probability_of_improvement, 500, 0.95, 2);
+        assert_eq!(all, (1.0, 1.0));
+        // The two samples resampled on their own: x's resample never constrains y's.
+        let swapped =
+            independent_bootstrap_ci(&low, &high, probability_of_improvement, 500, 0.95, 2);
+        assert_eq!(swapped, (0.0, 0.0));
     }
 }
