@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Writes trainer/tests/data/rliable_fixture.json: fixed scores and what the `rliable` package
 computes from them (IQM, median, probability of improvement, 95 % stratified-bootstrap
-intervals), for the cross-check test of trainer/src/stats.rs (tests/rliable_crosscheck.rs).
+intervals, and the probability of improvement's interval under rliable's independent
+bootstrap of the two algorithms), for the cross-check test of trainer/src/stats.rs (tests/rliable_crosscheck.rs).
 
     pip install rliable && python3 scripts/rliable_fixture.py
 """
@@ -19,6 +20,10 @@ iqm = lambda s: np.array([metrics.aggregate_iqm(s)])
 med = lambda s: np.array([metrics.aggregate_median(s)])
 _, ci_iqm = library.get_interval_estimates({"x": x}, iqm, reps=50000)
 _, ci_med = library.get_interval_estimates({"x": x}, med, reps=50000)
+# A pair of score matrices: rliable resamples each on its own (StratifiedIndependentBootstrap).
+_, ci_poi = library.get_interval_estimates(
+    {"x,y": (x, y)}, metrics.probability_of_improvement, reps=50000
+)
 out = {
     "x_runs_by_task": x.T.tolist(),
     "y_runs_by_task": y.T.tolist(),
@@ -27,6 +32,7 @@ out = {
     "probability_of_improvement_x_over_y": float(metrics.probability_of_improvement(x, y)),
     "iqm_x_ci95": [float(v) for v in ci_iqm["x"][:, 0]],
     "median_x_ci95": [float(v) for v in ci_med["x"][:, 0]],
+    "probability_of_improvement_x_over_y_ci95": [float(v) for v in np.ravel(ci_poi["x,y"])],
     "reps": 50000,
 }
 path = Path(__file__).resolve().parent.parent / "trainer/tests/data/rliable_fixture.json"

@@ -183,7 +183,10 @@ mod tests {
         let est = probability_of_improvement(&x, &y);
         assert!(ci.0 < est && est < ci.1, "{ci:?} vs {est}");
         // Interleaved samples: the interval straddles 0.5 and stays inside (0, 1).
-        assert!(0.0 < ci.0 && ci.0 < 0.5 && 0.5 < ci.1 && ci.1 < 1.0, "{ci:?} ({est})");
+        assert!(
+            0.0 < ci.0 && ci.0 < 0.5 && 0.5 < ci.1 && ci.1 < 1.0,
+            "{ci:?} ({est})"
+        );
         assert_eq!(
             ci,
             independent_bootstrap_ci(&x, &y, probability_of_improvement, 4000, 0.95, 1)

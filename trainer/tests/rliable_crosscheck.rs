@@ -5,7 +5,8 @@
 
 use serde_json::Value;
 use trainer::stats::{
-    iqm, median_of_task_means, probability_of_improvement, stratified_bootstrap_ci,
+    independent_bootstrap_ci, iqm, median_of_task_means, probability_of_improvement,
+    stratified_bootstrap_ci,
 };
 
 fn tasks(v: &Value) -> Vec<Vec<f64>> {
@@ -54,4 +55,9 @@ fn iqm_median_improvement_and_intervals_match_rliable() {
         close(lo, f[key][0].as_f64().unwrap(), 0.01, key);
         close(hi, f[key][1].as_f64().unwrap(), 0.01, key);
     }
+    // The probability of improvement's interval: each algorithm resampled on its own.
+    let key = "probability_of_improvement_x_over_y_ci95";
+    let (lo, hi) = independent_bootstrap_ci(&x, &y, probability_of_improvement, 20_000, 0.95, 7);
+    close(lo, f[key][0].as_f64().unwrap(), 0.01, key);
+    close(hi, f[key][1].as_f64().unwrap(), 0.01, key);
 }
