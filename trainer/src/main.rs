@@ -110,15 +110,24 @@ enum Command {
         /// rates, 0–1): how fast it learns, not only where it ends.
         #[arg(long)]
         auc: bool,
+        /// Instead of the per-arm table, compare each arm with QMIX run by run, paired by seed:
+        /// mean difference with a 95 % interval, how many seeds it is higher / level / lower,
+        /// and the exact two-sided Wilcoxon signed-rank p-value.
+        #[arg(long, conflicts_with = "out")]
+        paired: bool,
+        /// Compare each arm with the arm of this label (e.g. `aps/no_losses`) on the same map
+        /// instead of QMIX, in the P(> ·) column or, with --paired, seed by seed.
+        #[arg(long, conflicts_with = "out")]
+        against: Option<String>,
         /// Also write report.md, report.json, report_auc.md (the test-win AUC of the finished
         /// runs), runs.md (every finished run: final win, AUC, attention entropy) and the
         /// figures (curves_/bars_/sensitivity_<map>.svg).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Instead, rewrite the tables a Markdown file marks (`<!-- trainer report DIR
-        /// [--auc|--at T|--runs] -->` … `<!-- end trainer report -->`, DIR relative to the
-        /// current directory) from their runs, as `trainer report` prints them.
-        #[arg(long, conflicts_with_all = ["runs", "at", "auc", "out"])]
+        /// [--auc|--at T|--runs|--paired] -->` … `<!-- end trainer report -->`, DIR relative to
+        /// the current directory) from their runs, as `trainer report` prints them.
+        #[arg(long, conflicts_with_all = ["runs", "at", "auc", "out", "paired", "against"])]
         doc: Option<PathBuf>,
     },
     /// Draw figures (SVG).
@@ -481,7 +490,13 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::Report {
-            runs, at, auc, out, ..
+            runs,
+            at,
+            auc,
+            paired,
+            against,
+            out,
+            ..
         } => {
             use trainer::report::Scoring;
             let scoring = match (auc, at) {
@@ -494,9 +509,29 @@ fn main() -> anyhow::Result<()> {
             for (dir, reason) in &skipped {
                 eprintln!("skipped {}: {reason}", dir.display());
             }
-            let rows = trainer::report::rows(&scores, trainer::report::BOOTSTRAP_REPS);
+            if paired {
+                let pairs = trainer::report::paired_rows(
+                    &scores,
+                    trainer::report::BOOTSTRAP_REPS,
+                    against.as_deref(),
+                );
+                print!(
+                    "{}",
+                    trainer::report::paired_markdown(&pairs, &scoring.describe())
+                );
+                return Ok(());
+            }
+            let rows = trainer::report::rows_against(
+                &scores,
+                trainer::report::BOOTSTRAP_REPS,
+                against.as_deref(),
+            );
             let what = scoring.describe();
-            let table = trainer::report::markdown(&rows, &what);
+            let table = trainer::report::markdown_against(
+                &rows,
+                &what,
+                against.as_deref().unwrap_or("QMIX"),
+            );
             print!("{table}");
             if let Some(dir) = out {
                 std::fs::create_dir_all(&dir)

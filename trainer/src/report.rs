@@ -19,7 +19,8 @@ use crate::plot::curves;
 use crate::plot::scores::{self, ScorePoint};
 use crate::plot::PlotError;
 use crate::stats::{
-    independent_bootstrap_ci, iqm, median, probability_of_improvement, stratified_bootstrap_ci,
+    independent_bootstrap_ci, iqm, median, paired_mean_ci, probability_of_improvement,
+    stratified_bootstrap_ci, wilcoxon_signed_rank_p,
 };
 
 /// One run's scores.
@@ -37,6 +38,8 @@ pub struct RunScore {
     pub attention_entropy: Option<f64>,
     /// The run's λ_i and λ_c (config values; what the variant zeroes is not applied here).
     pub lambdas: (f64, f64),
+    /// The run's seed (pairs runs of two arms in [`paired_rows`]).
+    pub seed: u64,
 }
 
 /// How [`collect`] scores a run.
@@ -93,7 +96,8 @@ pub struct ReportRow {
     pub iqm: f64,
     /// 95 % stratified-bootstrap interval of the IQM.
     pub iqm_ci: (f64, f64),
-    /// `P(this > QMIX)` on the same map, when QMIX runs exist and this is not QMIX.
+    /// `P(this > QMIX)` on the same map, when QMIX runs exist and this is not QMIX (with
+    /// [`rows_against`], against that arm; the field keeps its name in `report.json`).
     pub p_improve_over_qmix: Option<f64>,
     /// Its 95 % interval (both arms resampled independently, rliable's
     /// `StratifiedIndependentBootstrap`): above 0.5 as a whole is an improvement the seeds
@@ -211,6 +215,7 @@ pub fn collect(paths: &[PathBuf], scoring: Scoring) -> Result<Collected, ReportE
                 score,
                 attention_entropy,
                 lambdas: (f64::from(cfg.lambda_info), f64::from(cfg.lambda_contra)),
+                seed: cfg.seed,
             }),
             Err(reason) => skipped.push((dir, reason)),
         }
@@ -224,8 +229,15 @@ pub fn collect(paths: &[PathBuf], scoring: Scoring) -> Result<Collected, ReportE
 /// Bootstrap resamples `trainer report` draws for its intervals.
 pub const BOOTSTRAP_REPS: usize = 10_000;
 
-/// The rows, sorted by map and label (bootstrap: `reps` resamples, seeded).
+/// The rows, sorted by map and label (bootstrap: `reps` resamples, seeded), each arm compared
+/// with QMIX.
 pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
+    rows_against(scores, reps, None)
+}
+
+/// [`rows`] with P(> ·) against the arm labelled `against` on the same map instead of QMIX
+/// (`None`: QMIX, as [`rows`]).
+pub fn rows_against(scores: &[RunScore], reps: usize, against: Option<&str>) -> Vec<ReportRow> {
     let mut groups: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
     let mut entropies: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
     for s in scores {
@@ -239,13 +251,7 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
         .iter()
         .map(|((map, label), v)| {
             let tasks = vec![v.clone()];
-            // QMIX with the same override set (`aps/checkpoints` against `qmix/checkpoints`)
-            // when those runs exist, else plain `qmix`.
-            let same_set = label
-                .split_once('/')
-                .map(|(_, set)| (map.clone(), format!("qmix/{set}")))
-                .filter(|key| groups.contains_key(key));
-            let baseline = same_set.unwrap_or_else(|| (map.clone(), "qmix".to_string()));
+            let baseline = baseline_of(map, label, against, |key| groups.contains_key(key));
             let qmix = groups
                 .get(&baseline)
                 .filter(|_| *label != baseline.1)
@@ -269,10 +275,133 @@ pub fn rows(scores: &[RunScore], reps: usize) -> Vec<ReportRow> {
         .collect()
 }
 
+/// The arm `(map, label)` is compared with: `against` when given, else QMIX with the same
+/// override set (`aps/checkpoints` against `qmix/checkpoints`) when `exists` says those runs
+/// are there, else plain `qmix`.
+fn baseline_of(
+    map: &str,
+    label: &str,
+    against: Option<&str>,
+    exists: impl Fn(&(String, String)) -> bool,
+) -> (String, String) {
+    if let Some(other) = against {
+        return (map.to_string(), other.to_string());
+    }
+    label
+        .split_once('/')
+        .map(|(_, set)| (map.to_string(), format!("qmix/{set}")))
+        .filter(|key| exists(key))
+        .unwrap_or_else(|| (map.to_string(), "qmix".to_string()))
+}
+
+/// One arm against its QMIX baseline with runs paired by seed (the same seed in both arms),
+/// for designs where a seed fixes what both arms share (environment seeds, evaluation
+/// episodes), so that run-to-run spread common to both cancels.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PairedRow {
+    /// Map.
+    pub map: String,
+    /// Algorithm (and override set).
+    pub label: String,
+    /// The baseline's label (`qmix` or `qmix/<set>`).
+    pub baseline: String,
+    /// Seeds run exactly once in both arms.
+    pub seeds: Vec<u64>,
+    /// Mean of `score(arm) − score(baseline)` over the pairs.
+    pub mean_diff: f64,
+    /// Its 95 % interval (pairs resampled with replacement).
+    pub diff_ci: (f64, f64),
+    /// Pairs where the arm scored higher, the same, lower.
+    pub better: usize,
+    pub level: usize,
+    pub worse: usize,
+    /// Two-sided exact Wilcoxon signed-rank p-value of the differences (`None`: all equal).
+    pub wilcoxon_p: Option<f64>,
+}
+
+/// Every arm with a baseline on its map (QMIX as in [`rows`], or the arm labelled `against`)
+/// and at least one shared seed, paired by seed (a seed run more than once in an arm is left
+/// out), sorted by map and label.
+pub fn paired_rows(scores: &[RunScore], reps: usize, against: Option<&str>) -> Vec<PairedRow> {
+    let mut groups: BTreeMap<(String, String), BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    for s in scores {
+        groups
+            .entry((s.map.clone(), s.label.clone()))
+            .or_default()
+            .entry(s.seed)
+            .or_default()
+            .push(s.score);
+    }
+    let once = |seeds: &BTreeMap<u64, Vec<f64>>, seed: u64| match seeds.get(&seed) {
+        Some(v) if v.len() == 1 => Some(v[0]),
+        _ => None,
+    };
+    let mut out = Vec::new();
+    for ((map, label), arm) in &groups {
+        let baseline = baseline_of(map, label, against, |key| groups.contains_key(key));
+        if *label == baseline.1 {
+            continue;
+        }
+        let Some(base) = groups.get(&baseline) else {
+            continue;
+        };
+        let pairs: Vec<(u64, f64)> = arm
+            .keys()
+            .filter_map(|&seed| Some((seed, once(arm, seed)? - once(base, seed)?)))
+            .collect();
+        if pairs.is_empty() {
+            continue;
+        }
+        let d: Vec<f64> = pairs.iter().map(|(_, x)| *x).collect();
+        out.push(PairedRow {
+            map: map.clone(),
+            label: label.clone(),
+            baseline: baseline.1.clone(),
+            seeds: pairs.iter().map(|(seed, _)| *seed).collect(),
+            mean_diff: d.iter().sum::<f64>() / d.len() as f64,
+            diff_ci: paired_mean_ci(&d, reps, 0.95, 0),
+            better: d.iter().filter(|x| **x > 0.0).count(),
+            level: d.iter().filter(|x| **x == 0.0).count(),
+            worse: d.iter().filter(|x| **x < 0.0).count(),
+            wilcoxon_p: wilcoxon_signed_rank_p(&d),
+        });
+    }
+    out
+}
+
+/// The paired rows as a Markdown table.
+pub fn paired_markdown(rows: &[PairedRow], what: &str) -> String {
+    let mut out = format!(
+        "| map | algorithm | against | seeds paired | mean Δ {what} | Δ 95 % CI | higher / same / lower | Wilcoxon p |\n|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        out += &format!(
+            "| {} | {} | {} | {} | {:+.3} | [{:+.3}, {:+.3}] | {} / {} / {} | {} |\n",
+            r.map,
+            r.label,
+            r.baseline,
+            r.seeds.len(),
+            r.mean_diff,
+            r.diff_ci.0,
+            r.diff_ci.1,
+            r.better,
+            r.level,
+            r.worse,
+            r.wilcoxon_p.map_or("-".into(), |p| format!("{p:.4}")),
+        );
+    }
+    out
+}
+
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[ReportRow], what: &str) -> String {
+    markdown_against(rows, what, "QMIX")
+}
+
+/// [`markdown`] for rows of [`rows_against`]: the P column names `against`.
+pub fn markdown_against(rows: &[ReportRow], what: &str, against: &str) -> String {
     let mut out = format!(
-        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> QMIX) [95 % CI] | attention entropy |\n|---|---|---|---|---|---|---|---|\n"
+        "| map | algorithm | runs | median {what} | IQM | IQM 95 % CI | P(> {against}) [95 % CI] | attention entropy |\n|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         out += &format!(
@@ -505,6 +634,7 @@ mod tests {
             score,
             attention_entropy: (label == "aps").then_some(0.9),
             lambdas: (0.1, 0.01),
+            seed: 0,
         };
         let scores = [
             run("3m", "qmix", 0.5),
@@ -557,6 +687,64 @@ mod tests {
         assert!(markdown(&r, "final win").contains("| 0.900 |"));
     }
 
+    #[test]
+    fn paired_rows_pair_by_seed_and_leave_unmatched_seeds_out() {
+        let run = |label: &str, seed: u64, score: f64| RunScore {
+            dir: PathBuf::new(),
+            map: "3m".into(),
+            label: label.into(),
+            score,
+            attention_entropy: None,
+            lambdas: (0.1, 0.01),
+            seed,
+        };
+        let scores = [
+            run("qmix", 0, 0.50),
+            run("qmix", 1, 0.70),
+            run("qmix", 2, 0.60),
+            run("qmix", 9, 0.10), // no APS seed 9
+            run("aps", 0, 0.55),
+            run("aps", 1, 0.70),
+            run("aps", 2, 0.68),
+            run("aps", 3, 0.99), // no QMIX seed 3
+        ];
+        let rows = paired_rows(&scores, 1000, None);
+        assert_eq!(rows.len(), 1, "QMIX is nobody's pair of itself");
+        let r = &rows[0];
+        assert_eq!((r.label.as_str(), r.baseline.as_str()), ("aps", "qmix"));
+        assert_eq!(r.seeds, [0, 1, 2]);
+        assert!((r.mean_diff - (0.05 + 0.0 + 0.08) / 3.0).abs() < 1e-12);
+        assert_eq!((r.better, r.level, r.worse), (2, 1, 0));
+        // Differences 0.05, 0.08 (the 0 dropped): both positive, p = 2 · 1/4.
+        assert_eq!(r.wilcoxon_p, Some(0.5));
+        assert!(r.diff_ci.0 >= 0.0 && r.diff_ci.1 <= 0.08 + 1e-12);
+        let table = paired_markdown(&rows, "final win");
+        assert!(
+            table.contains("| 3m | aps | qmix | 3 | +0.043 |"),
+            "{table}"
+        );
+        assert!(table.contains("| 2 / 1 / 0 | 0.5000 |"), "{table}");
+        // Against another arm: APS's pairs with the control, the control against nothing.
+        let mut with_control = scores.to_vec();
+        with_control.push(run("aps/ctl", 0, 0.60));
+        with_control.push(run("aps/ctl", 1, 0.60));
+        let vs = paired_rows(&with_control, 100, Some("aps/ctl"));
+        let labels: Vec<_> = vs
+            .iter()
+            .map(|r| (r.label.as_str(), r.seeds.len()))
+            .collect();
+        assert_eq!(labels, [("aps", 2), ("qmix", 2)]);
+        assert!((vs[0].mean_diff - (-0.05 + 0.10) / 2.0).abs() < 1e-12);
+        let unpaired = rows_against(&with_control, 100, Some("aps/ctl"));
+        assert!(unpaired
+            .iter()
+            .all(|r| (r.label == "aps/ctl") == r.p_improve_over_qmix.is_none()));
+        assert!(markdown_against(&unpaired, "final win", "aps/ctl").contains("| P(> aps/ctl) ["));
+        // A seed run twice in one arm is ambiguous: left out.
+        let twice = [run("qmix", 0, 0.5), run("aps", 0, 0.6), run("aps", 0, 0.7)];
+        assert!(paired_rows(&twice, 100, None).is_empty());
+    }
+
     /// The per-run table shows each run's own entropy (the arm's median would hide an outlier),
     /// its AUC matched by directory, and `-` where a run has neither.
     #[test]
@@ -568,6 +756,7 @@ mod tests {
             score,
             attention_entropy: h,
             lambdas: (0.1, 0.01),
+            seed: 0,
         };
         let finals = [
             run("b__aps__base__seed1", "aps", 0.9, Some(0.843)),

@@ -12,6 +12,8 @@
 //! - [`independent_bootstrap_ci`]: the same for a statistic of two samples, each resampled on
 //!   its own (rliable's `StratifiedIndependentBootstrap`, used for the probability of
 //!   improvement's interval).
+//! - [`wilcoxon_signed_rank_p`]: the exact two-sided p-value of paired differences (runs of two
+//!   arms paired by seed), as `scipy.stats.wilcoxon`'s exact method.
 //! - [`probability_of_improvement`]: mean over tasks of `P(X > Y) + ½ P(X = Y)` (the
 //!   Mann–Whitney U statistic over `n_x · n_y`, 0.5 for identical samples).
 
@@ -145,6 +147,67 @@ pub fn probability_of_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
     mean(&per_task)
 }
 
+/// The two-sided p-value of the Wilcoxon signed-rank test of paired differences `d` against
+/// "no difference": zeros dropped (`zero_method = "wilcox"`), ties given their average rank, the
+/// statistic's distribution under H0 enumerated exactly (every sign pattern equally likely,
+/// by dynamic programming over the doubled ranks), `p = min(1, 2 min(P(T ≤ t), P(T ≥ t)))`
+/// for `t` the sum of the positive differences' ranks. `None` when every difference is 0.
+/// Without ties it is `scipy.stats.wilcoxon(d).pvalue` (exact for n ≤ 50) to rounding.
+pub fn wilcoxon_signed_rank_p(d: &[f64]) -> Option<f64> {
+    let mut nonzero: Vec<f64> = d.iter().copied().filter(|x| *x != 0.0).collect();
+    if nonzero.is_empty() {
+        return None;
+    }
+    nonzero.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    // Doubled average ranks (integers): a run of equal |d| at 0-based positions i..j gets
+    // (i + 1 + j + 1) / 2, doubled i + j + 2.
+    let n = nonzero.len();
+    let mut ranks2 = vec![0usize; n];
+    let mut i = 0;
+    while i < n {
+        let mut j = i;
+        while j + 1 < n && nonzero[j + 1].abs() == nonzero[i].abs() {
+            j += 1;
+        }
+        ranks2[i..=j].iter_mut().for_each(|r| *r = i + j + 2);
+        i = j + 1;
+    }
+    let t: usize = ranks2
+        .iter()
+        .zip(&nonzero)
+        .filter(|(_, x)| **x > 0.0)
+        .map(|(r, _)| r)
+        .sum();
+    // counts[s]: sign patterns whose positive doubled ranks sum to s.
+    let total: usize = ranks2.iter().sum();
+    let mut counts = vec![0.0f64; total + 1];
+    counts[0] = 1.0;
+    for &r in &ranks2 {
+        for s in (r..=total).rev() {
+            counts[s] += counts[s - r];
+        }
+    }
+    let patterns = 2f64.powi(n as i32);
+    let below: f64 = counts[..=t].iter().sum::<f64>() / patterns;
+    let above: f64 = counts[t..].iter().sum::<f64>() / patterns;
+    Some((2.0 * below.min(above)).min(1.0))
+}
+
+/// The `level` percentile interval of the mean of paired differences `d`, pairs resampled with
+/// replacement (seeded, deterministic).
+pub fn paired_mean_ci(d: &[f64], reps: usize, level: f64, seed: u64) -> (f64, f64) {
+    let mut rng = rng_for(seed, 0xB009);
+    let values = (0..reps)
+        .map(|_| {
+            let sample: Vec<f64> = (0..d.len())
+                .map(|_| d[rng.random_range(0..d.len())])
+                .collect();
+            mean(&sample)
+        })
+        .collect();
+    interval(values, level)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -200,5 +263,47 @@ mod tests {
         let swapped =
             independent_bootstrap_ci(&low, &high, probability_of_improvement, 500, 0.95, 2);
         assert_eq!(swapped, (0.0, 0.0));
+    }
+
+    /// Against `scipy.stats.wilcoxon(d).pvalue` (scipy 1.17, exact method) on tie-free
+    /// differences; one with a tie of |d| is computed by hand.
+    #[test]
+    fn wilcoxon_matches_scipy_and_handles_zeros_and_ties() {
+        let close = |a: Option<f64>, b: f64| (a.unwrap() - b).abs() < 1e-12;
+        assert!(close(
+            wilcoxon_signed_rank_p(&[0.5, -0.2, 1.3, 0.8, 0.9, -0.1, 1.1, 0.7]),
+            0.0390625
+        ));
+        let d = [
+            0.037, 0.074, 0.011, 0.036, -0.001, 0.06, 0.038, 0.026, 0.002, 0.034,
+        ];
+        assert!(close(wilcoxon_signed_rank_p(&d), 0.00390625));
+        let all_up: Vec<f64> = (1..=10).map(f64::from).collect();
+        assert!(close(wilcoxon_signed_rank_p(&all_up), 0.001953125));
+        assert!(close(
+            wilcoxon_signed_rank_p(&[0.3, -0.5, 0.2, -0.4, 0.1, 0.6]),
+            0.84375
+        ));
+        // A zero is dropped: the same p as without it.
+        assert_eq!(
+            wilcoxon_signed_rank_p(&[0.0, 1.0, 2.0, 3.0]),
+            wilcoxon_signed_rank_p(&[1.0, 2.0, 3.0])
+        );
+        assert_eq!(wilcoxon_signed_rank_p(&[0.0, 0.0]), None);
+        // Ties: |d| = 1, 1, 2 get ranks 1.5, 1.5, 3; d = (+1, -1, +2) gives T = 4.5 of 6. The 8
+        // sign patterns' T: 0, 1.5, 1.5, 3, 3, 4.5, 4.5, 6, so P(T ≥ 4.5) = 3/8 and p = 0.75.
+        assert!(close(wilcoxon_signed_rank_p(&[1.0, -1.0, 2.0]), 0.75));
+    }
+
+    #[test]
+    fn paired_interval_brackets_the_mean_and_is_deterministic() {
+        let d = [
+            0.037, 0.074, 0.011, 0.036, -0.001, 0.06, 0.038, 0.026, 0.002, 0.034,
+        ];
+        let ci = paired_mean_ci(&d, 5000, 0.95, 0);
+        let m = mean(&d);
+        assert!(ci.0 < m && m < ci.1 && ci.0 > 0.0, "{ci:?} vs {m}");
+        assert_eq!(ci, paired_mean_ci(&d, 5000, 0.95, 0));
+        assert_eq!(paired_mean_ci(&[0.5; 4], 100, 0.95, 0), (0.5, 0.5));
     }
 }

@@ -10,12 +10,16 @@
 //!
 //! The marker's arguments are those of `trainer report`: a directory of runs (relative to the
 //! directory the command runs in, the repository root for `docs/results.md`), then `--auc`,
-//! `--at T`, or `--runs` (the per-run table of `--out`'s `runs.md`). Text outside the blocks is
+//! `--at T`, `--paired` (with either: each arm against QMIX, seed by seed), or `--runs` (the
+//! per-run table of `--out`'s `runs.md`). Text outside the blocks is
 //! left as it is, so a document is unchanged exactly when its tables are current.
 
 use std::path::{Path, PathBuf};
 
-use super::{collect, markdown, rows, runs_markdown, ReportError, Scoring, BOOTSTRAP_REPS};
+use super::{
+    collect, markdown, paired_markdown, paired_rows, rows, runs_markdown, ReportError, Scoring,
+    BOOTSTRAP_REPS,
+};
 
 /// A block's first line starts with this.
 pub const OPEN: &str = "<!-- trainer report ";
@@ -36,6 +40,8 @@ pub struct Block {
 pub enum Table {
     /// Per (map, algorithm), scored so (`report.md`, `report_auc.md`, `--at`).
     Scored(Scoring),
+    /// Each arm against QMIX, paired by seed (`--paired`), scored so.
+    Paired(Scoring),
     /// Every finished run on its line (`runs.md`).
     Runs,
 }
@@ -78,18 +84,19 @@ pub enum DocError {
 }
 
 impl Block {
-    /// Parses a marker's arguments: `RUNS [--auc] [--at T] [--runs]`.
+    /// Parses a marker's arguments: `RUNS [--auc] [--at T] [--paired] [--runs]`.
     pub fn parse(args: &str) -> Result<Self, String> {
         let mut words = args.split_whitespace();
         let runs = match words.next() {
             Some(w) if !w.starts_with("--") => PathBuf::from(w),
             _ => return Err("names no runs (`<!-- trainer report DIR [--auc] -->`)".into()),
         };
-        let (mut auc, mut at, mut per_run) = (false, None, false);
+        let (mut auc, mut at, mut per_run, mut paired) = (false, None, false, false);
         while let Some(word) = words.next() {
             match word {
                 "--auc" => auc = true,
                 "--runs" => per_run = true,
+                "--paired" => paired = true,
                 "--at" => {
                     let t = words.next().ok_or("`--at` needs a t_env")?;
                     at = Some(t.parse().map_err(|_| format!("`--at {t}`: not a t_env"))?);
@@ -97,12 +104,16 @@ impl Block {
                 other => return Err(format!("unknown argument `{other}`")),
             }
         }
-        let table = match (per_run, auc, at) {
-            (true, false, None) => Table::Runs,
-            (true, ..) => return Err("`--runs` takes no `--auc` or `--at`".into()),
-            (false, true, until) => Table::Scored(Scoring::Auc { until }),
-            (false, false, Some(t)) => Table::Scored(Scoring::At(t)),
-            (false, false, None) => Table::Scored(Scoring::Final),
+        let scoring = match (auc, at) {
+            (true, until) => Scoring::Auc { until },
+            (false, Some(t)) => Scoring::At(t),
+            (false, None) => Scoring::Final,
+        };
+        let table = match (per_run, paired, auc || at.is_some()) {
+            (true, false, false) => Table::Runs,
+            (true, ..) => return Err("`--runs` takes no `--auc`, `--at` or `--paired`".into()),
+            (false, true, _) => Table::Paired(scoring),
+            (false, false, _) => Table::Scored(scoring),
         };
         Ok(Self { runs, table })
     }
@@ -114,6 +125,13 @@ impl Block {
             Table::Scored(scoring) => {
                 let scores = collect(&runs, scoring)?.scores;
                 markdown(&rows(&scores, BOOTSTRAP_REPS), &scoring.describe())
+            }
+            Table::Paired(scoring) => {
+                let scores = collect(&runs, scoring)?.scores;
+                paired_markdown(
+                    &paired_rows(&scores, BOOTSTRAP_REPS, None),
+                    &scoring.describe(),
+                )
             }
             Table::Runs => runs_markdown(
                 &collect(&runs, Scoring::Final)?.scores,
@@ -223,6 +241,15 @@ mod tests {
         );
         assert_eq!(b("d --at 7").unwrap().table, Table::Scored(Scoring::At(7)));
         assert_eq!(b("d --runs").unwrap().table, Table::Runs);
+        assert_eq!(
+            b("d --paired --auc").unwrap().table,
+            Table::Paired(Scoring::Auc { until: None })
+        );
+        assert_eq!(
+            b("d --paired").unwrap().table,
+            Table::Paired(Scoring::Final)
+        );
+        assert!(b("d --runs --paired").unwrap_err().contains("--paired"));
         assert!(b("").unwrap_err().contains("names no runs"));
         assert!(b("--auc").unwrap_err().contains("names no runs"));
         assert!(b("d --at").unwrap_err().contains("needs a t_env"));
