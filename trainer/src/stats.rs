@@ -197,13 +197,9 @@ pub fn wilcoxon_signed_rank_p(d: &[f64]) -> Option<f64> {
 /// replacement (seeded, deterministic).
 pub fn paired_mean_ci(d: &[f64], reps: usize, level: f64, seed: u64) -> (f64, f64) {
     let mut rng = rng_for(seed, 0xB009);
+    let pairs = [d.to_vec()]; // one task: the pairs
     let values = (0..reps)
-        .map(|_| {
-            let sample: Vec<f64> = (0..d.len())
-                .map(|_| d[rng.random_range(0..d.len())])
-                .collect();
-            mean(&sample)
-        })
+        .map(|_| mean(&resample(&pairs, &mut rng)[0]))
         .collect();
     interval(values, level)
 }
