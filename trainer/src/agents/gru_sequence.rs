@@ -653,8 +653,9 @@ pub fn hidden_states(
 /// the GRU input gates stay in the input graph, the hidden states are the head graph's leaf.
 #[derive(Debug)]
 pub struct Recurrence {
-    /// GRU input gates of every row, in the input graph, `[steps·rows, 3H]`.
-    gi_all: Tensor<2>,
+    /// GRU input gates of every row, in the input graph, `[steps·rows, 3H]` (`None` when the
+    /// caller back-propagates the input side itself: [`forward_plain`](Self::forward_plain)).
+    gi_all: Option<Tensor<2>>,
     /// Hidden states as the head graph's leaf, `[steps·rows, H]`.
     h_leaf: Tensor<2>,
     tape: GruTape,
@@ -699,14 +700,26 @@ impl Recurrence {
         ad: &Device,
         h0: Option<&[f32]>,
     ) -> Self {
+        let gi = gi_all.clone().detach().without_autodiff();
+        let mut recurrence = Self::forward_plain(agent, gi, rows, steps, threads, ad, h0);
+        recurrence.gi_all = Some(gi_all);
+        recurrence
+    }
+
+    /// [`forward_from`](Self::forward_from) for input gates `gi` `[steps·rows, 3H]` on the
+    /// plain device: [`backward_to_gates`](Self::backward_to_gates) then hands back `dL/dgi`
+    /// for the caller's own input-side backward.
+    pub fn forward_plain(
+        agent: &RnnAgent,
+        gi: Tensor<2>,
+        rows: usize,
+        steps: usize,
+        threads: usize,
+        ad: &Device,
+        h0: Option<&[f32]>,
+    ) -> Self {
         let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
-        let gi = gi_all
-            .clone()
-            .detach()
-            .without_autodiff()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor");
+        let gi = gi.into_data().try_into_vec::<f32>().expect("f32 tensor");
         let tape = forward_from(&gi, &w_hh, &b_hh, rows, steps, true, threads, h0);
         let h_leaf = Tensor::<2>::from_data(
             TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
@@ -714,7 +727,7 @@ impl Recurrence {
         )
         .require_grad(); // [steps·rows, H]
         Self {
-            gi_all,
+            gi_all: None,
             h_leaf,
             tape,
             w_hh,
@@ -737,14 +750,43 @@ impl Recurrence {
     /// chain rule into the input side, together with `input_loss`, which is asked for only after
     /// the BPTT so that a helper thread can compute it meanwhile); `hh` is the GRU's hidden
     /// linear inside `module`. The caller merges the two halves.
+    ///
+    /// # Panics
+    /// If the recurrence was built by [`forward_plain`](Self::forward_plain) (it has no input
+    /// graph: use [`backward_to_gates`](Self::backward_to_gates)).
     pub fn backward<M: Module>(
-        self,
+        mut self,
         head_loss: &Tensor<1>,
         input_loss: impl FnOnce() -> Option<Tensor<1>>,
         module: &M,
         hh: &Linear,
         plain: &Device,
     ) -> RecurrenceGrads {
+        let gi_all = self
+            .gi_all
+            .take()
+            .expect("Recurrence::backward needs the input graph (built by forward_from)");
+        let (head, d_gates) = self.backward_to_gates(head_loss, module, hh);
+        let [rows, three_h] = gi_all.dims();
+        let dgi = Tensor::<2>::from_data(TensorData::new(d_gates, [rows, three_h]), plain);
+        let surrogate = (gi_all * dgi).sum(); // [1]
+        let surrogate = match input_loss() {
+            Some(aux) => surrogate + aux,
+            None => surrogate,
+        };
+        let inputs = GradientsParams::from_grads(surrogate.backward(), module);
+        RecurrenceGrads { head, inputs }
+    }
+
+    /// The gradient of `head_loss` over `module`'s parameters through the head graph and the
+    /// hand-written BPTT (`W_hh`, `b_hh` included; `hh` is the GRU's hidden linear inside
+    /// `module`), and `dL/dgi` `[steps·rows, 3H]` flattened for the input side.
+    pub fn backward_to_gates<M: Module>(
+        self,
+        head_loss: &Tensor<1>,
+        module: &M,
+        hh: &Linear,
+    ) -> (GradientsParams, Vec<f32>) {
         let mut head = head_loss.backward();
         let dh = self
             .h_leaf
@@ -753,19 +795,11 @@ impl Recurrence {
             .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
         let mut head = GradientsParams::from_grads(head, module);
         let g = backward(&self.tape, &dh, &self.w_hh, self.threads);
-        let [rows, three_h] = self.gi_all.dims();
-        let dgi = Tensor::<2>::from_data(TensorData::new(g.gi, [rows, three_h]), plain);
-        let surrogate = (self.gi_all * dgi).sum(); // [1]
-        let surrogate = match input_loss() {
-            Some(aux) => surrogate + aux,
-            None => surrogate,
-        };
-        let inputs = GradientsParams::from_grads(surrogate.backward(), module);
         head.register(hh.weight.id, g.w_hh);
         if let Some(bias) = &hh.bias {
             head.register(bias.id, g.b_hh);
         }
-        RecurrenceGrads { head, inputs }
+        (head, g.gi)
     }
 }
 

@@ -7,10 +7,13 @@
 //! - [`gru_sequence`]: the learner's fast path through the recurrence — the GRU over a whole
 //!   sequence on plain buffers with a hand-written BPTT (checked against autodiff), using the
 //!   vectorisable gate functions of [`fast_math`].
+//! - [`input_side`]: the same for everything before the recurrence (the intention encoder,
+//!   `fc1`, the GRU's input gates), its backward on both cores.
 
 pub mod fast_math;
 pub mod gru_sequence;
 pub mod input;
+pub mod input_side;
 pub mod rnn_agent;
 
 pub use input::AgentInputSpec;

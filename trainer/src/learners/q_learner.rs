@@ -28,6 +28,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::agents::gru_sequence::{self, Recurrence};
+use crate::agents::input_side::{AuxInputGrads, InputSide};
 use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::fused::{self, AuxBatch, AuxOutput, AuxWeights};
 use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
@@ -37,7 +38,7 @@ use super::batch::BatchTensors;
 use super::td_lambda::td_lambda_targets_time_major;
 use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
 
-use super::grad::{clip_global_grad_norm, merge_grads};
+use super::grad::clip_global_grad_norm;
 use super::learner::{Learner, LearnerCounters, ParameterCounts};
 use super::persist::{self, ModuleFileError};
 
@@ -76,30 +77,20 @@ struct AuxJob {
     cfg: ApsConfig,
     weights: AuxWeights,
     batch: AuxBatch,
-    /// ō and l of the decision steps, in the input graph, `[T·B·n, d_e]`.
-    obs_embedding: Tensor<2>,
-    intention: Tensor<2>,
 }
 
 impl AuxJob {
-    /// Runs the head; the graph tensors stay behind for the surrogate.
+    /// Runs the head: the aux losses, their gradients at ō and l, and the APS modules'.
     fn run(cfg: ApsConfig, weights: AuxWeights, batch: AuxBatch, plain: Device) -> AuxOutput {
         fused::run(&cfg, &weights, batch, &plain)
     }
 }
 
-/// `Σ ō ⊙ dL/dō + l ⊙ dL/dl`: back-propagating it sends the head's input gradients into the
-/// input graph (its value means nothing).
-fn aux_surrogate(
-    obs_embedding: Tensor<2>,
-    intention: Tensor<2>,
-    out: &AuxOutput,
-    plain: &Device,
-) -> Tensor<1> {
-    let dims = obs_embedding.dims();
-    let grad = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), dims), plain);
-    (obs_embedding * grad(&out.d_obs_embedding)).sum() + (intention * grad(&out.d_intention)).sum()
-    // [1]
+/// What the online unroll of the fast path keeps for the backward: the recurrence's tape and
+/// the input side's activations.
+struct OnlineBackward {
+    recurrence: Recurrence,
+    input_side: InputSide,
 }
 
 /// The aux head of one update: running on a helper thread, or to be run when asked for.
@@ -423,11 +414,11 @@ impl QLearner {
         (q, losses)
     }
 
-    /// The online unroll of the fast path: the input graph over all rows at once, the GRU on
-    /// plain buffers ([`gru_sequence::forward`]), Q from the hidden states as a new leaf; with
-    /// APS the values the teacher and its losses need ([`AuxJob`]; the hidden states are
-    /// detached, so no gradient reaches the GRU). [`Recurrence::backward`] finishes the
-    /// gradient.
+    /// The online unroll of the fast path: the input side over all rows at once and the GRU,
+    /// both on plain buffers ([`InputSide`], [`gru_sequence::forward`]), Q from the hidden
+    /// states as a new leaf; with APS the values the teacher and its losses need ([`AuxJob`];
+    /// the hidden states are detached, so no gradient reaches the GRU).
+    /// [`Recurrence::backward_to_gates`] and [`InputSide::backward`] finish the gradient.
     #[allow(clippy::too_many_arguments)]
     fn unroll_online_bptt(
         agent: &RnnAgent,
@@ -437,11 +428,11 @@ impl QLearner {
         n: usize,
         threads: usize,
         ad: &Device,
-    ) -> (Tensor<4>, Recurrence, Option<AuxJob>) {
+    ) -> (Tensor<4>, OnlineBackward, Option<AuxJob>) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
-        let (y_all, intention) = agent.fc1_of_input(bt.inputs_all_ad.clone()); // [(T+1)·B·n, H]
-        let gi_all = agent.rnn.ih.forward(relu(y_all)); // [(T+1)·B·n, 3H]
-        let recurrence = Recurrence::forward(agent, gi_all, rows, t1, threads, ad);
+        let (input_side, gi_all) = InputSide::forward(agent, bt.inputs_all.clone()); // [(T+1)·B·n, 3H]
+        let intention = input_side.intention();
+        let recurrence = Recurrence::forward_plain(agent, gi_all, rows, t1, threads, ad, None);
         let h_leaf = recurrence.hidden(); // [(T+1)·B·n, H]
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
@@ -449,14 +440,6 @@ impl QLearner {
             (Some((modules, cfg)), Some((obs_embedding, l))) => {
                 // The teacher reads the decision steps 0..T (the last observation is not one).
                 let first_t = |x: Tensor<2>| x.narrow(0, 0, (t1 - 1) * rows);
-                let values = |x: &Tensor<2>| {
-                    x.clone()
-                        .detach()
-                        .without_autodiff()
-                        .into_data()
-                        .try_into_vec::<f32>()
-                        .expect("f32 tensor")
-                };
                 let (obs_embedding, l) = (first_t(obs_embedding), first_t(l)); // [T·B·n, d_e]
                 let dead = cfg.teacher_mask_dead.then(|| {
                     let d_in = bt.inputs_all.dims()[1];
@@ -469,8 +452,8 @@ impl QLearner {
                 }); // [T·B·n]
                 let batch = AuxBatch {
                     hidden: recurrence.tape_hidden()[..(t1 - 1) * rows * hd].to_vec(),
-                    obs_embedding: values(&obs_embedding),
-                    intention: values(&l),
+                    obs_embedding: plain_values(obs_embedding),
+                    intention: plain_values(l),
                     filled: plain_values(bt.mask.clone()),
                     dead,
                     filled_steps: bt.mask_sum,
@@ -480,15 +463,20 @@ impl QLearner {
                     cfg: *cfg,
                     weights: AuxWeights::of(modules),
                     batch,
-                    obs_embedding,
-                    intention: l,
                 })
             }
             _ => None,
         };
         let a = agent.fc2.weight.dims()[1];
         let q = agent.q_values(h_leaf).reshape([t1, b, n, a]); // [T+1, B, n, A]
-        (q, recurrence, job)
+        (
+            q,
+            OnlineBackward {
+                recurrence,
+                input_side,
+            },
+            job,
+        )
     }
 
     /// Unrolls the target agent (no grad): fc1 and the GRU input gates over all steps at once,
@@ -560,14 +548,13 @@ impl QLearner {
                 let aux = job.map(|job| {
                     let plain = self.plain.clone();
                     let (cfg, weights, batch) = (job.cfg, job.weights, job.batch);
-                    let pending = if threads > 1 {
+                    if threads > 1 {
                         PendingAux::Running(std::thread::spawn(move || {
                             AuxJob::run(cfg, weights, batch, plain)
                         }))
                     } else {
                         PendingAux::Deferred(Box::new((cfg, weights, batch, plain)))
-                    };
-                    (pending, job.obs_embedding, job.intention)
+                    }
                 });
                 (Some(recurrence), aux)
             }
@@ -646,21 +633,21 @@ impl QLearner {
         // L = L_TD + λ_i L_info + λ_c L_contra (exactly L_TD when both λ are 0).
         let aux_loss = aps_losses.as_ref().and_then(|l| l.weighted.clone()); // [1]
         let mut aux_value = scalar(&aux_loss);
-        let mut aux_out = None;
         let mut grads = match recurrence {
-            Some(recurrence) => {
+            Some(OnlineBackward {
+                recurrence,
+                input_side,
+            }) => {
                 let hh = &online.agent.rnn.hh;
-                let input_loss = || {
-                    aux.map(|(pending, obs_embedding, intention)| {
-                        let out = pending.finish();
-                        let surrogate = aux_surrogate(obs_embedding, intention, &out, &self.plain);
-                        aux_out = Some(out);
-                        surrogate
-                    })
-                };
-                let g = recurrence.backward(&loss_td, input_loss, &online, hh, &self.plain);
-                let mut grads = g.head;
-                merge_grads(&online, &mut grads, g.inputs);
+                let (mut grads, d_gates) = recurrence.backward_to_gates(&loss_td, &online, hh);
+                let aux_out = aux.map(PendingAux::finish);
+                let aux_grads = aux_out.as_ref().map(|out| AuxInputGrads {
+                    d_obs_embedding: &out.d_obs_embedding,
+                    d_intention: &out.d_intention,
+                });
+                input_side
+                    .backward(d_gates, aux_grads, threads)
+                    .register(&online.agent, &mut grads);
                 if let (Some(out), Some(modules)) = (&aux_out, online.aps.as_ref()) {
                     out.register_grads(modules, &mut grads, &self.plain);
                     loss_info = out.info.unwrap_or(0.0);
