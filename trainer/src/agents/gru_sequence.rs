@@ -810,17 +810,7 @@ mod tests {
     use crate::components::rng_state::rng_for;
     use rand::Rng;
 
-    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
-    }
-
-    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
-    }
+    use crate::test_support::{max_abs_diff, values as to_vec};
 
     /// A cell, random inputs gi `[S, R, 3H]` and a random linear read-out of every h.
     struct Case {

@@ -319,17 +319,7 @@ mod tests {
     use burn::tensor::{Device, Distribution};
     use rand::Rng;
 
-    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
-    }
-
-    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
-    }
+    use crate::test_support::{max_abs_diff, values as to_vec};
 
     /// An agent (with or without the intention encoder) on the autodiff device.
     fn agent(aps: bool, seed: u64) -> RnnAgent {
