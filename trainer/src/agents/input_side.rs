@@ -108,7 +108,9 @@ impl PieceGrads {
 /// the rows after them get none).
 #[derive(Debug, Clone, Copy)]
 pub struct AuxInputGrads<'a> {
+    /// `dL/dō`, `[R', d_e]`.
     pub d_obs_embedding: &'a [f32],
+    /// `dL/dl`, `[R', d_e]`.
     pub d_intention: &'a [f32],
 }
 
@@ -303,7 +305,7 @@ impl InputGrads {
     }
 }
 
-/// The parameters the input side's gradients cover (for tests and merges).
+/// How many parameters the input side's gradients cover.
 pub fn parameter_count(agent: &RnnAgent) -> usize {
     let mut n = agent.fc1.num_params() + agent.rnn.ih.num_params();
     if let Some(enc) = &agent.intention {
