@@ -305,15 +305,6 @@ impl InputGrads {
     }
 }
 
-/// How many parameters the input side's gradients cover.
-pub fn parameter_count(agent: &RnnAgent) -> usize {
-    let mut n = agent.fc1.num_params() + agent.rnn.ih.num_params();
-    if let Some(enc) = &agent.intention {
-        n += enc.num_params();
-    }
-    n
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,6 +313,15 @@ mod tests {
     use rand::Rng;
 
     use crate::test_support::{max_abs_diff, values as to_vec};
+
+    /// How many parameters the input side's gradients cover.
+    fn parameter_count(agent: &RnnAgent) -> usize {
+        let mut n = agent.fc1.num_params() + agent.rnn.ih.num_params();
+        if let Some(enc) = &agent.intention {
+            n += enc.num_params();
+        }
+        n
+    }
 
     /// An agent (with or without the intention encoder) on the autodiff device.
     fn agent(aps: bool, seed: u64) -> RnnAgent {
