@@ -13,7 +13,6 @@
 //! weight gradients (sums over rows) are added in piece order, so the result is the same bits
 //! for any thread count.
 
-use burn::module::Module;
 use burn::nn::Linear;
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
@@ -309,6 +308,7 @@ impl InputGrads {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use burn::module::Module;
     use burn::tensor::{Device, Distribution};
     use rand::Rng;
 
