@@ -794,12 +794,26 @@ impl Recurrence {
             .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
             .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
         let mut head = GradientsParams::from_grads(head, module);
-        let g = backward(&self.tape, &dh, &self.w_hh, self.threads);
-        head.register(hh.weight.id, g.w_hh);
+        let d_gates = self.backward_from_hidden(&dh, hh, &mut head);
+        (head, d_gates)
+    }
+
+    /// The BPTT from `dL/dh` `[steps·rows, H]` (flattened, the layout of
+    /// [`tape_hidden`](Self::tape_hidden)) given by the caller's own head backward: `W_hh`'s and
+    /// `b_hh`'s gradients are added to `grads` under `hh`'s ids, and `dL/dgi` `[steps·rows, 3H]`
+    /// comes back.
+    pub fn backward_from_hidden(
+        self,
+        dh: &[f32],
+        hh: &Linear,
+        grads: &mut GradientsParams,
+    ) -> Vec<f32> {
+        let g = backward(&self.tape, dh, &self.w_hh, self.threads);
+        grads.register(hh.weight.id, g.w_hh);
         if let Some(bias) = &hh.bias {
-            head.register(bias.id, g.b_hh);
+            grads.register(bias.id, g.b_hh);
         }
-        (head, g.gi)
+        g.gi
     }
 }
 

@@ -113,9 +113,19 @@ pub struct AuxInputGrads<'a> {
     pub d_intention: &'a [f32],
 }
 
-/// `v` where `mask_source > 0`, else 0 (ReLU's backward at its output `mask_source`).
+/// `v` where `mask_source > 0`, else 0 (ReLU's backward at its output `mask_source`). On the
+/// host: flex's `lower_equal_elem` + `mask_fill` cost ≈ 4 % of a QMIX update.
 fn relu_backward(v: Tensor<2>, mask_source: Tensor<2>) -> Tensor<2> {
-    v.mask_fill(mask_source.lower_equal_elem(0.0), 0.0)
+    let (dims, device) = (v.dims(), v.device());
+    let mut v = v.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    let source = mask_source.into_data();
+    let source = source.as_slice::<f32>().expect("f32 tensor");
+    for (x, s) in v.iter_mut().zip(source) {
+        if *s <= 0.0 {
+            *x = 0.0;
+        }
+    }
+    Tensor::from_data(TensorData::new(v, dims), &device)
 }
 
 /// Contiguous row ranges: [`CHUNKS`] pieces, cut on [`ROW_BLOCK`] boundaries (one piece when

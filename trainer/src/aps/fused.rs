@@ -4,9 +4,10 @@
 //!
 //! The hidden states are detached (`teacher_detach_hidden`), so nothing here needs the graph:
 //! the head takes the values of `h`, `ō`, `l` and returns the loss values, the gradients of
-//! every teacher / identity-encoder parameter, and `dL/dō`, `dL/dl`, which the learner feeds
-//! into the input graph with a surrogate `Σ ō ⊙ dL/dō + l ⊙ dL/dl`. Being independent of the
-//! graph, it can run on a second thread while the head graph's backward runs.
+//! every teacher / identity-encoder parameter, and `dL/dō`, `dL/dl`, which the learner adds to
+//! the input side's backward. Being independent of the rest of the update, it runs on a helper
+//! thread beside the head; its groups `(t, b)` are cut into two fixed pieces (on two threads
+//! where allowed) whose sums are added in order, so the bits do not depend on the thread count.
 //!
 //! Scores, with s = 1/√d_e, h̄ = h W_ζ + b_ζ, A = W_ζ W_q, B = W_ζ W_k, q_b = b_ζ W_q:
 //!
@@ -255,8 +256,106 @@ fn log_softmax_into(x: &[f32], log_p: &mut [f32], p: &mut [f32]) {
     }
 }
 
-/// Runs the head forward and backward (see the module docs).
-pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> AuxOutput {
+/// Group pieces of the head (fixed, so that the sums do not depend on the thread count).
+const CHUNKS: usize = 2;
+
+/// The teacher's scores, shared by every piece: `G = s A Bᵀ`, `u = s B q_bᵀ` and the factors
+/// the chain rule needs (`A`, `B`, `q_b`).
+struct Scores {
+    g: Vec<f32>,
+    u: Vec<f32>,
+    a: Vec<f32>,
+    bk: Vec<f32>,
+    qb: Vec<f32>,
+}
+
+/// The loss weights `λ / (filled steps · n)` (0 for a loss that is off).
+#[derive(Clone, Copy)]
+struct LossWeights {
+    info: f32,
+    contra: f32,
+}
+
+/// Some whole groups of an [`AuxBatch`].
+#[derive(Clone, Copy)]
+struct Rows<'a> {
+    hidden: &'a [f32],
+    obs_embedding: &'a [f32],
+    intention: &'a [f32],
+    filled: &'a [f32],
+    dead: Option<&'a [bool]>,
+    n_agents: usize,
+}
+
+impl AuxBatch {
+    /// The groups `g` (rows `g.start·n .. g.end·n`).
+    fn groups(&self, g: std::ops::Range<usize>, dh: usize, de: usize) -> Rows<'_> {
+        let n = self.n_agents;
+        let r = g.start * n..g.end * n;
+        Rows {
+            hidden: &self.hidden[r.start * dh..r.end * dh],
+            obs_embedding: &self.obs_embedding[r.start * de..r.end * de],
+            intention: &self.intention[r.start * de..r.end * de],
+            filled: &self.filled[g],
+            dead: self.dead.as_ref().map(|d| &d[r]),
+            n_agents: n,
+        }
+    }
+}
+
+/// What one piece of groups contributes: its rows' `dL/dō`, `dL/dl`, and sums over its rows.
+struct Partial {
+    d_obs: Vec<f32>,
+    d_int: Vec<f32>,
+    info_sum: f64,
+    contra_sum: f64,
+    w_v: Option<Vec<f32>>,
+    identity: Option<[Vec<f32>; 4]>,
+    /// `dL/dG` `[d_h, d_h]` and `dL/du` `[d_h]`.
+    dg: Vec<f32>,
+    du: Vec<f32>,
+}
+
+fn add_into(a: &mut [f32], b: &[f32]) {
+    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+}
+
+impl Partial {
+    fn add(mut self, o: Partial) -> Partial {
+        self.d_obs.extend_from_slice(&o.d_obs);
+        self.d_int.extend_from_slice(&o.d_int);
+        self.info_sum += o.info_sum;
+        self.contra_sum += o.contra_sum;
+        if let (Some(a), Some(b)) = (self.w_v.as_mut(), o.w_v.as_ref()) {
+            add_into(a, b);
+        }
+        if let (Some(a), Some(b)) = (self.identity.as_mut(), o.identity.as_ref()) {
+            a.iter_mut().zip(b).for_each(|(x, y)| add_into(x, y));
+        }
+        add_into(&mut self.dg, &o.dg);
+        add_into(&mut self.du, &o.du);
+        self
+    }
+}
+
+/// Contiguous group ranges: [`CHUNKS`] pieces (one when the groups are few).
+fn group_pieces(groups: usize) -> Vec<std::ops::Range<usize>> {
+    let parts = CHUNKS.clamp(1, (groups / 2).max(1));
+    (0..parts)
+        .map(|p| groups * p / parts..groups * (p + 1) / parts)
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// Runs the head forward and backward (see the module docs), the groups in [`CHUNKS`] fixed
+/// pieces on up to `threads` threads (the same bits for any count).
+pub fn run(
+    cfg: &ApsConfig,
+    w: &AuxWeights,
+    batch: AuxBatch,
+    dev: &Device,
+    threads: usize,
+) -> AuxOutput {
     let (dh, de, n) = (w.hidden_dim, w.embed_dim, batch.n_agents);
     let rows = batch.hidden.len() / dh;
     let groups = rows / n;
@@ -264,22 +363,20 @@ pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> Au
     assert_eq!(batch.filled.len(), groups, "one filled flag per group");
     let s = 1.0 / (de as f32).sqrt();
     let denom = batch.filled_steps.max(1.0) * n as f32;
-    let w_info = if cfg.uses_info() {
-        cfg.lambda_info / denom
-    } else {
-        0.0
+    let weights = LossWeights {
+        info: if cfg.uses_info() {
+            cfg.lambda_info / denom
+        } else {
+            0.0
+        },
+        contra: if cfg.uses_contra() && w.identity.is_some() {
+            cfg.lambda_contra / denom
+        } else {
+            0.0
+        },
     };
-    let w_contra = if cfg.uses_contra() && w.identity.is_some() {
-        cfg.lambda_contra / denom
-    } else {
-        0.0
-    };
-    let h = &batch.hidden;
-    let h_t = mat(h.clone(), [rows, dh], dev); // [R, d_h]
-    let obs_embedding = mat(batch.obs_embedding, [rows, de], dev); // [R, d_e]
-    let small = |v: &[f32], dims: [usize; 2]| mat(v.to_vec(), dims, dev);
 
-    // Scores: G = s A Bᵀ, u = s B q_bᵀ; Pu = h G + u.
+    // Scores: G = s A Bᵀ, u = s B q_bᵀ.
     let a = small_mm(&w.w_zeta, dh, de, false, &w.w_q, de, false); // [d_h, d_e]
     let bk = small_mm(&w.w_zeta, dh, de, false, &w.w_k, de, false); // [d_h, d_e]
     let qb = small_mm(&w.b_zeta, 1, de, false, &w.w_q, de, false); // [d_e]
@@ -287,19 +384,128 @@ pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> Au
     g.iter_mut().for_each(|x| *x *= s);
     let mut u = small_mm(&bk, dh, de, false, &qb, 1, false); // [d_h]
     u.iter_mut().for_each(|x| *x *= s);
-    let mut pu = prod(&h_t, small(&g, [dh, dh])); // [R, d_h]
-    for row in pu.chunks_exact_mut(dh) {
-        row.iter_mut().zip(&u).for_each(|(x, b)| *x += b);
-    }
+    let scores = Scores { g, u, a, bk, qb };
 
+    let parts = group_pieces(groups);
+    let job = |gr: &std::ops::Range<usize>| {
+        piece(
+            cfg,
+            w,
+            &scores,
+            weights,
+            batch.groups(gr.clone(), dh, de),
+            dev,
+        )
+    };
+    let partials: Vec<Partial> = if threads > 1 && parts.len() > 1 {
+        std::thread::scope(|scope| {
+            let job = &job;
+            let others: Vec<_> = parts[1..]
+                .iter()
+                .map(|gr| scope.spawn(move || job(gr)))
+                .collect();
+            let mut all = vec![job(&parts[0])];
+            all.extend(
+                others
+                    .into_iter()
+                    .map(|h| h.join().expect("an aux head thread does not panic")),
+            );
+            all
+        })
+    } else {
+        parts.iter().map(job).collect()
+    };
+    let Partial {
+        d_obs,
+        d_int,
+        info_sum,
+        contra_sum,
+        w_v: w_v_grad,
+        identity: identity_grads,
+        dg,
+        du,
+    } = partials
+        .into_iter()
+        .reduce(Partial::add)
+        .expect("at least one group piece");
+    let Scores { a, bk, qb, .. } = scores;
+    let (w_info, w_contra) = (weights.info, weights.contra);
+
+    // Chain to W_ζ, b_ζ, W_q, W_k (all small).
+    let mut da = small_mm(&dg, dh, dh, false, &bk, de, false); // [d_h, d_e]
+    da.iter_mut().for_each(|x| *x *= s);
+    let mut dbk = small_mm(&dg, dh, dh, true, &a, de, false); // dGᵀ A
+    for p in 0..dh {
+        for q in 0..de {
+            dbk[p * de + q] = s * (dbk[p * de + q] + du[p] * qb[q]);
+        }
+    }
+    let mut dqb = small_mm(&bk, de, dh, true, &du, 1, false); // Bᵀ du  [d_e]
+    dqb.iter_mut().for_each(|x| *x *= s);
+    let mut dwq = small_mm(&w.w_zeta, de, dh, true, &da, de, false); // W_ζᵀ dA
+    for p in 0..de {
+        for q in 0..de {
+            dwq[p * de + q] += w.b_zeta[p] * dqb[q];
+        }
+    }
+    let dwk = small_mm(&w.w_zeta, de, dh, true, &dbk, de, false); // W_ζᵀ dB
+    let mut dwz = small_mm(&da, dh, de, false, &w.w_q, de, true); // dA W_qᵀ
+    let dwz_k = small_mm(&dbk, dh, de, false, &w.w_k, de, true); // dB W_kᵀ
+    dwz.iter_mut().zip(&dwz_k).for_each(|(x, y)| *x += y);
+    let dbz = small_mm(&dqb, 1, de, false, &w.w_q, de, true); // dq_b W_qᵀ
+
+    let info = (w_info > 0.0).then(|| (info_sum / denom as f64) as f32);
+    let contra = (w_contra > 0.0).then(|| (contra_sum / denom as f64) as f32);
+    let weighted =
+        info.map_or(0.0, |v| v * cfg.lambda_info) + contra.map_or(0.0, |v| v * cfg.lambda_contra);
+    AuxOutput {
+        info,
+        contra,
+        weighted,
+        d_obs_embedding: d_obs,
+        d_intention: d_int,
+        grads: AuxGrads {
+            w_zeta: dwz,
+            b_zeta: dbz,
+            w_q: dwq,
+            w_k: dwk,
+            w_v: w_v_grad,
+            identity: identity_grads,
+        },
+    }
+}
+
+/// The head's forward and backward on some whole groups, up to `dL/dG` and `dL/du`.
+fn piece(
+    cfg: &ApsConfig,
+    w: &AuxWeights,
+    scores: &Scores,
+    weights: LossWeights,
+    batch: Rows<'_>,
+    dev: &Device,
+) -> Partial {
+    let (dh, de, n) = (w.hidden_dim, w.embed_dim, batch.n_agents);
+    let rows = batch.hidden.len() / dh;
+    let groups = rows / n;
+    let (w_info, w_contra) = (weights.info, weights.contra);
+    let h = batch.hidden;
+    let h_t = mat(h.to_vec(), [rows, dh], dev); // [R, d_h]
+    let obs_embedding = mat(batch.obs_embedding.to_vec(), [rows, de], dev); // [R, d_e]
+    let small = |v: &[f32], dims: [usize; 2]| mat(v.to_vec(), dims, dev);
+
+    // Pu = h G + u.
+    let mut pu = prod(&h_t, small(&scores.g, [dh, dh])); // [R, d_h]
+    for row in pu.chunks_exact_mut(dh) {
+        row.iter_mut().zip(&scores.u).for_each(|(x, b)| *x += b);
+    }
     // e [R, n] (row r = agent i of its group, column j = partner j): masked softmax.
     let mut e = vec![0.0f32; rows * n];
     let mut allowed = vec![false; rows * n];
-    for (base, i, r) in filled_rows(&batch.filled, n) {
+    for (base, i, r) in filled_rows(batch.filled, n) {
         let row = &mut e[r * n..(r + 1) * n];
         let ok = &mut allowed[r * n..(r + 1) * n];
         for j in 0..n {
-            ok[j] = j != i && !batch.dead.as_ref().is_some_and(|d| d[base + j]);
+            ok[j] = j != i && !batch.dead.is_some_and(|d| d[base + j]);
         }
         if !ok.contains(&true) {
             // Every partner masked: the reference's equal fills give a uniform row.
@@ -341,7 +547,7 @@ pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> Au
         let (mut z, mut dz) = (vec![0.0; de], vec![0.0; de]);
         let (mut ls, mut lq, mut p, mut q) =
             (vec![0.0; de], vec![0.0; de], vec![0.0; de], vec![0.0; de]);
-        for (base, _, r) in filled_rows(&batch.filled, n) {
+        for (base, _, r) in filled_rows(batch.filled, n) {
             let er = &e[r * n..(r + 1) * n];
             z.iter_mut().for_each(|x| *x = 0.0);
             for (j, &eij) in er.iter().enumerate() {
@@ -478,7 +684,7 @@ pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> Au
 
     // Softmax backward → dS, then dPu_i = Σ_j dS_ij h_j.
     let mut dpu = vec![0.0f32; rows * dh];
-    for (base, _, r) in filled_rows(&batch.filled, n) {
+    for (base, _, r) in filled_rows(batch.filled, n) {
         let er = &e[r * n..(r + 1) * n];
         let der = &de_all[r * n..(r + 1) * n];
         let ok = &allowed[r * n..(r + 1) * n];
@@ -494,48 +700,15 @@ pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, dev: &Device) -> Au
     }
     let du = col_sums(&dpu, dh); // [d_h]
     let dg = prod_tn(&h_t, &mat(dpu, [rows, dh], dev)); // [d_h, d_h]
-
-    // Chain to W_ζ, b_ζ, W_q, W_k (all small).
-    let mut da = small_mm(&dg, dh, dh, false, &bk, de, false); // [d_h, d_e]
-    da.iter_mut().for_each(|x| *x *= s);
-    let mut dbk = small_mm(&dg, dh, dh, true, &a, de, false); // dGᵀ A
-    for p in 0..dh {
-        for q in 0..de {
-            dbk[p * de + q] = s * (dbk[p * de + q] + du[p] * qb[q]);
-        }
-    }
-    let mut dqb = small_mm(&bk, de, dh, true, &du, 1, false); // Bᵀ du  [d_e]
-    dqb.iter_mut().for_each(|x| *x *= s);
-    let mut dwq = small_mm(&w.w_zeta, de, dh, true, &da, de, false); // W_ζᵀ dA
-    for p in 0..de {
-        for q in 0..de {
-            dwq[p * de + q] += w.b_zeta[p] * dqb[q];
-        }
-    }
-    let dwk = small_mm(&w.w_zeta, de, dh, true, &dbk, de, false); // W_ζᵀ dB
-    let mut dwz = small_mm(&da, dh, de, false, &w.w_q, de, true); // dA W_qᵀ
-    let dwz_k = small_mm(&dbk, dh, de, false, &w.w_k, de, true); // dB W_kᵀ
-    dwz.iter_mut().zip(&dwz_k).for_each(|(x, y)| *x += y);
-    let dbz = small_mm(&dqb, 1, de, false, &w.w_q, de, true); // dq_b W_qᵀ
-
-    let info = (w_info > 0.0).then(|| (info_sum / denom as f64) as f32);
-    let contra = (w_contra > 0.0).then(|| (contra_sum / denom as f64) as f32);
-    let weighted =
-        info.map_or(0.0, |v| v * cfg.lambda_info) + contra.map_or(0.0, |v| v * cfg.lambda_contra);
-    AuxOutput {
-        info,
-        contra,
-        weighted,
-        d_obs_embedding: d_obs,
-        d_intention: d_int,
-        grads: AuxGrads {
-            w_zeta: dwz,
-            b_zeta: dbz,
-            w_q: dwq,
-            w_k: dwk,
-            w_v: w_v_grad,
-            identity: identity_grads,
-        },
+    Partial {
+        d_obs,
+        d_int,
+        info_sum,
+        contra_sum,
+        w_v: w_v_grad,
+        identity: identity_grads,
+        dg,
+        du,
     }
 }
 
@@ -673,7 +846,16 @@ mod tests {
             filled_steps,
             n_agents: n,
         };
-        let out = run(&cfg, &AuxWeights::of(&modules), batch, &plain);
+        let weights = AuxWeights::of(&modules);
+        assert_eq!(group_pieces(groups).len(), 2, "the test covers both pieces");
+        let out = run(&cfg, &weights, batch.clone(), &plain, 2);
+        // The pieces' sums do not depend on how many threads ran them.
+        let one = run(&cfg, &weights, batch, &plain, 1);
+        assert_eq!(
+            (out.info, out.contra, &out.d_intention, &out.d_obs_embedding),
+            (one.info, one.contra, &one.d_intention, &one.d_obs_embedding)
+        );
+        assert_eq!(format!("{:?}", out.grads), format!("{:?}", one.grads));
         let scalar = |t: &Option<Tensor<1>>| t.clone().map(|t| t.into_scalar::<f32>());
         for (name, got, want) in [
             ("info", out.info, scalar(&losses.info)),

@@ -22,6 +22,21 @@ pub(crate) struct BatchTensors {
     /// `[T·B]` time-major filled mask.
     pub(crate) mask: Tensor<1>,
     pub(crate) mask_sum: f32,
+    /// The same values on the host, for the plain-buffer head.
+    pub(crate) host: HostBatch,
+}
+
+/// A batch's actions, availability, states and mask as host buffers (time-major, as the
+/// tensors of [`BatchTensors`]).
+pub(crate) struct HostBatch {
+    /// `[T·B·n]`
+    pub(crate) actions: Vec<usize>,
+    /// `[(T+1)·B·n·A]`, true where unavailable.
+    pub(crate) unavail: Vec<bool>,
+    /// `[(T+1)·B·S]`
+    pub(crate) states: Vec<f32>,
+    /// `[T·B]`
+    pub(crate) mask: Vec<f32>,
 }
 
 impl BatchTensors {
@@ -92,6 +107,12 @@ impl BatchTensors {
             }
         }
         let mask_sum = mask.iter().sum::<f32>().max(1.0);
+        let host = HostBatch {
+            actions: actions.iter().map(|&u| u as usize).collect(),
+            unavail: unavail.clone(),
+            states: states.clone(),
+            mask: mask.clone(),
+        };
         Self {
             inputs_all,
             inputs_all_ad,
@@ -101,6 +122,7 @@ impl BatchTensors {
             states: Tensor::from_data(TensorData::new(states, [t + 1, b, sd]), plain),
             mask: Tensor::from_data(TensorData::new(mask, [t * b]), plain),
             mask_sum,
+            host,
         }
     }
 }

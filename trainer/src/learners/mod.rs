@@ -15,6 +15,7 @@
 pub mod batch;
 pub mod gae;
 pub mod grad;
+pub(crate) mod head;
 pub mod learner;
 pub mod persist;
 pub mod ppo_learner;

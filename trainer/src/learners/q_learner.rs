@@ -8,15 +8,17 @@
 //!   → global grad-norm clip → Adam → hard target update every N episodes
 //! ```
 //!
-//! The recurrence runs outside burn's autodiff graph ([`gru_sequence`]): the input side (fc1,
-//! the GRU input gates, APS's intention encoder) is one graph over all `(T+1)·B·n` rows, the
-//! GRU is unrolled on plain buffers, the head (fc2, mixer, TD loss) is a second graph on the
-//! hidden states as a leaf, and the GRU's hand-written BPTT connects the two backward passes.
-//! APS's teacher, identity encoder and aux losses run on plain buffers with their own backward
-//! ([`crate::aps::fused`]), on a helper thread beside the head graph's backward, and reach the
-//! input graph through a surrogate. Same update, ≈ 2× faster (APS ≈ 3×); the per-op autodiff
-//! unroll (with [`ApsModules::step`]) stays for APS with
-//! `teacher_detach_hidden = false` (L_info then reaches the GRU) and as the test reference.
+//! The fast path (the default) keeps burn's autodiff out of the update's hot loops: the input
+//! side (fc1, the GRU input gates, APS's intention encoder; [`InputSide`]) runs on plain
+//! buffers over all `(T+1)·B·n` rows, the GRU is unrolled on plain buffers ([`gru_sequence`]),
+//! and the head — fc2, the chosen Qs, the QMIX / VDN mixer, the targets and the TD loss
+//! ([`head`]) — too; each has a hand-written backward whose row pieces run on both cores, and
+//! the GRU's BPTT connects the head's `dL/dh` to the input side. APS's teacher, identity encoder
+//! and aux losses run on plain buffers with their own backward ([`crate::aps::fused`]) on a
+//! helper thread beside the head. Burn keeps the parameters, Adam and the gradient clip. QPLEX
+//! keeps an autodiff head graph on the hidden states; the per-op autodiff unroll (with
+//! [`ApsModules::step`]) stays for APS with `teacher_detach_hidden = false` (L_info then
+//! reaches the GRU) and as the test reference.
 
 use std::path::Path;
 
@@ -35,6 +37,7 @@ use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModul
 use crate::components::{Episode, EpisodeBatch, StateNorm};
 
 use super::batch::BatchTensors;
+use super::head::{self, HeadBatch, HeadSettings, HeadUpdate, HeadWeights, PlainMixer};
 use super::td_lambda::td_lambda_targets_time_major;
 use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
 
@@ -72,7 +75,7 @@ fn one_hot(actions: Tensor<2, burn::tensor::Int>, n_actions: usize, device: &Dev
 }
 
 /// APS's teacher and aux losses of one update, ready for [`fused::run`] (on a helper thread
-/// while the head graph's backward runs), and the graph tensors its input gradients belong to.
+/// while the head runs).
 struct AuxJob {
     cfg: ApsConfig,
     weights: AuxWeights,
@@ -81,8 +84,14 @@ struct AuxJob {
 
 impl AuxJob {
     /// Runs the head: the aux losses, their gradients at ō and l, and the APS modules'.
-    fn run(cfg: ApsConfig, weights: AuxWeights, batch: AuxBatch, plain: Device) -> AuxOutput {
-        fused::run(&cfg, &weights, batch, &plain)
+    fn run(
+        cfg: ApsConfig,
+        weights: AuxWeights,
+        batch: AuxBatch,
+        plain: Device,
+        threads: usize,
+    ) -> AuxOutput {
+        fused::run(&cfg, &weights, batch, &plain, threads)
     }
 }
 
@@ -91,6 +100,52 @@ impl AuxJob {
 struct OnlineBackward {
     recurrence: Recurrence,
     input_side: InputSide,
+}
+
+/// The head of one update: on plain buffers (QMIX / VDN with the BPTT) or as a graph.
+enum Head {
+    Plain(Box<HeadUpdate>),
+    Graph(Box<GraphHead>),
+}
+
+/// The autodiff head's loss and the values its statistics come from.
+struct GraphHead {
+    /// `mask · Q_tot` and `mask · (Q_tot − y)`, `[T·B]`, detached.
+    q_taken: Tensor<1>,
+    td_error: Tensor<1>,
+    /// The masked MSE, `[1]`, in the graph.
+    loss_td: Tensor<1>,
+    target_sum: f32,
+}
+
+impl GraphHead {
+    fn sums(&self) -> HeadSums {
+        HeadSums {
+            loss_td: self.loss_td.clone().detach().into_scalar::<f32>(),
+            td_error_abs_sum: self.td_error.clone().abs().sum().into_scalar::<f32>(),
+            q_taken_sum: self.q_taken.clone().sum().into_scalar::<f32>(),
+            target_sum: self.target_sum,
+        }
+    }
+}
+
+/// The TD loss and the sums the update's statistics divide.
+struct HeadSums {
+    loss_td: f32,
+    td_error_abs_sum: f32,
+    q_taken_sum: f32,
+    target_sum: f32,
+}
+
+impl HeadSums {
+    fn of_plain(u: &HeadUpdate) -> Self {
+        Self {
+            loss_td: u.loss_td,
+            td_error_abs_sum: u.td_error_abs_sum,
+            q_taken_sum: u.q_taken_sum,
+            target_sum: u.target_sum,
+        }
+    }
 }
 
 /// The aux head of one update: running on a helper thread, or to be run when asked for.
@@ -105,7 +160,7 @@ impl PendingAux {
             PendingAux::Running(handle) => handle.join().expect("the APS aux head does not panic"),
             PendingAux::Deferred(job) => {
                 let (cfg, weights, batch, plain) = *job;
-                AuxJob::run(cfg, weights, batch, plain)
+                AuxJob::run(cfg, weights, batch, plain, 1)
             }
         }
     }
@@ -428,12 +483,11 @@ impl QLearner {
         n: usize,
         threads: usize,
         ad: &Device,
-    ) -> (Tensor<4>, OnlineBackward, Option<AuxJob>) {
+    ) -> (OnlineBackward, Option<AuxJob>) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
         let (input_side, gi_all) = InputSide::forward(agent, bt.inputs_all.clone()); // [(T+1)·B·n, 3H]
         let intention = input_side.intention();
         let recurrence = Recurrence::forward_plain(agent, gi_all, rows, t1, threads, ad, None);
-        let h_leaf = recurrence.hidden(); // [(T+1)·B·n, H]
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
         let job = match (teacher, intention) {
@@ -467,10 +521,7 @@ impl QLearner {
             }
             _ => None,
         };
-        let a = agent.fc2.weight.dims()[1];
-        let q = agent.q_values(h_leaf).reshape([t1, b, n, a]); // [T+1, B, n, A]
         (
-            q,
             OnlineBackward {
                 recurrence,
                 input_side,
@@ -500,8 +551,7 @@ impl QLearner {
     /// One gradient update on `batch`; `episode_num` drives the hard target updates.
     pub fn train(&mut self, batch: &EpisodeBatch, episode_num: u64) -> UpdateStats {
         let (b, t) = (batch.b, batch.t);
-        let s = batch.shape;
-        let (n, sd) = (s.n_agents, s.state_dim);
+        let n = batch.shape.n_agents;
         let bt = BatchTensors::new(
             batch,
             &self.spec,
@@ -511,22 +561,35 @@ impl QLearner {
         );
         let online = self.online.take().expect("online networks present");
 
-        // Online Qs with gradient on this thread; with `threads > 1` the target network's unroll
-        // (plain tensors, independent of the online pass) on a second one. Same values either
-        // way.
+        // Online pass with gradient on this thread; with `threads > 1` the target network's
+        // unroll (plain tensors, independent of the online pass) on a second one. Same values
+        // either way.
         let aps = online.aps.as_ref().zip(self.aps.as_ref());
         let bptt = self.bptt && self.aps.as_ref().is_none_or(|c| c.teacher_detach_hidden);
+        // The head on plain buffers needs the BPTT's plain hidden states and a QMIX / VDN mixer.
+        let plain_head = bptt
+            .then(|| {
+                let online_head = HeadWeights::of(&online.agent.fc2, online.mixing(), n)?;
+                let target_mixer = PlainMixer::of(self.target.mixing(), n)?;
+                Some((online_head, target_mixer))
+            })
+            .flatten();
         let target_agent = &self.target.agent;
         let threads = self.threads.max(1);
         let online_pass = || {
             if bptt {
-                let (q, r, job) =
+                let (fast, job) =
                     Self::unroll_online_bptt(&online.agent, aps, &bt, b, n, threads, &self.ad);
-                (q, None, Some((r, job)))
+                let q = plain_head.is_none().then(|| {
+                    let a = online.agent.fc2.weight.dims()[1];
+                    let h = fast.recurrence.hidden(); // [(T+1)·B·n, H]
+                    online.agent.q_values(h).reshape([t + 1, b, n, a]) // [T+1, B, n, A]
+                });
+                (q, None, Some((fast, job)))
             } else {
                 let (q, l) = Self::unroll_online(&online.agent, aps, &bt, b, n, &self.ad);
-                (q, l, None)
-            } // [T+1, B, n, A]
+                (Some(q), l, None)
+            }
         };
         let target_pass = || Self::unroll_target(target_agent, &bt, b, n, 1); // [T+1, B, n, A]
         let ((q_all, aps_losses, fast), tq_all) = if threads > 1 {
@@ -543,23 +606,163 @@ impl QLearner {
         };
         // APS's teacher and aux losses on plain buffers: on a helper thread with `threads > 1`
         // (it needs nothing the rest of the update computes), else when the BPTT asks for it.
-        let (recurrence, aux) = match fast {
-            Some((recurrence, job)) => {
+        let (fast, aux) = match fast {
+            Some((fast, job)) => {
                 let aux = job.map(|job| {
                     let plain = self.plain.clone();
                     let (cfg, weights, batch) = (job.cfg, job.weights, job.batch);
                     if threads > 1 {
+                        // Its group pieces share the cores with the head's.
                         PendingAux::Running(std::thread::spawn(move || {
-                            AuxJob::run(cfg, weights, batch, plain)
+                            AuxJob::run(cfg, weights, batch, plain, threads)
                         }))
                     } else {
                         PendingAux::Deferred(Box::new((cfg, weights, batch, plain)))
                     }
                 });
-                (Some(recurrence), aux)
+                (Some(fast), aux)
             }
             None => (None, None),
         };
+
+        let head = match (&plain_head, &fast) {
+            (Some((online_head, target_mixer)), Some(fast)) => {
+                let host = &bt.host;
+                let target_q = plain_values(tq_all); // [(T+1)·B·n, A]
+                let head_batch = HeadBatch {
+                    hidden: fast.recurrence.tape_hidden(),
+                    target_q: &target_q,
+                    actions: &host.actions,
+                    unavail: &host.unavail,
+                    states: &host.states,
+                    mask: &host.mask,
+                    mask_sum: bt.mask_sum,
+                    episodes: batch,
+                };
+                let settings = HeadSettings {
+                    gamma: self.cfg.gamma,
+                    td_lambda: self.cfg.td_lambda,
+                    double_q: self.cfg.double_q,
+                };
+                Head::Plain(Box::new(head::update(
+                    online_head,
+                    target_mixer,
+                    head_batch,
+                    settings,
+                    threads,
+                )))
+            }
+            _ => {
+                let q_all = q_all.expect("the online Qs of the autodiff head");
+                Head::Graph(Box::new(
+                    self.graph_head(&online, batch, &bt, q_all, tq_all),
+                ))
+            }
+        };
+
+        let scalar = |x: &Option<Tensor<1>>| {
+            x.as_ref()
+                .map_or(0.0, |v| v.clone().detach().into_scalar::<f32>())
+        };
+        let (mut loss_info, mut loss_contra) = aps_losses
+            .as_ref()
+            .map_or((0.0, 0.0), |l| (scalar(&l.info), scalar(&l.contra)));
+        // L = L_TD + λ_i L_info + λ_c L_contra (exactly L_TD when both λ are 0).
+        let aux_loss = aps_losses.as_ref().and_then(|l| l.weighted.clone()); // [1]
+        let mut aux_value = scalar(&aux_loss);
+        let (mut grads, sums) = match (fast, head) {
+            (
+                Some(OnlineBackward {
+                    recurrence,
+                    input_side,
+                }),
+                head,
+            ) => {
+                let hh = &online.agent.rnn.hh;
+                let (mut grads, d_gates, sums) = match head {
+                    Head::Plain(update) => {
+                        let mut grads = GradientsParams::new();
+                        let d_gates =
+                            recurrence.backward_from_hidden(&update.d_hidden, hh, &mut grads);
+                        let sums = HeadSums::of_plain(&update);
+                        update
+                            .grads
+                            .register(&online.agent.fc2, online.mixing(), &mut grads);
+                        (grads, d_gates, sums)
+                    }
+                    Head::Graph(graph) => {
+                        let (grads, d_gates) =
+                            recurrence.backward_to_gates(&graph.loss_td, &online, hh);
+                        (grads, d_gates, graph.sums())
+                    }
+                };
+                let aux_out = aux.map(PendingAux::finish);
+                let aux_grads = aux_out.as_ref().map(|out| AuxInputGrads {
+                    d_obs_embedding: &out.d_obs_embedding,
+                    d_intention: &out.d_intention,
+                });
+                input_side
+                    .backward(d_gates, aux_grads, threads)
+                    .register(&online.agent, &mut grads);
+                if let (Some(out), Some(modules)) = (&aux_out, online.aps.as_ref()) {
+                    out.register_grads(modules, &mut grads, &self.plain);
+                    loss_info = out.info.unwrap_or(0.0);
+                    loss_contra = out.contra.unwrap_or(0.0);
+                    aux_value = out.weighted;
+                }
+                (grads, sums)
+            }
+            (None, Head::Graph(graph)) => {
+                let total = match aux_loss {
+                    Some(aux) => graph.loss_td.clone() + aux,
+                    None => graph.loss_td.clone(),
+                };
+                let grads = GradientsParams::from_grads(total.backward(), &online);
+                (grads, graph.sums())
+            }
+            (None, Head::Plain(_)) => unreachable!("the plain head runs only with the BPTT"),
+        };
+        let grad_norm = clip_global_grad_norm(&online, &mut grads, self.cfg.grad_norm_clip);
+        let online = self.optim.step(self.cfg.lr, online, grads);
+
+        let scale = 1.0 / (bt.mask_sum * n as f32);
+        let stats = UpdateStats {
+            loss: sums.loss_td + aux_value,
+            loss_td: sums.loss_td,
+            grad_norm,
+            td_error_abs: sums.td_error_abs_sum / bt.mask_sum,
+            q_taken_mean: sums.q_taken_sum * scale,
+            target_mean: sums.target_sum * scale,
+            loss_info,
+            loss_contra,
+            ..UpdateStats::default()
+        };
+
+        self.updates += 1;
+        if self.cfg.target_update_interval > 0
+            && episode_num.saturating_sub(self.last_target_update_episode)
+                >= self.cfg.target_update_interval
+        {
+            self.target = online.valid();
+            self.last_target_update_episode = episode_num;
+        }
+        self.online = Some(online);
+        stats
+    }
+
+    /// The head as one autodiff graph (QPLEX, and the per-op autodiff unroll): Q_tot of the
+    /// chosen Qs `q_all` `[T+1, B, n, A]`, the targets from the target Qs `tq_all` (no
+    /// gradient), the masked TD loss.
+    fn graph_head(
+        &self,
+        online: &QNetworks,
+        batch: &EpisodeBatch,
+        bt: &BatchTensors,
+        q_all: Tensor<4>,
+        tq_all: Tensor<4>,
+    ) -> GraphHead {
+        let (b, t) = (batch.b, batch.t);
+        let (n, sd) = (batch.shape.n_agents, batch.shape.state_dim);
         let chosen = q_all
             .clone()
             .narrow(0, 0, t)
@@ -611,10 +814,7 @@ impl QLearner {
             states_next,
             dueling_next,
         ); // [T·B]
-        let next_tot = next_tot
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor"); // [T, B]
+        let next_tot = plain_values(next_tot); // [T, B]
         let targets_tm =
             td_lambda_targets_time_major(batch, &next_tot, self.cfg.gamma, self.cfg.td_lambda); // [T, B]
         let target_sum: f32 = targets_tm.iter().sum();
@@ -623,74 +823,12 @@ impl QLearner {
         // Masked MSE.
         let td_error = (q_tot.clone() - targets) * bt.mask.clone(); // [T·B]
         let loss_td = td_error.clone().square().sum() / bt.mask_sum; // [1]
-        let scalar = |x: &Option<Tensor<1>>| {
-            x.as_ref()
-                .map_or(0.0, |v| v.clone().detach().into_scalar::<f32>())
-        };
-        let (mut loss_info, mut loss_contra) = aps_losses
-            .as_ref()
-            .map_or((0.0, 0.0), |l| (scalar(&l.info), scalar(&l.contra)));
-        // L = L_TD + λ_i L_info + λ_c L_contra (exactly L_TD when both λ are 0).
-        let aux_loss = aps_losses.as_ref().and_then(|l| l.weighted.clone()); // [1]
-        let mut aux_value = scalar(&aux_loss);
-        let mut grads = match recurrence {
-            Some(OnlineBackward {
-                recurrence,
-                input_side,
-            }) => {
-                let hh = &online.agent.rnn.hh;
-                let (mut grads, d_gates) = recurrence.backward_to_gates(&loss_td, &online, hh);
-                let aux_out = aux.map(PendingAux::finish);
-                let aux_grads = aux_out.as_ref().map(|out| AuxInputGrads {
-                    d_obs_embedding: &out.d_obs_embedding,
-                    d_intention: &out.d_intention,
-                });
-                input_side
-                    .backward(d_gates, aux_grads, threads)
-                    .register(&online.agent, &mut grads);
-                if let (Some(out), Some(modules)) = (&aux_out, online.aps.as_ref()) {
-                    out.register_grads(modules, &mut grads, &self.plain);
-                    loss_info = out.info.unwrap_or(0.0);
-                    loss_contra = out.contra.unwrap_or(0.0);
-                    aux_value = out.weighted;
-                }
-                grads
-            }
-            None => {
-                let total = match aux_loss {
-                    Some(aux) => loss_td.clone() + aux,
-                    None => loss_td.clone(),
-                };
-                GradientsParams::from_grads(total.backward(), &online)
-            }
-        };
-        let grad_norm = clip_global_grad_norm(&online, &mut grads, self.cfg.grad_norm_clip);
-        let online = self.optim.step(self.cfg.lr, online, grads);
-
-        let scale = 1.0 / (bt.mask_sum * n as f32);
-        let loss_td_value = loss_td.into_scalar::<f32>();
-        let stats = UpdateStats {
-            loss: loss_td_value + aux_value,
-            loss_td: loss_td_value,
-            grad_norm,
-            td_error_abs: td_error.abs().sum().into_scalar::<f32>() / bt.mask_sum,
-            q_taken_mean: (q_tot.detach() * bt.mask).sum().into_scalar::<f32>() * scale,
-            target_mean: target_sum * scale,
-            loss_info,
-            loss_contra,
-            ..UpdateStats::default()
-        };
-
-        self.updates += 1;
-        if self.cfg.target_update_interval > 0
-            && episode_num.saturating_sub(self.last_target_update_episode)
-                >= self.cfg.target_update_interval
-        {
-            self.target = online.valid();
-            self.last_target_update_episode = episode_num;
+        GraphHead {
+            q_taken: q_tot.detach() * bt.mask.clone(),
+            td_error: td_error.detach(),
+            loss_td,
+            target_sum,
         }
-        self.online = Some(online);
-        stats
     }
 }
 
@@ -889,12 +1027,23 @@ mod tests {
         let (c, batch) = small_batch_with_padding(6, 4, 5);
         let device = Device::flex();
         let aps = small_aps_config();
-        for with_aps in [false, true] {
+        // QMIX, APS, VDN and QMIX without double-Q targets.
+        for (with_aps, vdn, double_q) in [
+            (false, false, true),
+            (true, false, true),
+            (false, true, true),
+            (false, false, false),
+        ] {
             let make = |bptt: bool| {
                 let mut l = bench_learner(&c, (16, 8, 16), &device);
                 if with_aps {
                     l = l.with_aps(aps, &mut rng_for(4, 1));
                 }
+                if vdn {
+                    l.online.as_mut().expect("online networks").mixer = None;
+                    l.target.mixer = None;
+                }
+                l.cfg.double_q = double_q;
                 l.bptt = bptt;
                 l
             };
@@ -908,6 +1057,8 @@ mod tests {
                     ("loss", a.loss, b.loss),
                     ("grad_norm", a.grad_norm, b.grad_norm),
                     ("q_taken_mean", a.q_taken_mean, b.q_taken_mean),
+                    ("target_mean", a.target_mean, b.target_mean),
+                    ("td_error_abs", a.td_error_abs, b.td_error_abs),
                     ("loss_info", a.loss_info, b.loss_info),
                     ("loss_contra", a.loss_contra, b.loss_contra),
                 ] {
@@ -957,13 +1108,24 @@ mod thread_tests {
         };
         let batch = synthetic_batch(&c, 3);
         let device = Device::flex();
-        for nets in [(64, 32, 64), (64, 8, 16)] {
+        for (nets, aps) in [
+            ((64, 32, 64), false),
+            ((64, 8, 16), false),
+            ((64, 8, 16), true),
+        ] {
             let run = |threads: usize| {
                 let mut l = bench_learner(&c, nets, &device);
+                if aps {
+                    let cfg = ApsConfig {
+                        embed_dim: 8,
+                        ..ApsConfig::default()
+                    };
+                    l = l.with_aps(cfg, &mut crate::components::rng_state::rng_for(5, 1));
+                }
                 l.threads = threads;
                 (0..3).map(|u| l.train(&batch, u)).collect::<Vec<_>>()
             };
-            assert_eq!(run(1), run(3), "nets {nets:?}");
+            assert_eq!(run(1), run(3), "nets {nets:?}, aps {aps}");
         }
     }
 }
