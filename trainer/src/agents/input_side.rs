@@ -121,9 +121,8 @@ fn relu_backward(v: Tensor<2>, mask_source: Tensor<2>) -> Tensor<2> {
     let source = mask_source.into_data();
     let source = source.as_slice::<f32>().expect("f32 tensor");
     for (x, s) in v.iter_mut().zip(source) {
-        if *s <= 0.0 {
-            *x = 0.0;
-        }
+        // A select, not a branch: the signs are random, a branch would mispredict half the time.
+        *x = if *s > 0.0 { *x } else { 0.0 };
     }
     Tensor::from_data(TensorData::new(v, dims), &device)
 }

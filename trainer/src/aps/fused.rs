@@ -175,6 +175,7 @@ fn small_mm(a: &[f32], r: usize, k: usize, ta: bool, b: &[f32], c: usize, tb: bo
 }
 
 /// `a · b` with eight independent partial sums (so that it vectorises).
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -193,6 +194,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// `(first row of the group, agent i, row r)` for every row of every filled group.
+#[inline(always)]
 fn filled_rows(filled: &[f32], n: usize) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
     filled
         .iter()
@@ -202,6 +204,7 @@ fn filled_rows(filled: &[f32], n: usize) -> impl Iterator<Item = (usize, usize, 
 }
 
 /// Column sums of `[r, c]`.
+#[inline(always)]
 fn col_sums(x: &[f32], c: usize) -> Vec<f32> {
     let mut s = vec![0.0f32; c];
     for row in x.chunks_exact(c) {
@@ -213,6 +216,7 @@ fn col_sums(x: &[f32], c: usize) -> Vec<f32> {
 }
 
 /// `max(x)` with eight independent partial maxima (so that it vectorises).
+#[inline(always)]
 fn max_of(x: &[f32]) -> f32 {
     let mut acc = [f32::NEG_INFINITY; 8];
     let chunks = x.chunks_exact(8);
@@ -230,6 +234,7 @@ fn max_of(x: &[f32]) -> f32 {
 }
 
 /// `Σ x` with eight independent partial sums.
+#[inline(always)]
 fn sum_of(x: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let chunks = x.chunks_exact(8);
@@ -243,6 +248,7 @@ fn sum_of(x: &[f32]) -> f32 {
 }
 
 /// `log_softmax(x)` into `log_p` and `softmax(x)` into `p` (one vectorised `exp` per entry).
+#[inline(always)]
 fn log_softmax_into(x: &[f32], log_p: &mut [f32], p: &mut [f32]) {
     let max = max_of(x);
     for (pk, v) in p.iter_mut().zip(x) {
@@ -387,15 +393,16 @@ pub fn run(
     let scores = Scores { g, u, a, bk, qb };
 
     let parts = group_pieces(groups);
+    let arch = pulp::Arch::new();
     let job = |gr: &std::ops::Range<usize>| {
-        piece(
+        arch.dispatch(Piece {
             cfg,
             w,
-            &scores,
+            scores: &scores,
             weights,
-            batch.groups(gr.clone(), dh, de),
+            batch: batch.groups(gr.clone(), dh, de),
             dev,
-        )
+        })
     };
     let partials: Vec<Partial> = if threads > 1 && parts.len() > 1 {
         std::thread::scope(|scope| {
@@ -475,7 +482,36 @@ pub fn run(
     }
 }
 
+/// [`piece`] as a [`pulp::WithSimd`] operation: `pulp::Arch::dispatch` compiles it (inlined)
+/// for the widest vector unit the CPU has (AVX-512F / AVX2 / baseline), as the GRU's gates are;
+/// its loops were SSE code before (`log_softmax_into` alone was 4–5 % of an APS update).
+struct Piece<'a> {
+    cfg: &'a ApsConfig,
+    w: &'a AuxWeights,
+    scores: &'a Scores,
+    weights: LossWeights,
+    batch: Rows<'a>,
+    dev: &'a Device,
+}
+
+impl pulp::WithSimd for Piece<'_> {
+    type Output = Partial;
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> Partial {
+        piece(
+            self.cfg,
+            self.w,
+            self.scores,
+            self.weights,
+            self.batch,
+            self.dev,
+        )
+    }
+}
+
 /// The head's forward and backward on some whole groups, up to `dL/dG` and `dL/du`.
+#[inline(always)]
 fn piece(
     cfg: &ApsConfig,
     w: &AuxWeights,
@@ -655,9 +691,7 @@ fn piece(
         let dw2 = prod_tn(&a1, &dc); // [d_e, d_e]
         let mut dy1 = prod(&dc, small(w2, [de, de]).transpose()); // [R, d_e]
         dy1.iter_mut().zip(&y1).for_each(|(d, y)| {
-            if *y <= 0.0 {
-                *d = 0.0;
-            }
+            *d = if *y > 0.0 { *d } else { 0.0 };
         });
         let db1 = col_sums(&dy1, de);
         let dy1 = mat(dy1, [rows, de], dev); // [R, d_e]

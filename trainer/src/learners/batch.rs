@@ -9,8 +9,8 @@ use crate::components::{EpisodeBatch, StateNorm};
 pub(crate) struct BatchTensors {
     /// `[(T+1)·B·n, d_in]` plain.
     pub(crate) inputs_all: Tensor<2>,
-    /// The same on the autodiff device (a constant).
-    pub(crate) inputs_all_ad: Tensor<2>,
+    /// The autodiff device, where [`input_step`](Self::input_step) puts a step's inputs.
+    ad: Device,
     /// T + 1.
     pub(crate) steps: usize,
     /// `[T, B, n, 1]`
@@ -40,10 +40,12 @@ pub(crate) struct HostBatch {
 }
 
 impl BatchTensors {
-    /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant slice).
+    /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant; only the
+    /// per-op autodiff unroll asks, so the fast path never copies the inputs twice).
     pub(crate) fn input_step(&self, step: usize) -> Tensor<2> {
-        let rows = self.inputs_all_ad.dims()[0] / self.steps;
-        self.inputs_all_ad.clone().narrow(0, step * rows, rows)
+        let rows = self.inputs_all.dims()[0] / self.steps;
+        let x = self.inputs_all.clone().narrow(0, step * rows, rows);
+        Tensor::from_data(x.into_data(), &self.ad)
     }
 
     pub(crate) fn new(
@@ -76,8 +78,6 @@ impl BatchTensors {
                 }
             }
         }
-        let inputs_all_ad =
-            Tensor::from_data(TensorData::new(inputs.clone(), [(t + 1) * rows, d]), ad);
         let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
         let mut actions = vec![0i64; t * b * n]; // [T, B, n]
         let mut mask = vec![0.0f32; t * b]; // [T, B]
@@ -115,7 +115,7 @@ impl BatchTensors {
         };
         Self {
             inputs_all,
-            inputs_all_ad,
+            ad: ad.clone(),
             steps: t + 1,
             actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),
             unavail: Tensor::from_data(TensorData::new(unavail, [t + 1, b, n, a]), plain),

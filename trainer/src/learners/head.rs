@@ -168,13 +168,7 @@ fn elu(x: f32) -> (f32, f32) {
 
 /// `d|u|/du` (0 at 0, as burn's and PyTorch's `abs`).
 fn abs_slope(u: f32) -> f32 {
-    if u > 0.0 {
-        1.0
-    } else if u < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
+    ((u > 0.0) as i8 - (u < 0.0) as i8) as f32
 }
 
 impl PlainQmix {
@@ -309,9 +303,7 @@ impl PlainQmix {
                 let d_pre = g * u_wf[k].abs() * slope;
                 d_row[c_b1.start + k] = d_pre;
                 w_v[k] += g * zv[k];
-                if zv[k] > 0.0 {
-                    d_row[c_zv.start + k] = g * self.w_v[k];
-                }
+                d_row[c_zv.start + k] = if zv[k] > 0.0 { g * self.w_v[k] } else { 0.0 };
             }
             for i in 0..n {
                 let qi = q[r * n + i];
@@ -345,9 +337,7 @@ impl PlainQmix {
             let d_row = &mut d_first[r * width..(r + 1) * width];
             for (c, d) in [(c_z1.clone(), &d_z1), (c_zf.clone(), &d_zf)] {
                 for (k, col) in c.enumerate() {
-                    if row[col] > 0.0 {
-                        d_row[col] = d[r * hy + k];
-                    }
+                    d_row[col] = if row[col] > 0.0 { d[r * hy + k] } else { 0.0 };
                 }
             }
         }
