@@ -41,6 +41,7 @@ pub mod plot;
 pub mod presets;
 pub mod recording;
 pub mod report;
+pub mod row_pieces;
 pub mod run_dir;
 pub mod runners;
 pub mod setup;

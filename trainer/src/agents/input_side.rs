@@ -8,7 +8,7 @@
 //! a = ReLU(y) [R, H];  gi = a W_ih + b_ih [R, 3H]  (the recurrence's input)
 //! ```
 //!
-//! Burn's autodiff did this backward on one thread; here the rows are cut into [`CHUNKS`]
+//! Burn's autodiff did this backward on one thread; here the rows are cut into two
 //! fixed pieces whose products run on their own threads where `threads` allows, and the
 //! weight gradients (sums over rows) are added in piece order, so the result is the same bits
 //! for any thread count.
@@ -20,9 +20,7 @@ use burn::tensor::module::linear;
 use burn::tensor::{Tensor, TensorData};
 
 use super::RnnAgent;
-
-/// Row pieces of the backward (fixed, so that the sums do not depend on the thread count).
-const CHUNKS: usize = 2;
+use crate::row_pieces::{on_pieces, row_pieces};
 
 /// Pieces start on multiples of this (gemm's 16-row f32 tiles), as the GRU's row split does.
 const ROW_BLOCK: usize = 16;
@@ -127,20 +125,6 @@ fn relu_backward(v: Tensor<2>, mask_source: Tensor<2>) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v, dims), &device)
 }
 
-/// Contiguous row ranges: [`CHUNKS`] pieces, cut on [`ROW_BLOCK`] boundaries (one piece when
-/// the rows are few).
-fn pieces(rows: usize) -> Vec<std::ops::Range<usize>> {
-    let blocks = rows.div_ceil(ROW_BLOCK);
-    let parts = CHUNKS.clamp(1, (blocks / 2).max(1));
-    (0..parts)
-        .map(|p| {
-            (blocks * p / parts * ROW_BLOCK).min(rows)
-                ..(blocks * (p + 1) / parts * ROW_BLOCK).min(rows)
-        })
-        .filter(|r| !r.is_empty())
-        .collect()
-}
-
 impl InputSide {
     /// The forward pass of `agent`'s input side on `x` `[R, d_in]` (plain device): the GRU's
     /// input gates `[R, 3H]`. The same values as `agent.rnn.ih(relu(agent.fc1_of_input(x)))`.
@@ -209,26 +193,10 @@ impl InputSide {
             };
             (pad(g.d_obs_embedding), pad(g.d_intention))
         });
-        let parts = pieces(rows);
-        let piece =
-            |r: &std::ops::Range<usize>| self.piece_grads(&d_gates, aux.as_ref(), r.clone());
-        let grads: Vec<PieceGrads> = if threads > 1 && parts.len() > 1 {
-            std::thread::scope(|scope| {
-                let others: Vec<_> = parts[1..]
-                    .iter()
-                    .map(|r| scope.spawn(move || piece(r)))
-                    .collect();
-                let mut all = vec![piece(&parts[0])];
-                all.extend(
-                    others
-                        .into_iter()
-                        .map(|h| h.join().expect("an input-side thread does not panic")),
-                );
-                all
-            })
-        } else {
-            parts.iter().map(piece).collect()
-        };
+        let parts = row_pieces(rows, ROW_BLOCK);
+        let grads = on_pieces(&parts, threads, |r| {
+            self.piece_grads(&d_gates, aux.as_ref(), r)
+        });
         let total = grads
             .into_iter()
             .reduce(PieceGrads::add)
@@ -468,15 +436,5 @@ mod tests {
             };
             assert_eq!(grads(1), grads(2));
         }
-    }
-
-    #[test]
-    fn pieces_cover_the_rows_on_block_boundaries() {
-        assert_eq!(pieces(7), vec![0..7]);
-        assert_eq!(pieces(100), vec![0..48, 48..100]);
-        let p = pieces(9760);
-        assert_eq!(p.len(), 2);
-        assert_eq!(p[0].end % ROW_BLOCK, 0);
-        assert_eq!(p[1].end, 9760);
     }
 }

@@ -32,6 +32,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::losses::InfoKl;
 use super::{ApsConfig, ApsModules};
 use crate::agents::fast_math;
+use crate::row_pieces::{on_pieces, row_pieces};
 
 /// Plain copies of the training-only weights (burn layout `[d_in, d_out]`).
 #[derive(Debug, Clone)]
@@ -262,9 +263,6 @@ fn log_softmax_into(x: &[f32], log_p: &mut [f32], p: &mut [f32]) {
     }
 }
 
-/// Group pieces of the head (fixed, so that the sums do not depend on the thread count).
-const CHUNKS: usize = 2;
-
 /// The teacher's scores, shared by every piece: `G = s A Bᵀ`, `u = s B q_bᵀ` and the factors
 /// the chain rule needs (`A`, `B`, `q_b`).
 struct Scores {
@@ -344,16 +342,7 @@ impl Partial {
     }
 }
 
-/// Contiguous group ranges: [`CHUNKS`] pieces (one when the groups are few).
-fn group_pieces(groups: usize) -> Vec<std::ops::Range<usize>> {
-    let parts = CHUNKS.clamp(1, (groups / 2).max(1));
-    (0..parts)
-        .map(|p| groups * p / parts..groups * (p + 1) / parts)
-        .filter(|r| !r.is_empty())
-        .collect()
-}
-
-/// Runs the head forward and backward (see the module docs), the groups in [`CHUNKS`] fixed
+/// Runs the head forward and backward (see the module docs), the groups in two fixed
 /// pieces on up to `threads` threads (the same bits for any count).
 pub fn run(
     cfg: &ApsConfig,
@@ -392,36 +381,18 @@ pub fn run(
     u.iter_mut().for_each(|x| *x *= s);
     let scores = Scores { g, u, a, bk, qb };
 
-    let parts = group_pieces(groups);
+    let parts = row_pieces(groups, 1);
     let arch = pulp::Arch::new();
-    let job = |gr: &std::ops::Range<usize>| {
+    let partials = on_pieces(&parts, threads, |gr| {
         arch.dispatch(Piece {
             cfg,
             w,
             scores: &scores,
             weights,
-            batch: batch.groups(gr.clone(), dh, de),
+            batch: batch.groups(gr, dh, de),
             dev,
         })
-    };
-    let partials: Vec<Partial> = if threads > 1 && parts.len() > 1 {
-        std::thread::scope(|scope| {
-            let job = &job;
-            let others: Vec<_> = parts[1..]
-                .iter()
-                .map(|gr| scope.spawn(move || job(gr)))
-                .collect();
-            let mut all = vec![job(&parts[0])];
-            all.extend(
-                others
-                    .into_iter()
-                    .map(|h| h.join().expect("an aux head thread does not panic")),
-            );
-            all
-        })
-    } else {
-        parts.iter().map(job).collect()
-    };
+    });
     let Partial {
         d_obs,
         d_int,
@@ -881,7 +852,11 @@ mod tests {
             n_agents: n,
         };
         let weights = AuxWeights::of(&modules);
-        assert_eq!(group_pieces(groups).len(), 2, "the test covers both pieces");
+        assert_eq!(
+            row_pieces(groups, 1).len(),
+            2,
+            "the test covers both pieces"
+        );
         let out = run(&cfg, &weights, batch.clone(), &plain, 2);
         // The pieces' sums do not depend on how many threads ran them.
         let one = run(&cfg, &weights, batch, &plain, 1);

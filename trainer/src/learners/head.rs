@@ -11,7 +11,7 @@
 //! ```
 //!
 //! Burn's autodiff ran this backward (and the mixer's forward) on one thread. Here the mixer's
-//! rows are cut into [`CHUNKS`] fixed pieces that run on their own threads where `threads`
+//! rows are cut into two fixed pieces that run on their own threads where `threads`
 //! allows; each piece's weight gradients are summed in piece order, so the result is the same
 //! bits for any thread count. `dL/dh` of a row is `dL/dQ_i(a_i)` times `fc2`'s column of the
 //! taken action, so `fc2`'s backward needs no product. QPLEX keeps the autodiff head.
@@ -25,9 +25,7 @@ use crate::components::EpisodeBatch;
 use crate::mixers::{Mixing, QMixer};
 
 use super::td_lambda::td_lambda_targets_time_major;
-
-/// Row pieces (fixed, so that the sums do not depend on the thread count).
-const CHUNKS: usize = 2;
+use crate::row_pieces::{on_pieces, row_pieces};
 
 /// Pieces start on multiples of this many mixer rows.
 const ROW_BLOCK: usize = 16;
@@ -47,47 +45,6 @@ fn plain_linear(l: &Linear) -> (Tensor<2>, Tensor<1>) {
         None => Tensor::zeros([w.dims()[1]], &w.device()),
     };
     (w, b)
-}
-
-/// Contiguous row ranges: [`CHUNKS`] pieces cut on [`ROW_BLOCK`] boundaries (one piece when the
-/// rows are few).
-fn pieces(rows: usize) -> Vec<std::ops::Range<usize>> {
-    let blocks = rows.div_ceil(ROW_BLOCK);
-    let parts = CHUNKS.clamp(1, (blocks / 2).max(1));
-    (0..parts)
-        .map(|p| {
-            (blocks * p / parts * ROW_BLOCK).min(rows)
-                ..(blocks * (p + 1) / parts * ROW_BLOCK).min(rows)
-        })
-        .filter(|r| !r.is_empty())
-        .collect()
-}
-
-/// `job` on every piece, the first on this thread and the others on their own where `threads`
-/// allows; the results in piece order.
-fn on_pieces<T: Send>(
-    parts: &[std::ops::Range<usize>],
-    threads: usize,
-    job: impl Fn(std::ops::Range<usize>) -> T + Sync,
-) -> Vec<T> {
-    if threads > 1 && parts.len() > 1 {
-        let job = &job;
-        std::thread::scope(|scope| {
-            let others: Vec<_> = parts[1..]
-                .iter()
-                .map(|r| scope.spawn(move || job(r.clone())))
-                .collect();
-            let mut all = vec![job(parts[0].clone())];
-            all.extend(
-                others
-                    .into_iter()
-                    .map(|h| h.join().expect("a head thread does not panic")),
-            );
-            all
-        })
-    } else {
-        parts.iter().map(|r| job(r.clone())).collect()
-    }
 }
 
 /// `a += b`, elementwise.
@@ -526,7 +483,7 @@ pub(crate) fn update(
             masked_argmax(tq, un).1
         };
     }
-    let parts = pieces(mix_rows);
+    let parts = row_pieces(mix_rows, ROW_BLOCK);
     let states_at = |r: &std::ops::Range<usize>, step_offset: usize| {
         &batch.states[(r.start + step_offset) * s_dim..(r.end + step_offset) * s_dim]
     };
