@@ -48,6 +48,16 @@ pub fn on_pieces<T: Send>(
     })
 }
 
+/// `sum += piece`, elementwise (one piece's sums added to the running total, in piece order).
+pub fn add_into(sum: &mut [f32], piece: &[f32]) {
+    assert_eq!(
+        sum.len(),
+        piece.len(),
+        "a piece's sums have the total's shape"
+    );
+    sum.iter_mut().zip(piece).for_each(|(s, p)| *s += p);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -32,7 +32,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::losses::InfoKl;
 use super::{ApsConfig, ApsModules};
 use crate::agents::fast_math;
-use crate::row_pieces::{on_pieces, row_pieces};
+use crate::row_pieces::{add_into, on_pieces, row_pieces};
 
 /// Plain copies of the training-only weights (burn layout `[d_in, d_out]`).
 #[derive(Debug, Clone)]
@@ -318,10 +318,6 @@ struct Partial {
     /// `dL/dG` `[d_h, d_h]` and `dL/du` `[d_h]`.
     dg: Vec<f32>,
     du: Vec<f32>,
-}
-
-fn add_into(a: &mut [f32], b: &[f32]) {
-    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
 }
 
 impl Partial {

@@ -25,7 +25,7 @@ use crate::components::EpisodeBatch;
 use crate::mixers::{Mixing, QMixer};
 
 use super::td_lambda::td_lambda_targets_time_major;
-use crate::row_pieces::{on_pieces, row_pieces};
+use crate::row_pieces::{add_into, on_pieces, row_pieces};
 
 /// Pieces start on multiples of this many mixer rows.
 const ROW_BLOCK: usize = 16;
@@ -45,13 +45,6 @@ fn plain_linear(l: &Linear) -> (Tensor<2>, Tensor<1>) {
         None => Tensor::zeros([w.dims()[1]], &w.device()),
     };
     (w, b)
-}
-
-/// `a += b`, elementwise.
-fn add_into(a: &mut [f32], b: &[f32]) {
-    for (x, y) in a.iter_mut().zip(b) {
-        *x += y;
-    }
 }
 
 /// A QMIX mixer's weights on plain buffers.
