@@ -627,3 +627,30 @@ impl HeadGrads {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_argmax_skips_unavailable_actions_and_takes_the_first_of_ties() {
+        let q = [1.0, 5.0, 5.0, 9.0];
+        assert_eq!(masked_argmax(&q, &[false, false, false, true]), (1, 5.0));
+        assert_eq!(masked_argmax(&q, &[false; 4]), (3, 9.0));
+        // Nothing available (a padded step): every action is worth UNAVAILABLE_Q, the first wins.
+        assert_eq!(masked_argmax(&q, &[true; 4]), (0, UNAVAILABLE_Q));
+    }
+
+    #[test]
+    fn elu_and_abs_slopes_are_the_derivatives() {
+        let h = 1e-3f32;
+        for x in [-3.0f32, -0.5, -0.01, 0.01, 0.7, 4.0] {
+            let numeric = (elu(x + h).0 - elu(x - h).0) / (2.0 * h);
+            assert!((elu(x).1 - numeric).abs() < 1e-3, "elu'({x})");
+            let numeric = ((x + h).abs() - (x - h).abs()) / (2.0 * h);
+            assert!((abs_slope(x) - numeric).abs() < 1e-3, "|x|' at {x}");
+        }
+        assert_eq!(abs_slope(0.0), 0.0);
+        assert_eq!(elu(-1.0).0, (-1.0f32).exp() - 1.0);
+    }
+}
