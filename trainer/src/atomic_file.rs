@@ -1,7 +1,7 @@
 //! Files replaced atomically: written to a temporary file beside the destination, flushed to
 //! disk, then renamed over it. A reader, or a run resumed after a kill, sees the old content
 //! or the new one, never a prefix. Every file the trainer and `export` rewrite in place goes
-//! through [`write`] (checkpoints, which are directories, do the same with a directory in
+//! through [`write()`] (checkpoints, which are directories, do the same with a directory in
 //! [`crate::checkpoint`]).
 
 use std::io::Write;

@@ -23,7 +23,7 @@
 //!    [`recording`]: the decision and attention recordings' format and their one reader.
 //! 8. [`report`] (with [`stats`], rliable's aggregate statistics): per-map tables of many runs;
 //!    [`plot`]: SVG heat maps of `e` beside unit positions, learning curves across seeds;
-//!    [`bench`]: timing of one update and one acting step; [`test_support`]: synthetic batches
+//!    [`bench`](mod@bench): timing of one update and one acting step; [`test_support`]: synthetic batches
 //!    and learners at fixed shapes for the bench and the tests.
 
 pub mod agents;

@@ -6,7 +6,7 @@ use rand::Rng;
 
 use super::episode_buffer::{Episode, EpisodeBatch, EpisodeShape, ReplayBuffer};
 
-/// What a learner asks of the training loop's data (see [`crate::learners::Learner::data`]).
+/// What a learner asks of the training loop's data (see [`Config::data_plan`](crate::config::Config::data_plan)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DataPlan {
     /// Uniform samples of `batch_size` episodes from the last `capacity` episodes.

@@ -64,34 +64,34 @@ pub enum CriticInput {
 pub struct PpoConfig {
     /// Discount γ.
     pub gamma: f32,
-    /// GAE λ [`gae_lambda`].
+    /// GAE λ (MAPPO's `gae_lambda`).
     pub gae_lambda: f32,
-    /// Ratio and value clip ε [`clip_param`].
+    /// Ratio and value clip ε (MAPPO's `clip_param`).
     pub clip: f32,
-    /// Entropy bonus [`entropy_coef`].
+    /// Entropy bonus (MAPPO's `entropy_coef`).
     pub entropy_coef: f32,
-    /// Value-loss weight [`value_loss_coef`].
+    /// Value-loss weight (MAPPO's `value_loss_coef`).
     pub value_loss_coef: f32,
-    /// Huber δ of the value loss [`huber_delta`].
+    /// Huber δ of the value loss (MAPPO's `huber_delta`).
     pub huber_delta: f32,
-    /// Standardise the critic's targets with [`ValueNorm`] [`use_valuenorm`].
+    /// Standardise the critic's targets with [`ValueNorm`] (MAPPO's `use_valuenorm`).
     pub value_norm: bool,
-    /// Passes over each rollout [`ppo_epoch`].
+    /// Passes over each rollout (MAPPO's `ppo_epoch`).
     pub epochs: usize,
-    /// Minibatches per pass, split by episode (by chunk with `chunk_length`) [`num_mini_batch`].
+    /// Minibatches per pass, split by episode (by chunk with `chunk_length`) (MAPPO's `num_mini_batch`).
     pub minibatches: usize,
-    /// BPTT chunk length, 0 for whole episodes [`data_chunk_length`].
+    /// BPTT chunk length, 0 for whole episodes (MAPPO's `data_chunk_length`).
     #[serde(default)]
     pub chunk_length: usize,
     /// Above 0: the actor's output layer is orthogonal × this gain with a zero bias (MAPPO's
     /// `gain = 0.01`); 0: PyTorch's default init.
     #[serde(default)]
     pub actor_head_gain: f32,
-    /// Adam learning rate of both networks [`lr`, `critic_lr`].
+    /// Adam learning rate of both networks (MAPPO's `lr`, `critic_lr`).
     pub lr: f64,
-    /// Adam ε [`opti_eps`].
+    /// Adam ε (MAPPO's `opti_eps`).
     pub optim_eps: f64,
-    /// Global grad-norm clip, applied to actor and critic separately [`max_grad_norm`].
+    /// Global grad-norm clip, applied to actor and critic separately (MAPPO's `max_grad_norm`).
     pub grad_norm_clip: f32,
     /// What the critic reads.
     pub critic_input: CriticInput,

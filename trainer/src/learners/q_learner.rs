@@ -12,7 +12,7 @@
 //! side (fc1, the GRU input gates, APS's intention encoder; [`InputSide`]) runs on plain
 //! buffers over all `(T+1)·B·n` rows, the GRU is unrolled on plain buffers ([`gru_sequence`]),
 //! and the head — fc2, the chosen Qs, the QMIX / VDN mixer, the targets and the TD loss
-//! ([`head`]) — too; each has a hand-written backward whose row pieces run on both cores, and
+//! (`learners/head.rs`) — too; each has a hand-written backward whose row pieces run on both cores, and
 //! the GRU's BPTT connects the head's `dL/dh` to the input side. APS's teacher, identity encoder
 //! and aux losses run on plain buffers with their own backward ([`crate::aps::fused`]) on a
 //! helper thread beside the head. Burn keeps the parameters, Adam and the gradient clip. QPLEX
