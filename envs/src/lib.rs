@@ -1,6 +1,6 @@
 //! Multi-agent simulators for cooperative MARL, behind one SMAC-style trait.
 //!
-//! - [`env`]: the [`MultiAgentEnv`] trait (SMAC semantics, caller-owned buffers) and its types.
+//! - [`env`](mod@env): the [`MultiAgentEnv`] trait (SMAC semantics, caller-owned buffers) and its types.
 //! - [`registry`]: builds an environment from a map name ([`make`]); unknown names are errors.
 //! - [`skirmish`]: the SMAX-faithful StarCraft-style skirmish simulator and its maps.
 //! - [`rollout`]: scripted-policy rollouts and their summary (the `rollout` example).

@@ -7,7 +7,7 @@
 //! - [`actions`]: the 19 GRF actions and their sticky semantics.
 //! - [`ball`]: ball physics (friction, drag, gravity, bounces).
 //! - [`game`]: players, possession, passes, shots, tackles and the built-in AI.
-//! - [`env`]: [`FootballEnv`], the [`crate::MultiAgentEnv`] implementation and rewards.
+//! - [`env`](mod@env): [`FootballEnv`], the [`crate::MultiAgentEnv`] implementation and rewards.
 //! - [`scripted`]: scripted baselines.
 
 pub mod actions;

@@ -8,7 +8,7 @@
 //! - [`heuristic`]: SMAX's scripted policy (the enemy, and the allies in mirror matches).
 //! - [`focus_fire`]: a scripted ally policy, the ceiling learned policies are compared against.
 //! - [`terrain`]: blocked cells and grid path-finding (extension).
-//! - [`env`]: [`SkirmishEnv`], the [`crate::MultiAgentEnv`] implementation.
+//! - [`env`](mod@env): [`SkirmishEnv`], the [`crate::MultiAgentEnv`] implementation.
 
 pub mod env;
 pub mod focus_fire;

@@ -447,7 +447,7 @@ pub struct StepInput<'s> {
     pub last_action: Option<usize>,
 }
 
-/// Agents stepped together by [`ColumnNet::step_group`] in [`crate::Policy::act_batch`].
+/// Agents stepped together by `ColumnNet::step_group` in [`crate::Policy::act_batch`].
 pub const GROUP: usize = 4;
 
 impl ColumnNet<'_> {
