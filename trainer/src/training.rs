@@ -627,6 +627,35 @@ pub struct LoopReport {
     pub learn_ms_per_update: f64,
     /// Mean milliseconds of collection per iteration (`n_envs` episodes).
     pub act_ms_per_iteration: f64,
+    /// Share of a sampled batch's `B·T` steps that are padding (a batch is as long as its
+    /// longest episode), the mean of [`PADDING_DRAWS`] batches drawn from the replay buffer
+    /// after the timing as the learner draws them; `None` on-policy.
+    pub padded_share: Option<f64>,
+}
+
+/// Batches [`bench_loop`] draws to measure [`LoopReport::padded_share`].
+pub const PADDING_DRAWS: usize = 256;
+
+/// The mean share of padded steps in `draws` batches of `batch` distinct episodes drawn
+/// uniformly from `episodes` (`None` when there are fewer than `batch`).
+pub fn padded_share<R: rand::Rng>(
+    episodes: &[Episode],
+    batch: usize,
+    draws: usize,
+    rng: &mut R,
+) -> Option<f64> {
+    if batch == 0 || episodes.len() < batch || draws == 0 {
+        return None;
+    }
+    let mut sum = 0.0;
+    for _ in 0..draws {
+        let picked = rand::seq::index::sample(rng, episodes.len(), batch);
+        let lens: Vec<usize> = picked.iter().map(|i| episodes[i].len).collect();
+        let longest = lens.iter().copied().max().unwrap_or(0).max(1);
+        let filled: usize = lens.iter().sum();
+        sum += 1.0 - filled as f64 / (batch * longest) as f64;
+    }
+    Some(sum / draws as f64)
 }
 
 /// How long [`bench_loop`] warms up before it times.
@@ -678,6 +707,10 @@ pub fn bench_loop(cfg: Config, seconds: f64, warmup: LoopWarmup) -> Result<LoopR
         }
         let env_steps = trainer.state.t_env - t0;
         let updates = trainer.learner.updates() - u0;
+        let padded = trainer.experience.replay().and_then(|b| {
+            let mut rng = rng_for(cfg.seed, 0xBA7C);
+            padded_share(b.episodes(), cfg.batch_size, PADDING_DRAWS, &mut rng)
+        });
         let overlap = cfg.overlap && trainer.experience.allows_overlap();
         let idle = |busy: f64| if overlap { (wall - busy) / wall } else { 0.0 };
         Ok(LoopReport {
@@ -699,6 +732,7 @@ pub fn bench_loop(cfg: Config, seconds: f64, warmup: LoopWarmup) -> Result<LoopR
             actor_waiting_share: idle(act),
             learn_ms_per_update: 1e3 * learn / updates.max(1) as f64,
             act_ms_per_iteration: 1e3 * act / iterations.max(1) as f64,
+            padded_share: padded,
         })
     })();
     let _ = std::fs::remove_dir_all(&root);
@@ -794,5 +828,25 @@ mod tests {
             "logged returns stay in env units"
         );
         assert_eq!(scaled_rewards(&e, 1.0).reward, e.reward);
+    }
+
+    #[test]
+    fn padded_share_is_the_unfilled_part_of_each_batch() {
+        let of_len = |len| Episode {
+            len,
+            ..Episode::new()
+        };
+        let mut rng = rng_for(1, 2);
+        // Every batch of two from {2, 2}: no padding; from {1, 3}: 1 − 4 / 6.
+        let same = [of_len(2), of_len(2)];
+        assert_eq!(padded_share(&same, 2, 5, &mut rng), Some(0.0));
+        let mixed = [of_len(1), of_len(3)];
+        let share = padded_share(&mixed, 2, 5, &mut rng).unwrap();
+        assert!((share - (1.0 - 4.0 / 6.0)).abs() < 1e-12);
+        assert_eq!(
+            padded_share(&mixed, 3, 5, &mut rng),
+            None,
+            "fewer episodes than a batch"
+        );
     }
 }
