@@ -656,8 +656,11 @@ pub struct Recurrence {
     /// GRU input gates of every row, in the input graph, `[steps·rows, 3H]` (`None` when the
     /// caller back-propagates the input side itself: [`forward_plain`](Self::forward_plain)).
     gi_all: Option<Tensor<2>>,
-    /// Hidden states as the head graph's leaf, `[steps·rows, H]`.
-    h_leaf: Tensor<2>,
+    /// Hidden states as the head graph's leaf, `[steps·rows, H]` on `ad`, made on the first
+    /// [`hidden`](Self::hidden) (a head on plain buffers never asks for it).
+    h_leaf: std::sync::OnceLock<Tensor<2>>,
+    ad: Device,
+    hidden_dim: usize,
     tape: GruTape,
     /// `[H, 3H]`, plain.
     w_hh: Tensor<2>,
@@ -721,14 +724,11 @@ impl Recurrence {
         let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
         let gi = gi.into_data().try_into_vec::<f32>().expect("f32 tensor");
         let tape = forward_from(&gi, &w_hh, &b_hh, rows, steps, true, threads, h0);
-        let h_leaf = Tensor::<2>::from_data(
-            TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
-            ad,
-        )
-        .require_grad(); // [steps·rows, H]
         Self {
             gi_all: None,
-            h_leaf,
+            h_leaf: std::sync::OnceLock::new(),
+            ad: ad.clone(),
+            hidden_dim: agent.hidden_dim,
             tape,
             w_hh,
             threads,
@@ -737,7 +737,14 @@ impl Recurrence {
 
     /// The hidden states `[steps·rows, H]`, the head graph's leaf.
     pub fn hidden(&self) -> Tensor<2> {
-        self.h_leaf.clone()
+        self.h_leaf
+            .get_or_init(|| {
+                let values = self.tape.outputs().to_vec();
+                let rows = values.len() / self.hidden_dim;
+                Tensor::<2>::from_data(TensorData::new(values, [rows, self.hidden_dim]), &self.ad)
+                    .require_grad() // [steps·rows, H]
+            })
+            .clone()
     }
 
     /// The hidden states' values, `[steps·rows, H]` flattened (`h_1 … h_S`).
@@ -790,7 +797,8 @@ impl Recurrence {
         let mut head = head_loss.backward();
         let dh = self
             .h_leaf
-            .grad_remove(&mut head)
+            .get()
+            .and_then(|leaf| leaf.grad_remove(&mut head))
             .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
             .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
         let mut head = GradientsParams::from_grads(head, module);
