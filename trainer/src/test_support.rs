@@ -112,22 +112,40 @@ pub fn synthetic_batch(c: &BenchConfig, seed: u64) -> EpisodeBatch {
 /// after `steps − 5`, so GAE's bootstrap and the padding are exercised.
 pub fn synthetic_rollout(c: &BenchConfig, seed: u64) -> EpisodeBatch {
     let mut episodes = synthetic_episodes(c, seed);
-    let (n, a, o, sd) = (c.n_agents, c.n_actions, c.obs_dim, c.state_dim);
     for (e, cut, terminal) in [(1, 3, false), (3, 5, true)] {
-        let Some(ep) = episodes.get_mut(e) else {
-            continue;
-        };
-        let len = c.steps.saturating_sub(cut).max(1);
-        ep.len = len;
-        ep.obs.truncate((len + 1) * n * o);
-        ep.state.truncate((len + 1) * sd);
-        ep.avail.truncate((len + 1) * n * a);
-        ep.actions.truncate(len * n);
-        ep.reward.truncate(len);
-        ep.terminated = (0..len).map(|s| terminal && s + 1 == len).collect();
+        if let Some(ep) = episodes.get_mut(e) {
+            cut_episode(c, ep, c.steps.saturating_sub(cut).max(1), terminal);
+        }
     }
     let refs: Vec<&Episode> = episodes.iter().collect();
     EpisodeBatch::from_episodes(bench_shape(c), &refs)
+}
+
+/// [`synthetic_episodes`] cut to the lengths `lens` (one per episode, ≤ `c.steps`; a cut one
+/// terminates), in that order — longest first, as the replay buffer samples them, makes the
+/// padding a suffix of every step's rows.
+pub fn synthetic_batch_of_lengths(c: &BenchConfig, seed: u64, lens: &[usize]) -> EpisodeBatch {
+    assert_eq!(lens.len(), c.batch, "one length per episode");
+    let mut episodes = synthetic_episodes(c, seed);
+    for (ep, &len) in episodes.iter_mut().zip(lens) {
+        if len < c.steps {
+            cut_episode(c, ep, len.max(1), true);
+        }
+    }
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    EpisodeBatch::from_episodes(bench_shape(c), &refs)
+}
+
+/// Cuts `ep` to its first `len` steps, terminating at the last one if `terminal`.
+fn cut_episode(c: &BenchConfig, ep: &mut Episode, len: usize, terminal: bool) {
+    let (n, a, o, sd) = (c.n_agents, c.n_actions, c.obs_dim, c.state_dim);
+    ep.len = len;
+    ep.obs.truncate((len + 1) * n * o);
+    ep.state.truncate((len + 1) * sd);
+    ep.avail.truncate((len + 1) * n * a);
+    ep.actions.truncate(len * n);
+    ep.reward.truncate(len);
+    ep.terminated = (0..len).map(|s| terminal && s + 1 == len).collect();
 }
 
 /// Full-length synthetic episodes with a random half of the actions masked out (even ones

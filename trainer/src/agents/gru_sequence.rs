@@ -21,6 +21,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::RnnAgent;
 
 use super::fast_math::{sigmoid, tanh};
+use super::step_rows::StepRows;
 
 /// Everything the backward pass needs from the forward pass.
 #[derive(Debug, Clone)]
@@ -31,6 +32,8 @@ pub struct GruTape {
     pub hidden: usize,
     /// Steps S.
     pub steps: usize,
+    /// The rows that ran at each step.
+    pub live: StepRows,
     /// `[S + 1, R, H]`: `h_0` (the initial state) then the output of every step.
     pub h: Vec<f32>,
     /// Reset gate, update gate, candidate and `gh_n` per step, each `[S, R, H]` (empty when the
@@ -64,18 +67,21 @@ pub struct GruGrads {
 ///
 /// `record` keeps the gates for [`backward`]; without it only `h` is filled (target networks).
 ///
+/// Only the live rows of every step run ([`StepRows`]; rounded up to whole [`ROW_BLOCK`]s):
+/// the others keep `h = 0` and are never read by a live row, since a row that stops being live
+/// does not become live again.
+///
 /// # Shapes
 /// - `gi`: `[S, R, 3H]` flattened, `w_hh`: `[H, 3H]` (plain device), `b_hh`: `[3H]`
 pub fn forward(
     gi: &[f32],
     w_hh: &Tensor<2>,
     b_hh: &[f32],
-    rows: usize,
-    steps: usize,
+    step_rows: &StepRows,
     record: bool,
     threads: usize,
 ) -> GruTape {
-    forward_from(gi, w_hh, b_hh, rows, steps, record, threads, None)
+    forward_from(gi, w_hh, b_hh, step_rows, record, threads, None)
 }
 
 /// [`forward`] from the initial state `h0` (`[R, H]`; `None`: zeros), e.g. a sequence chunk
@@ -85,12 +91,12 @@ pub fn forward_from(
     gi: &[f32],
     w_hh: &Tensor<2>,
     b_hh: &[f32],
-    rows: usize,
-    steps: usize,
+    step_rows: &StepRows,
     record: bool,
     threads: usize,
     h0: Option<&[f32]>,
 ) -> GruTape {
+    let (rows, steps) = (step_rows.rows(), step_rows.steps());
     let [hidden, three_h] = w_hh.dims();
     assert_eq!(three_h, 3 * hidden, "W_hh must be [H, 3H]");
     assert_eq!(gi.len(), steps * rows * three_h, "gi must be [S, R, 3H]");
@@ -143,11 +149,12 @@ pub fn forward_from(
         .try_into_vec::<f32>()
         .expect("f32 tensor"); // [H, 3H]
     let w = HostMatrix::row_major(&w_host, hidden, three_h);
-    run_parts(jobs, |job| job.run(gi, w, b_hh, rows, steps));
+    run_parts(jobs, |job| job.run(gi, w, b_hh, step_rows));
     GruTape {
         rows,
         hidden,
         steps,
+        live: step_rows.clone(),
         h,
         r,
         z,
@@ -160,6 +167,21 @@ pub fn forward_from(
 /// per-step matmul in the same 16-row tiles as in the unsplit matrix (gemm's f32 microkernel
 /// is 16 rows tall on AVX2/AVX-512) and every split gives the same bits.
 const ROW_BLOCK: usize = 16;
+
+/// How many rows of the part `range` run at a step whose first `live` rows (of all) are live,
+/// counted from the part's start: none when none of its rows is live, else its live rows
+/// rounded up to whole [`ROW_BLOCK`]s and at least two of them (as [`row_parts`] cuts parts),
+/// at most the part. So a live row meets its matmul in the same tiles, and gets the same bits,
+/// for any split and any number of live rows.
+fn rows_to_run(range: &std::ops::Range<usize>, live: usize) -> usize {
+    if live <= range.start {
+        return 0;
+    }
+    (live - range.start)
+        .next_multiple_of(ROW_BLOCK)
+        .max(2 * ROW_BLOCK)
+        .min(range.len())
+}
 
 /// Runs `run` on every job: the first on this thread, the others on scoped threads, all joined
 /// before returning.
@@ -227,22 +249,27 @@ struct ForwardRows<'a> {
 }
 
 impl ForwardRows<'_> {
-    fn run(mut self, gi: &[f32], w_hh: HostMatrix<'_>, b_hh: &[f32], rows: usize, steps: usize) {
+    fn run(mut self, gi: &[f32], w_hh: HostMatrix<'_>, b_hh: &[f32], step_rows: &StepRows) {
         let (hidden, three_h) = (w_hh.rows, w_hh.cols);
-        let m = self.range.len();
+        let rows = step_rows.rows();
         let mut scratch = [(); 4].map(|_| vec![0.0f32; hidden]);
-        let mut gh = vec![0.0f32; m * three_h]; // [m, 3H], rewritten every step
+        let mut gh = vec![0.0f32; self.range.len() * three_h]; // [m, 3H], rewritten every step
         let arch = pulp::Arch::new();
-        for s in 0..steps {
+        for s in 0..step_rows.steps() {
+            let m = rows_to_run(&self.range, step_rows.live(s));
+            if m == 0 {
+                continue;
+            }
             let (done, rest) = self.h.split_at_mut(s + 1);
-            let h_prev: &[f32] = done[s]; // [m, H]
-            let h_next = &mut rest[0]; // [m, H]
-            w_hh.left_multiply(h_prev, m, &mut gh); // [m, 3H]
-            let gi_s =
-                &gi[(s * rows + self.range.start) * three_h..(s * rows + self.range.end) * three_h]; // [m, 3H]
+            let h_prev: &[f32] = &done[s][..m * hidden]; // [m, H]
+            let h_next = &mut rest[0][..m * hidden]; // [m, H]
+            let gh = &mut gh[..m * three_h]; // [m, 3H]
+            w_hh.left_multiply(h_prev, m, gh);
+            let first = s * rows + self.range.start;
+            let gi_s = &gi[first * three_h..(first + m) * three_h]; // [m, 3H]
             arch.dispatch(ForwardGates {
                 gi: gi_s,
-                gh: &gh,
+                gh,
                 b_hh,
                 h_prev,
                 h_next,
@@ -381,12 +408,15 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
         .map(|((range, dgi), dgh)| BackwardRows { range, dgi, dgh })
         .collect();
     run_parts(jobs, |job| job.run(tape, dh_out, w_t));
-    // dW_hh = Σ_s h_{s}ᵀ dgh_s: one [H, S·R]·[S·R, 3H] matmul; db_hh = Σ rows of dgh.
+    // dW_hh = Σ_s h_{s}ᵀ dgh_s over the live rows: one [H, L]·[L, 3H] matmul (L = Σ live_s:
+    // the other rows' dgh is zero); db_hh = Σ rows of dgh.
+    let live = tape.live.total_live();
     let h_prev_all = Tensor::<2>::from_data(
-        TensorData::new(tape.h[..steps * step_len].to_vec(), [steps * rows, hd]),
+        TensorData::new(tape.live.pack(&tape.h[..steps * step_len], hd), [live, hd]),
         &device,
-    ); // [S·R, H]
-    let dgh_t = Tensor::<2>::from_data(TensorData::new(dgh, [steps * rows, three_h]), &device); // [S·R, 3H]
+    ); // [L, H]
+    let dgh = tape.live.pack(&dgh, three_h);
+    let dgh_t = Tensor::<2>::from_data(TensorData::new(dgh, [live, three_h]), &device); // [L, 3H]
     let w_grad = h_prev_all.transpose().matmul(dgh_t.clone()); // [H, 3H]
     let b_grad = dgh_t.sum_dim(0).reshape([three_h]); // [3H]
     GruGrads {
@@ -409,11 +439,17 @@ impl BackwardRows<'_> {
     fn run(mut self, tape: &GruTape, dh_out: &[f32], w_t: HostMatrix<'_>) {
         let (rows, hd, steps) = (tape.rows, tape.hidden, tape.steps);
         let step_len = rows * hd;
-        let m = self.range.len();
-        let mut carry = vec![0.0f32; m * hd]; // dL/dh_{s+1} through the recurrence, [m, H]
-        let mut via_w = vec![0.0f32; m * hd]; // dgh_s · W_hhᵀ, [m, H], rewritten every step
+        let three_h = 3 * hd;
+        let mut carry = vec![0.0f32; self.range.len() * hd]; // dL/dh_{s+1} via the recurrence, [m, H]
+        let mut via_w = vec![0.0f32; self.range.len() * hd]; // dgh_s · W_hhᵀ, [m, H]
         let arch = pulp::Arch::new();
         for s in (0..steps).rev() {
+            // The rows the forward ran (a row not live at s is not live later either, so its
+            // carry is still zero when it first runs here).
+            let m = rows_to_run(&self.range, tape.live.live(s));
+            if m == 0 {
+                continue;
+            }
             let at = s * step_len;
             let h_prev = &tape.h[at..at + step_len]; // [R, H]
             arch.dispatch(BackwardGates {
@@ -425,13 +461,14 @@ impl BackwardRows<'_> {
                 gh_n: &tape.gh_n[at..at + step_len],
                 h_prev,
                 dh_out: &dh_out[at..at + step_len],
-                carry: &mut carry,
-                dgi: self.dgi[s],
-                dgh: self.dgh[s],
+                carry: &mut carry[..m * hd],
+                dgi: &mut self.dgi[s][..m * three_h],
+                dgh: &mut self.dgh[s][..m * three_h],
             });
             if s > 0 {
-                w_t.left_multiply(self.dgh[s], m, &mut via_w); // [m, H]
-                for (c, v) in carry.iter_mut().zip(&via_w) {
+                let via_w = &mut via_w[..m * hd];
+                w_t.left_multiply(&self.dgh[s][..m * three_h], m, via_w); // [m, H]
+                for (c, v) in carry.iter_mut().zip(via_w.iter()) {
                     *c += v;
                 }
             }
@@ -626,14 +663,13 @@ pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
     (w, b)
 }
 
-/// The hidden states of `agent`'s GRU over `steps` steps of `rows` rows, without gradient,
-/// the rows split over `threads` threads: `gi_all` `[steps·rows, 3H]` (plain device) →
-/// `[steps·rows, H]`.
+/// The hidden states of `agent`'s GRU over the steps of `step_rows` (their live rows; the
+/// others are 0), without gradient, the rows split over `threads` threads: `gi_all`
+/// `[S·R, 3H]` (plain device) → `[S·R, H]`.
 pub fn hidden_states(
     agent: &RnnAgent,
     gi_all: Tensor<2>,
-    rows: usize,
-    steps: usize,
+    step_rows: &StepRows,
     threads: usize,
 ) -> Tensor<2> {
     let device = gi_all.device();
@@ -642,9 +678,10 @@ pub fn hidden_states(
         .try_into_vec::<f32>()
         .expect("f32 tensor");
     let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh);
-    let tape = forward(&gi, &w_hh, &b_hh, rows, steps, false, threads);
+    let tape = forward(&gi, &w_hh, &b_hh, step_rows, false, threads);
+    let rows = step_rows.steps() * step_rows.rows();
     Tensor::<2>::from_data(
-        TensorData::new(tape.outputs().to_vec(), [steps * rows, agent.hidden_dim]),
+        TensorData::new(tape.outputs().to_vec(), [rows, agent.hidden_dim]),
         &device,
     )
 }
@@ -684,12 +721,11 @@ impl Recurrence {
     pub fn forward(
         agent: &RnnAgent,
         gi_all: Tensor<2>,
-        rows: usize,
-        steps: usize,
+        step_rows: &StepRows,
         threads: usize,
         ad: &Device,
     ) -> Self {
-        Self::forward_from(agent, gi_all, rows, steps, threads, ad, None)
+        Self::forward_from(agent, gi_all, step_rows, threads, ad, None)
     }
 
     /// [`forward`](Self::forward) from the initial hidden state `h0` (`[rows, H]`, a constant:
@@ -697,33 +733,32 @@ impl Recurrence {
     pub fn forward_from(
         agent: &RnnAgent,
         gi_all: Tensor<2>,
-        rows: usize,
-        steps: usize,
+        step_rows: &StepRows,
         threads: usize,
         ad: &Device,
         h0: Option<&[f32]>,
     ) -> Self {
         let gi = gi_all.clone().detach().without_autodiff();
-        let mut recurrence = Self::forward_plain(agent, gi, rows, steps, threads, ad, h0);
+        let gi = gi.into_data().try_into_vec::<f32>().expect("f32 tensor");
+        let mut recurrence = Self::forward_plain(agent, &gi, step_rows, threads, ad, h0);
         recurrence.gi_all = Some(gi_all);
         recurrence
     }
 
-    /// [`forward_from`](Self::forward_from) for input gates `gi` `[steps·rows, 3H]` on the
-    /// plain device: [`backward_to_gates`](Self::backward_to_gates) then hands back `dL/dgi`
-    /// for the caller's own input-side backward.
+    /// [`forward_from`](Self::forward_from) for input gates `gi` `[steps·rows, 3H]` (flattened,
+    /// plain): [`backward_to_gates`](Self::backward_to_gates) or
+    /// [`backward_from_hidden`](Self::backward_from_hidden) then hands back `dL/dgi` for the
+    /// caller's own input-side backward.
     pub fn forward_plain(
         agent: &RnnAgent,
-        gi: Tensor<2>,
-        rows: usize,
-        steps: usize,
+        gi: &[f32],
+        step_rows: &StepRows,
         threads: usize,
         ad: &Device,
         h0: Option<&[f32]>,
     ) -> Self {
         let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh); // [H, 3H], [3H]
-        let gi = gi.into_data().try_into_vec::<f32>().expect("f32 tensor");
-        let tape = forward_from(&gi, &w_hh, &b_hh, rows, steps, true, threads, h0);
+        let tape = forward_from(gi, &w_hh, &b_hh, step_rows, true, threads, h0);
         Self {
             gi_all: None,
             h_leaf: std::sync::OnceLock::new(),
@@ -919,7 +954,7 @@ mod tests {
         let c = case(1);
         let device = Device::flex().autodiff();
         let (w, b) = plain_weights(&c.cell);
-        let tape = forward(&c.gi, &w, &b, c.rows, c.steps, false, 1);
+        let tape = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), false, 1);
         let three_h = 3 * c.hidden;
         let mut h = Tensor::<2>::zeros([c.rows, c.hidden], &device);
         let mut expected = vec![];
@@ -963,7 +998,7 @@ mod tests {
             let want_b = to_vec(cell.hh.bias.as_ref().unwrap().val().grad(&grads).unwrap());
 
             let (w, b) = plain_weights(&c.cell);
-            let tape = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
+            let tape = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), true, 1);
             let got = backward(&tape, &c.readout, &w, 1);
             for (name, got, want) in [
                 ("gi", got.gi.clone(), want_gi),
@@ -985,8 +1020,8 @@ mod tests {
     fn forward_without_record_keeps_only_h() {
         let c = case(4);
         let (w, b) = plain_weights(&c.cell);
-        let full = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
-        let lean = forward(&c.gi, &w, &b, c.rows, c.steps, false, 1);
+        let full = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), true, 1);
+        let lean = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), false, 1);
         assert_eq!(full.h, lean.h);
         assert!(lean.r.is_empty() && !full.r.is_empty());
         assert!(full.h[..c.rows * c.hidden].iter().all(|&x| x == 0.0));
@@ -1015,11 +1050,18 @@ mod tests {
         ] {
             let c = case_sized(5, rows, steps, hidden);
             let (w, b) = plain_weights(&c.cell);
-            let one = forward(&c.gi, &w, &b, c.rows, c.steps, true, 1);
+            let one = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), true, 1);
             let g1 = backward(&one, &c.readout, &w, 1);
             for threads in [2, 3, 5, rows + 4] {
                 let what = |x: &str| format!("{x}, {rows} rows, {threads} threads");
-                let many = forward(&c.gi, &w, &b, c.rows, c.steps, true, threads);
+                let many = forward(
+                    &c.gi,
+                    &w,
+                    &b,
+                    &StepRows::full(c.rows, c.steps),
+                    true,
+                    threads,
+                );
                 same(&many.h, &one.h, &what("h"));
                 for (x, y) in [(&many.r, &one.r), (&many.z, &one.z), (&many.n, &one.n)] {
                     same(x, y, &what("gates"));
@@ -1031,6 +1073,64 @@ mod tests {
                 same(&to_vec(g.b_hh), &to_vec(g1.b_hh.clone()), &what("db_hh"));
             }
         }
+    }
+
+    /// A step's rows from `live` (of `rows`) on, zeroed: the loss of a batch whose padding
+    /// starts there.
+    fn zero_after(v: &mut [f32], live: &StepRows, width: usize) {
+        let step_len = live.rows() * width;
+        for (s, step) in v.chunks_mut(step_len).enumerate() {
+            step[live.live(s) * width..].fill(0.0);
+        }
+    }
+
+    /// Running only the live rows changes nothing on them: the same bits for h and dgi as the
+    /// run over every row (whose padding rows get no loss), `dW_hh` to rounding (it sums fewer
+    /// rows), and for any thread split.
+    #[test]
+    fn live_rows_give_the_full_runs_values() {
+        for (rows, live) in [
+            (3, vec![3, 2, 2, 1, 0]),
+            (160, vec![160, 150, 97, 40, 3, 0]),
+            (100, vec![100, 100, 64, 33, 33, 1]),
+        ] {
+            let steps = live.len();
+            let live = StepRows::new(rows, live);
+            let mut c = case_sized(6, rows, steps, 16);
+            zero_after(&mut c.readout, &live, c.hidden);
+            let (w, b) = plain_weights(&c.cell);
+            let full = forward(&c.gi, &w, &b, &StepRows::full(rows, steps), true, 1);
+            let g_full = backward(&full, &c.readout, &w, 1);
+            for threads in [1, 2, 3] {
+                let tape = forward(&c.gi, &w, &b, &live, true, threads);
+                let g = backward(&tape, &c.readout, &w, threads);
+                let (mut h_full, mut h) = (full.outputs().to_vec(), tape.outputs().to_vec());
+                zero_after(&mut h_full, &live, c.hidden);
+                zero_after(&mut h, &live, c.hidden);
+                assert_eq!(h, h_full, "{rows} rows, {threads} threads: h");
+                let (mut dgi_full, mut dgi) = (g_full.gi.clone(), g.gi.clone());
+                zero_after(&mut dgi_full, &live, 3 * c.hidden);
+                zero_after(&mut dgi, &live, 3 * c.hidden);
+                assert_eq!(dgi, dgi_full, "{rows} rows, {threads} threads: dgi");
+                let want = to_vec(g_full.w_hh.clone());
+                let scale = want.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+                let err = max_abs_diff(&to_vec(g.w_hh), &want);
+                assert!(scale > 1e-3 && err <= 1e-5 * scale, "dW_hh: max |Δ| {err}");
+                let err = max_abs_diff(&to_vec(g.b_hh), &to_vec(g_full.b_hh.clone()));
+                assert!(err <= 1e-5 * scale, "db_hh: max |Δ| {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn live_rows_run_in_whole_blocks_from_their_part() {
+        assert_eq!(rows_to_run(&(0..160), 160), 160);
+        assert_eq!(rows_to_run(&(0..160), 97), 112);
+        assert_eq!(rows_to_run(&(0..160), 3), 32);
+        assert_eq!(rows_to_run(&(0..20), 3), 20);
+        assert_eq!(rows_to_run(&(80..160), 97), 32);
+        assert_eq!(rows_to_run(&(80..160), 80), 0);
+        assert_eq!(rows_to_run(&(0..160), 0), 0);
     }
 
     #[test]

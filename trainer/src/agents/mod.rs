@@ -9,12 +9,16 @@
 //!   vectorisable gate functions of [`fast_math`].
 //! - [`input_side`]: the same for everything before the recurrence (the intention encoder,
 //!   `fc1`, the GRU's input gates), its backward on both cores.
+//! - [`step_rows`]: which rows of each step are live (not padding after an episode's end), so
+//!   that the fast path computes only those.
 
 pub mod fast_math;
 pub mod gru_sequence;
 pub mod input;
 pub mod input_side;
 pub mod rnn_agent;
+pub mod step_rows;
 
 pub use input::AgentInputSpec;
 pub use rnn_agent::{GruCell, RnnAgent};
+pub use step_rows::StepRows;

@@ -21,8 +21,8 @@
 //! Their gradients are zero too (each row of the softmax Jacobian sums to zero), so `G` and `u`
 //! carry the whole gradient of `W_ζ`, `b_ζ`, `W_q`, `W_k`.
 //!
-//! Padded steps (`filled = 0`) are skipped: their loss terms are multiplied by 0 in the
-//! reference, so they contribute exactly nothing there either.
+//! Padded steps (`filled = 0`) are left out before anything runs: their loss terms are
+//! multiplied by 0 in the reference, so they contribute exactly nothing there either.
 
 use burn::module::Param;
 use burn::nn::Linear;
@@ -292,6 +292,34 @@ struct Rows<'a> {
 }
 
 impl AuxBatch {
+    /// This batch's filled groups only, and their indices among its groups.
+    fn filled_groups(self, dh: usize, de: usize) -> (AuxBatch, Vec<usize>) {
+        let n = self.n_agents;
+        let kept: Vec<usize> = (0..self.filled.len())
+            .filter(|&g| self.filled[g] != 0.0)
+            .collect();
+        if kept.len() == self.filled.len() || kept.is_empty() {
+            // Nothing to leave out, or nothing filled (then every group, contributing zero).
+            let all = (0..self.filled.len()).collect();
+            return (self, all);
+        }
+        fn gather<T: Copy>(v: &[T], kept: &[usize], group_len: usize) -> Vec<T> {
+            kept.iter()
+                .flat_map(|&g| v[g * group_len..(g + 1) * group_len].iter().copied())
+                .collect()
+        }
+        let batch = AuxBatch {
+            hidden: gather(&self.hidden, &kept, n * dh),
+            obs_embedding: gather(&self.obs_embedding, &kept, n * de),
+            intention: gather(&self.intention, &kept, n * de),
+            filled: gather(&self.filled, &kept, 1),
+            dead: self.dead.as_ref().map(|d| gather(d, &kept, n)),
+            filled_steps: self.filled_steps,
+            n_agents: n,
+        };
+        (batch, kept)
+    }
+
     /// The groups `g` (rows `g.start·n .. g.end·n`).
     fn groups(&self, g: std::ops::Range<usize>, dh: usize, de: usize) -> Rows<'_> {
         let n = self.n_agents;
@@ -348,10 +376,20 @@ pub fn run(
     threads: usize,
 ) -> AuxOutput {
     let (dh, de, n) = (w.hidden_dim, w.embed_dim, batch.n_agents);
-    let rows = batch.hidden.len() / dh;
-    let groups = rows / n;
-    assert_eq!(groups * n, rows, "rows must be whole groups of n agents");
-    assert_eq!(batch.filled.len(), groups, "one filled flag per group");
+    let all_rows = batch.hidden.len() / dh;
+    assert_eq!(
+        (all_rows / n) * n,
+        all_rows,
+        "rows must be whole groups of n agents"
+    );
+    assert_eq!(
+        batch.filled.len(),
+        all_rows / n,
+        "one filled flag per group"
+    );
+    // The filled groups only: a padded group adds nothing, and its rows' products are skipped.
+    let (batch, kept) = batch.filled_groups(dh, de);
+    let groups = kept.len();
     let s = 1.0 / (de as f32).sqrt();
     let denom = batch.filled_steps.max(1.0) * n as f32;
     let weights = LossWeights {
@@ -432,12 +470,20 @@ pub fn run(
     let contra = (w_contra > 0.0).then(|| (contra_sum / denom as f64) as f32);
     let weighted =
         info.map_or(0.0, |v| v * cfg.lambda_info) + contra.map_or(0.0, |v| v * cfg.lambda_contra);
+    // Back to every group's rows (zero in the padded ones).
+    let scatter = |v: Vec<f32>| {
+        let mut all = vec![0.0f32; all_rows * de];
+        for (&g, d) in kept.iter().zip(v.chunks_exact(n * de)) {
+            all[g * n * de..(g + 1) * n * de].copy_from_slice(d);
+        }
+        all
+    };
     AuxOutput {
         info,
         contra,
         weighted,
-        d_obs_embedding: d_obs,
-        d_intention: d_int,
+        d_obs_embedding: scatter(d_obs),
+        d_intention: scatter(d_int),
         grads: AuxGrads {
             w_zeta: dwz,
             b_zeta: dbz,

@@ -196,10 +196,13 @@ impl ReplayBuffer {
         self.episodes.len() >= batch_size
     }
 
-    /// `batch_size` distinct episodes, uniformly at random.
+    /// `batch_size` distinct episodes, uniformly at random, longest first (equal lengths in
+    /// the order drawn): so the rows still running at a step are a prefix of the step's rows,
+    /// and the learner skips the padding after them (`agents::StepRows`).
     pub fn sample<R: Rng>(&self, batch_size: usize, rng: &mut R) -> EpisodeBatch {
         let picked = rand::seq::index::sample(rng, self.episodes.len(), batch_size);
-        let episodes: Vec<&Episode> = picked.iter().map(|i| &self.episodes[i]).collect();
+        let mut episodes: Vec<&Episode> = picked.iter().map(|i| &self.episodes[i]).collect();
+        episodes.sort_by_key(|e| std::cmp::Reverse(e.len)); // stable
         EpisodeBatch::from_episodes(self.shape, &episodes)
     }
 
@@ -349,6 +352,12 @@ pub(crate) mod tests {
         let batch = buf.sample(6, &mut rng_for(0, 0));
         assert_eq!(batch.b, 6);
         assert_eq!(batch.t, *batch.lens.iter().max().unwrap());
+        assert!(
+            batch.lens.windows(2).all(|w| w[0] >= w[1]),
+            "longest first: {:?}",
+            batch.lens
+        );
+        assert!(batch.lens[0] > batch.lens[5], "a mix of lengths");
         let mut ids: Vec<usize> = (0..6)
             .map(|i| batch.state[i * (batch.t + 1)] as usize)
             .collect();

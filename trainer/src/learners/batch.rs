@@ -2,13 +2,18 @@
 
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 
-use crate::agents::AgentInputSpec;
+use crate::agents::{AgentInputSpec, StepRows};
 use crate::components::{EpisodeBatch, StateNorm};
 
 /// A sampled batch as time-major tensors.
 pub(crate) struct BatchTensors {
     /// `[(T+1)·B·n, d_in]` plain.
     pub(crate) inputs_all: Tensor<2>,
+    /// The live rows of every unroll step ([`StepRows`]: the episodes come longest first from
+    /// the replay buffer).
+    pub(crate) live: StepRows,
+    /// The live rows of `inputs_all`, packed: `[L, d_in]` plain (L = `live.total_live()`).
+    pub(crate) inputs_live: Tensor<2>,
     /// The autodiff device, where [`input_step`](Self::input_step) puts a step's inputs.
     ad: Device,
     /// T + 1.
@@ -78,6 +83,11 @@ impl BatchTensors {
                 }
             }
         }
+        let live = StepRows::of_episodes(&batch.lens, n, t + 1);
+        let inputs_live = Tensor::from_data(
+            TensorData::new(live.pack(&inputs, d), [live.total_live(), d]),
+            plain,
+        );
         let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
         let mut actions = vec![0i64; t * b * n]; // [T, B, n]
         let mut mask = vec![0.0f32; t * b]; // [T, B]
@@ -115,6 +125,8 @@ impl BatchTensors {
         };
         Self {
             inputs_all,
+            live,
+            inputs_live,
             ad: ad.clone(),
             steps: t + 1,
             actions: Tensor::from_data(TensorData::new(actions, [t, b, n, 1]), plain),

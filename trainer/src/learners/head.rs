@@ -476,29 +476,51 @@ pub(crate) fn update(
             masked_argmax(tq, un).1
         };
     }
-    let parts = row_pieces(mix_rows, ROW_BLOCK);
-    let states_at = |r: &std::ops::Range<usize>, step_offset: usize| {
-        &batch.states[(r.start + step_offset) * s_dim..(r.end + step_offset) * s_dim]
+    // Both mixers run on the episodes' own steps only (t < len: the filled rows), F of the
+    // T·B (time-major order): a padded row's Q_tot enters no loss, and its bootstrap value no
+    // target (TD(λ) reads an episode's own later steps).
+    let filled: Vec<usize> = (0..mix_rows).filter(|&r| r / b < ep.lens[r % b]).collect();
+    let gather = |src: &[f32], width: usize, step_offset: usize| -> Vec<f32> {
+        let mut out = Vec::with_capacity(filled.len() * width);
+        for &r in &filled {
+            let at = (r + step_offset) * width;
+            out.extend_from_slice(&src[at..at + width]);
+        }
+        out
     };
-    let next_tot: Vec<f32> = on_pieces(&parts, threads, |r| {
+    let (chosen, next_q) = (gather(&chosen, n, 0), gather(&next_q, n, 0)); // [F, n]
+    let (states, next_states) = (
+        gather(batch.states, s_dim, 0),
+        gather(batch.states, s_dim, b),
+    ); // [F, S]
+    let mask = gather(batch.mask, 1, 0); // [F]
+    let parts = row_pieces(filled.len(), ROW_BLOCK);
+    // A piece's rows of a `[F, width]` buffer.
+    let span = |r: &std::ops::Range<usize>, width: usize| r.start * width..r.end * width;
+    let next_tot_filled: Vec<f32> = on_pieces(&parts, threads, |r| {
         target
-            .forward(&next_q[r.start * n..r.end * n], states_at(&r, b), false)
+            .forward(&next_q[span(&r, n)], &next_states[span(&r, s_dim)], false)
             .0
     })
-    .concat(); // [T·B]
+    .concat(); // [F]
+    let mut next_tot = vec![0.0f32; mix_rows]; // [T·B], 0 where not filled
+    for (&r, &v) in filled.iter().zip(&next_tot_filled) {
+        next_tot[r] = v;
+    }
     let targets = td_lambda_targets_time_major(ep, &next_tot, settings.gamma, settings.td_lambda);
-    let target_sum = targets.iter().sum();
+    let targets = gather(&targets, 1, 0); // [F]
+    let target_sum = targets.iter().zip(&mask).map(|(y, m)| y * m).sum();
 
     let outs = on_pieces(&parts, threads, |r| {
-        let q = &chosen[r.start * n..r.end * n];
-        let states = states_at(&r, 0);
+        let q = &chosen[span(&r, n)];
+        let states = &states[span(&r, s_dim)];
         let (y, pass) = online.mixer.forward(q, states, true);
         let (mut loss, mut td_abs, mut q_taken) = (0.0f32, 0.0f32, 0.0f32);
         let dy: Vec<f32> = y
             .iter()
             .enumerate()
             .map(|(k, &y)| {
-                let m = batch.mask[r.start + k];
+                let m = mask[r.start + k];
                 let td = (y - targets[r.start + k]) * m;
                 loss += td * td;
                 td_abs += td.abs();
@@ -517,8 +539,10 @@ pub(crate) fn update(
             ),
         }; // [r, n]
            // fc2: dL/dh = dL/dQ(a) · W[:, a];  dW[:, a] += dL/dQ(a) · h;  db[a] += dL/dQ(a).
-        let agent_rows = r.start * n..r.end * n;
-        let mut d_hidden = vec![0.0f32; agent_rows.len() * hd];
+        let agent_rows = filled[r.clone()]
+            .iter()
+            .flat_map(|&row| row * n..(row + 1) * n);
+        let mut d_hidden = vec![0.0f32; r.len() * n * hd]; // [r·n, H]
         let mut w_q = vec![0.0f32; hd * a];
         let mut b_q = vec![0.0f32; a];
         for (k, row) in agent_rows.enumerate() {
@@ -545,11 +569,17 @@ pub(crate) fn update(
         }
     });
 
-    let mut d_hidden = Vec::with_capacity(all_rows * hd);
+    // dL/dh of the filled rows' agents, scattered back to [(T+1)·B·n, H]: zero elsewhere (the
+    // padding and the last step's states feed no loss).
+    let mut d_hidden = vec![0.0f32; all_rows * hd];
+    let mut filled_rows = filled.iter();
     let (mut loss, mut td_abs, mut q_taken) = (0.0f32, 0.0f32, 0.0f32);
     let mut grads: Option<HeadGrads> = None;
     for out in outs {
-        d_hidden.extend_from_slice(&out.d_hidden);
+        for d in out.d_hidden.chunks_exact(n * hd) {
+            let row = *filled_rows.next().expect("a filled row per piece row");
+            d_hidden[row * n * hd..(row + 1) * n * hd].copy_from_slice(d);
+        }
         loss += out.loss;
         td_abs += out.td_abs;
         q_taken += out.q_taken;
@@ -567,7 +597,6 @@ pub(crate) fn update(
             }
         });
     }
-    d_hidden.resize(all_rows * hd, 0.0); // the last step's states feed no loss
     HeadUpdate {
         d_hidden,
         grads: grads.expect("at least one row piece"),

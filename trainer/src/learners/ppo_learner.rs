@@ -39,7 +39,7 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use crate::agents::gru_sequence::{self, Recurrence};
-use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::agents::{AgentInputSpec, RnnAgent, StepRows};
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeBatch};
 
@@ -404,7 +404,7 @@ fn unroll_plain(
     keep_hidden: bool,
 ) -> (Vec<f32>, Vec<f32>) {
     let gi = net.rnn.ih.forward(relu(net.fc1.forward(x))); // [steps·rows, 3H]
-    let h = gru_sequence::hidden_states(net, gi, rows, steps, threads); // [steps·rows, H]
+    let h = gru_sequence::hidden_states(net, gi, &StepRows::full(rows, steps), threads); // [steps·rows, H]
     let out = net
         .fc2
         .forward(h.clone())
@@ -663,6 +663,7 @@ impl PpoLearner {
         let nets = self.nets.take().expect("networks present");
         let cfg = self.cfg;
         let (rows, steps, decisions) = (mb.rows, mb.steps, mb.decisions);
+        let live = StepRows::full(rows, steps);
         let masked_mean = |x: Tensor<1>| (x * mb.mask.clone()).sum() / mb.mask_sum; // [1]
 
         // Actor: clipped surrogate and entropy bonus.
@@ -672,7 +673,7 @@ impl PpoLearner {
             .ih
             .forward(relu(actor.fc1.forward(mb.actor_x.clone()))); // [steps·rows, 3H]
         let h0 = mb.actor_h0.as_deref();
-        let rec = Recurrence::forward_from(actor, gi, rows, steps, self.threads, &self.ad, h0);
+        let rec = Recurrence::forward_from(actor, gi, &live, self.threads, &self.ad, h0);
         let logits = actor.fc2.forward(rec.hidden()).narrow(0, 0, decisions); // [T·rows, A]
         let logp_all = masked_log_probs(logits, mb.unavail.clone()); // [T·rows, A]
         let logp = logp_all
@@ -719,7 +720,7 @@ impl PpoLearner {
             .ih
             .forward(relu(critic.fc1.forward(mb.critic_x.clone()))); // [steps·rows, 3H]
         let h0 = mb.critic_h0.as_deref();
-        let rec = Recurrence::forward_from(critic, gi, rows, steps, self.threads, &self.ad, h0);
+        let rec = Recurrence::forward_from(critic, gi, &live, self.threads, &self.ad, h0);
         let values = critic
             .fc2
             .forward(rec.hidden())

@@ -485,16 +485,25 @@ impl QLearner {
         ad: &Device,
     ) -> (OnlineBackward, Option<AuxJob>) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
-        let (input_side, gi_all) = InputSide::forward(agent, bt.inputs_all.clone()); // [(T+1)·B·n, 3H]
-        let intention = input_side.intention();
-        let recurrence = Recurrence::forward_plain(agent, gi_all, rows, t1, threads, ad, None);
+        let live = &bt.live;
+        // The input side over the live rows only (L of them), the GRU over their padded layout.
+        let (input_side, gi_live) = InputSide::forward(agent, bt.inputs_live.clone()); // [L, 3H]
+        let gi_all = live.unpack(&plain_values(gi_live), 3 * hd, t1); // [(T+1)·B·n, 3H]
+        let intention = input_side.intention(); // [L, d_e] each
+        let recurrence = Recurrence::forward_plain(agent, &gi_all, live, threads, ad, None);
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
         let job = match (teacher, intention) {
             (Some((modules, cfg)), Some((obs_embedding, l))) => {
-                // The teacher reads the decision steps 0..T (the last observation is not one).
-                let first_t = |x: Tensor<2>| x.narrow(0, 0, (t1 - 1) * rows);
-                let (obs_embedding, l) = (first_t(obs_embedding), first_t(l)); // [T·B·n, d_e]
+                // The teacher reads the decision steps 0..T (the last observation is not one),
+                // padded: `[T·B·n, d_e]` each.
+                let decisions = live.first_steps(t1 - 1);
+                let first_t = |x: Tensor<2>| {
+                    let d_e = x.dims()[1];
+                    let packed = x.narrow(0, 0, decisions.total_live());
+                    live.unpack(&plain_values(packed), d_e, t1 - 1)
+                };
+                let (obs_embedding, l) = (first_t(obs_embedding), first_t(l));
                 let dead = cfg.teacher_mask_dead.then(|| {
                     let d_in = bt.inputs_all.dims()[1];
                     let inputs = plain_values(bt.inputs_all.clone());
@@ -506,8 +515,8 @@ impl QLearner {
                 }); // [T·B·n]
                 let batch = AuxBatch {
                     hidden: recurrence.tape_hidden()[..(t1 - 1) * rows * hd].to_vec(),
-                    obs_embedding: plain_values(obs_embedding),
-                    intention: plain_values(l),
+                    obs_embedding,
+                    intention: l,
                     filled: plain_values(bt.mask.clone()),
                     dead,
                     filled_steps: bt.mask_sum,
@@ -540,10 +549,13 @@ impl QLearner {
         threads: usize,
     ) -> Tensor<4> {
         let (t1, rows) = (bt.steps, b * n);
-        let (y_all, _) = agent.fc1_of_input(bt.inputs_all.clone()); // [(T+1)·B·n, H]
-        let y_all = relu(y_all); // [(T+1)·B·n, H]
-        let gi_all = agent.rnn.ih.forward(y_all); // [(T+1)·B·n, 3H]
-        let h_all = gru_sequence::hidden_states(agent, gi_all, rows, t1, threads); // [(T+1)·B·n, H]
+        let (y_live, _) = agent.fc1_of_input(bt.inputs_live.clone()); // [L, H]
+        let gi_live = agent.rnn.ih.forward(relu(y_live)); // [L, 3H]
+        let three_h = gi_live.dims()[1];
+        let device = gi_live.device();
+        let gi_all = bt.live.unpack(&plain_values(gi_live), three_h, t1);
+        let gi_all = Tensor::from_data(TensorData::new(gi_all, [t1 * rows, three_h]), &device); // [(T+1)·B·n, 3H]
+        let h_all = gru_sequence::hidden_states(agent, gi_all, &bt.live, threads); // [(T+1)·B·n, H], 0 where not live
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
@@ -697,10 +709,23 @@ impl QLearner {
                     }
                 };
                 let aux_out = aux.map(PendingAux::finish);
-                let aux_grads = aux_out.as_ref().map(|out| AuxInputGrads {
-                    d_obs_embedding: &out.d_obs_embedding,
-                    d_intention: &out.d_intention,
+                // The input side ran on the live rows: its gradients packed the same way.
+                let d_e = online
+                    .aps
+                    .as_ref()
+                    .zip(self.aps.as_ref())
+                    .map_or(0, |(_, c)| c.embed_dim);
+                let aux_live = aux_out.as_ref().map(|out| {
+                    (
+                        bt.live.pack(&out.d_obs_embedding, d_e),
+                        bt.live.pack(&out.d_intention, d_e),
+                    )
                 });
+                let aux_grads = aux_live.as_ref().map(|(o, l)| AuxInputGrads {
+                    d_obs_embedding: o,
+                    d_intention: l,
+                });
+                let d_gates = bt.live.pack(&d_gates, 3 * online.agent.hidden_dim);
                 input_side
                     .backward(d_gates, aux_grads, threads)
                     .register(&online.agent, &mut grads);
@@ -817,7 +842,11 @@ impl QLearner {
         let next_tot = plain_values(next_tot); // [T, B]
         let targets_tm =
             td_lambda_targets_time_major(batch, &next_tot, self.cfg.gamma, self.cfg.td_lambda); // [T, B]
-        let target_sum: f32 = targets_tm.iter().sum();
+        let target_sum: f32 = targets_tm
+            .iter()
+            .zip(&bt.host.mask)
+            .map(|(y, m)| y * m)
+            .sum();
         let targets = Tensor::<1>::from_data(TensorData::new(targets_tm, [t * b]), &self.plain);
 
         // Masked MSE.
@@ -1019,21 +1048,28 @@ mod tests {
 
     /// The fast path (hand-written BPTT) and the per-op autodiff unroll give the same updates:
     /// three consecutive updates of QMIX and of APS (with dead-agent masking), on a batch with a
-    /// padded episode.
+    /// padded episode and on one sorted longest first, whose padding the fast path skips.
     #[test]
     fn bptt_update_equals_the_autodiff_unroll() {
+        use crate::agents::StepRows;
         use crate::components::rng_state::rng_for;
-        use crate::test_support::bench_learner;
-        let (c, batch) = small_batch_with_padding(6, 4, 5);
+        use crate::test_support::{bench_learner, synthetic_batch_of_lengths};
+        let (c, padded) = small_batch_with_padding(6, 4, 5);
+        let sorted = synthetic_batch_of_lengths(&c, 6, &[6, 5, 2]);
+        let live = StepRows::of_episodes(&sorted.lens, c.n_agents, c.steps + 1);
+        assert!(live.total_live() < (c.steps + 1) * c.batch * c.n_agents);
         let device = Device::flex();
         let aps = small_aps_config();
-        // QMIX, APS, VDN and QMIX without double-Q targets.
-        for (with_aps, vdn, double_q) in [
+        // QMIX, APS, VDN and QMIX without double-Q targets, on either batch.
+        for ((with_aps, vdn, double_q), batch) in [
             (false, false, true),
             (true, false, true),
             (false, true, true),
             (false, false, false),
-        ] {
+        ]
+        .into_iter()
+        .flat_map(|case| [(case, &padded), (case, &sorted)])
+        {
             let make = |bptt: bool| {
                 let mut l = bench_learner(&c, (16, 8, 16), &device);
                 if with_aps {
@@ -1050,8 +1086,8 @@ mod tests {
             let (mut fast, mut reference) = (make(true), make(false));
             assert_eq!(flat_params(fast.online()), flat_params(reference.online()));
             for update in 0..3 {
-                let a = fast.train(&batch, update);
-                let b = reference.train(&batch, update);
+                let a = fast.train(batch, update);
+                let b = reference.train(batch, update);
                 let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 * y.abs().max(1e-3);
                 for (name, x, y) in [
                     ("loss", a.loss, b.loss),
@@ -1091,10 +1127,12 @@ mod tests {
 #[cfg(test)]
 mod thread_tests {
     use super::*;
-    use crate::test_support::{bench_learner, synthetic_batch, BenchConfig};
+    use crate::test_support::{
+        bench_learner, synthetic_batch, synthetic_batch_of_lengths, BenchConfig,
+    };
 
     /// One update's statistics and parameters do not depend on `threads`, at the trainer's
-    /// GRU size (rows split into 16-row tiles).
+    /// GRU size (rows split into 16-row tiles), with and without padding to skip.
     #[test]
     fn updates_do_not_depend_on_the_thread_count() {
         let c = BenchConfig {
@@ -1106,13 +1144,19 @@ mod thread_tests {
             state_dim: 12,
             ..BenchConfig::default()
         };
-        let batch = synthetic_batch(&c, 3);
+        let full = synthetic_batch(&c, 3);
+        // Longest first, from 6 steps down to 1: the live rows end inside the threads' parts.
+        let lens: Vec<usize> = (0..c.batch).map(|e| 6 - 6 * e / c.batch).collect();
+        let sorted = synthetic_batch_of_lengths(&c, 3, &lens);
         let device = Device::flex();
-        for (nets, aps) in [
+        for ((nets, aps), batch) in [
             ((64, 32, 64), false),
             ((64, 8, 16), false),
             ((64, 8, 16), true),
-        ] {
+        ]
+        .into_iter()
+        .flat_map(|case| [(case, &full), (case, &sorted)])
+        {
             let run = |threads: usize| {
                 let mut l = bench_learner(&c, nets, &device);
                 if aps {
@@ -1123,7 +1167,7 @@ mod thread_tests {
                     l = l.with_aps(cfg, &mut crate::components::rng_state::rng_for(5, 1));
                 }
                 l.threads = threads;
-                (0..3).map(|u| l.train(&batch, u)).collect::<Vec<_>>()
+                (0..3).map(|u| l.train(batch, u)).collect::<Vec<_>>()
             };
             assert_eq!(run(1), run(3), "nets {nets:?}, aps {aps}");
         }

@@ -1,0 +1,161 @@
+//! Which rows of a time-major batch are live at each step: the learner's way of not computing
+//! the padding after an episode's end.
+//!
+//! A batch's episodes are padded to the longest one, and on SMAX-style maps 30–40 % of the
+//! `[T+1, B·n]` rows of an update are that padding (`trainer bench --loop` reports it as
+//! `padded_share`). The replay buffer hands the learner its episodes longest first, so the rows
+//! still running at step `s` are a prefix of the step's rows: [`StepRows`] records that prefix
+//! per step, and the GRU ([`super::gru_sequence`]), the input side and the target unroll
+//! compute only it. [`StepRows::pack`] and [`StepRows::unpack`] convert between the padded
+//! layout `[S, R, width]` and the packed one (every step's live rows, step after step — what
+//! PyTorch calls a packed sequence).
+
+/// The live rows of every step of a `[S, R, …]` time-major batch: the first `live[s]` of the
+/// step's `R` rows.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepRows {
+    rows: usize,
+    live: Vec<usize>,
+}
+
+impl StepRows {
+    /// Every row of every step live (no padding skipped).
+    pub fn full(rows: usize, steps: usize) -> Self {
+        Self {
+            rows,
+            live: vec![rows; steps],
+        }
+    }
+
+    /// The first `live[s]` of `rows` rows live at step `s`.
+    ///
+    /// # Panics
+    /// If a step has more live rows than rows.
+    pub fn new(rows: usize, live: Vec<usize>) -> Self {
+        assert!(
+            live.iter().all(|&l| l <= rows),
+            "a step cannot have more live rows than rows"
+        );
+        Self { rows, live }
+    }
+
+    /// The live rows of the `S + 1` unroll steps of a batch of episodes of lengths `lens`
+    /// (`R = B·n_agents`, episode-major within a step): step `s` runs an episode while
+    /// `s ≤ len` (its last observation included, which the TD target bootstraps from), so the
+    /// live prefix ends after the last such episode — all of them when the episodes are not
+    /// sorted, only those running when they are longest first.
+    pub fn of_episodes(lens: &[usize], n_agents: usize, steps: usize) -> Self {
+        let live = (0..steps)
+            .map(|s| {
+                let last = lens.iter().rposition(|&len| s <= len);
+                last.map_or(0, |e| (e + 1) * n_agents)
+            })
+            .collect();
+        Self::new(lens.len() * n_agents, live)
+    }
+
+    /// Rows per step R.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Steps S.
+    pub fn steps(&self) -> usize {
+        self.live.len()
+    }
+
+    /// Live rows of step `s`.
+    pub fn live(&self, s: usize) -> usize {
+        self.live[s]
+    }
+
+    /// Live rows over all steps (the packed layout's height).
+    pub fn total_live(&self) -> usize {
+        self.live.iter().sum()
+    }
+
+    /// The same steps cut to the first `steps`.
+    pub fn first_steps(&self, steps: usize) -> Self {
+        Self::new(self.rows, self.live[..steps.min(self.live.len())].to_vec())
+    }
+
+    /// The live rows of `padded` `[S', R, width]` (S' ≤ S steps), step after step:
+    /// `[Σ_{s<S'} live_s, width]`.
+    pub fn pack(&self, padded: &[f32], width: usize) -> Vec<f32> {
+        let step_len = self.rows * width;
+        assert_eq!(
+            padded.len() % step_len.max(1),
+            0,
+            "padded must be [S', R, width]"
+        );
+        let steps = padded.len().checked_div(step_len).unwrap_or(0);
+        assert!(steps <= self.steps(), "more steps than the batch has");
+        let mut out = Vec::with_capacity(self.live[..steps].iter().sum::<usize>() * width);
+        for (s, &live) in self.live[..steps].iter().enumerate() {
+            out.extend_from_slice(&padded[s * step_len..s * step_len + live * width]);
+        }
+        out
+    }
+
+    /// The padded layout `[S', R, width]` of `packed` `[Σ_{s<S'} live_s, width]` (the first S'
+    /// steps), zeros in the rows that are not live.
+    pub fn unpack(&self, packed: &[f32], width: usize, steps: usize) -> Vec<f32> {
+        assert!(steps <= self.steps(), "more steps than the batch has");
+        let live = &self.live[..steps];
+        assert_eq!(
+            packed.len(),
+            live.iter().sum::<usize>() * width,
+            "packed must hold the live rows of the first {steps} steps"
+        );
+        let step_len = self.rows * width;
+        let mut out = vec![0.0f32; steps * step_len];
+        let mut at = 0;
+        for (s, &l) in live.iter().enumerate() {
+            out[s * step_len..s * step_len + l * width]
+                .copy_from_slice(&packed[at..at + l * width]);
+            at += l * width;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sorted_episodes_give_a_shrinking_prefix() {
+        // Lengths 3, 2, 0+… with 2 agents, 4 unroll steps (T = 3): step s runs episodes with
+        // s ≤ len.
+        let rows = StepRows::of_episodes(&[3, 2, 1], 2, 4);
+        assert_eq!(rows.rows(), 6);
+        assert_eq!(rows.live, vec![6, 6, 4, 2]);
+        assert_eq!(rows.total_live(), 18);
+        // Unsorted: the prefix reaches the last running episode.
+        let rows = StepRows::of_episodes(&[1, 3, 2], 2, 4);
+        assert_eq!(rows.live, vec![6, 6, 6, 4]);
+        assert_eq!(StepRows::full(6, 4).live, vec![6; 4]);
+    }
+
+    #[test]
+    fn pack_and_unpack_are_inverse_on_the_live_rows() {
+        let rows = StepRows::new(3, vec![3, 2, 0]);
+        let padded: Vec<f32> = (0..9 * 2).map(|v| v as f32).collect(); // [3, 3, 2]
+        let packed = rows.pack(&padded, 2);
+        assert_eq!(packed, vec![0., 1., 2., 3., 4., 5., 6., 7., 8., 9.]);
+        let back = rows.unpack(&packed, 2, 3);
+        let mut expected = padded.clone();
+        expected[10..].fill(0.0); // step 1's last row and step 2
+        assert_eq!(back, expected);
+        // The first steps only.
+        assert_eq!(rows.pack(&padded[..12], 2), packed);
+        assert_eq!(rows.unpack(&packed[..6], 2, 1), padded[..6].to_vec());
+        assert_eq!(rows.first_steps(2), StepRows::new(3, vec![3, 2]));
+    }
+
+    #[test]
+    #[should_panic(expected = "more live rows than rows")]
+    fn live_rows_cannot_exceed_the_rows() {
+        StepRows::new(2, vec![3]);
+    }
+}
