@@ -104,7 +104,7 @@ def synthetic_batch(rng):
 def td_lambda_targets(reward, terminated, mask, next_q, gamma, lam):
     """[B, T] each; next_q[:, t] = target value of the state after step t. G_L = Q_L."""
     out = torch.zeros_like(reward)
-    g_next = next_q[:, -1]  # all episodes are full length here, as in the Rust bench
+    g_next = next_q[:, -1]  # full-length episodes; one cut short is terminated, so its padding adds 0
     for t in range(reward.shape[1] - 1, -1, -1):
         g = reward[:, t] + gamma * (1 - terminated[:, t]) * ((1 - lam) * next_q[:, t] + lam * g_next)
         out[:, t] = g * mask[:, t]

@@ -2,13 +2,17 @@
 """Redoes the trainer's QMIX (or QPLEX) updates in PyTorch on identical inputs and compares.
 
     trainer bench --dump-update dump.json [--algo qplex]
-    python3 bench/torch_update_parity.py dump.json [--tol 1e-4]
+    python3 bench/torch_update_parity.py dump.json [--tol 2e-4]
 
 The dump holds the initial networks (online = target), a synthetic batch and, after each of
 three updates, the trainer's loss_td, pre-clip gradient norm and networks. This script loads the
 same parameters into the PyTorch update of bench/torch_qmix_update.py (double-Q, TD(lambda),
 masked MSE, clip_grad_norm_, Adam) and prints the largest relative differences as JSON; exit 1
-when one exceeds --tol.
+when one exceeds --tol (default 2e-4). The parameter difference is counted in units of lr: Adam
+normalises every gradient component, so a component 1e-4 of the largest carries its rounding
+error into a whole step; the batch has padded episodes (which the trainer skips and PyTorch
+masks, summing the gradients in another order), and three QPLEX updates differ by 1.0e-4 lr
+(1e-7 on parameters of 0.29, 3.5 ulp) where the loss agrees to 2e-7.
 """
 import argparse
 import json
@@ -64,7 +68,7 @@ def flat(agent, mixer):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("dump")
-    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--tol", type=float, default=2e-4)
     a = ap.parse_args()
     d = json.load(open(a.dump))
     s = d["shapes"]

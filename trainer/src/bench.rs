@@ -153,7 +153,9 @@ fn networks_json(nets: &crate::learners::QNetworks) -> serde_json::Value {
 /// `trainer bench --dump-update`: the initial QMIX (or, with `qplex`, QPLEX) networks, a
 /// synthetic batch and the statistics and networks after each of [`PARITY_SHAPES`]`.iters`
 /// updates, as JSON, so that `bench/torch_update_parity.py` can redo the same updates in
-/// PyTorch on identical inputs.
+/// PyTorch on identical inputs. Two of the batch's episodes end early (terminated), longest
+/// first as the replay buffer samples them: the trainer skips their padding, PyTorch computes
+/// it and masks it out.
 pub fn update_parity_dump(device: &Device, qplex: bool) -> serde_json::Value {
     let c = PARITY_SHAPES;
     let (hidden, embed, hypernet) = PARITY_NETS;
@@ -162,7 +164,8 @@ pub fn update_parity_dump(device: &Device, qplex: bool) -> serde_json::Value {
     if qplex {
         learner = learner.with_qplex(&qplex_shape(&c, hypernet, heads, adv), &mut rng_for(0, 2));
     }
-    let batch = synthetic_batch(&c, 1);
+    let lens = [c.steps, c.steps, c.steps - 2, c.steps / 2];
+    let batch = crate::test_support::synthetic_batch_of_lengths(&c, 1, &lens);
     let initial = networks_json(learner.online());
     let updates: Vec<serde_json::Value> = (0..c.iters)
         .map(|i| {

@@ -1,7 +1,8 @@
 #!/bin/bash
 # interleaved A/B of the whole loop, sweeps paused: old = /tmp/trainer_head (0141c95, session 22's
 # head), new = /tmp/trainer_new (this tree: episodes longest first, padding rows skipped)
-# usage: ab_live.sh [LOOP_ROUNDS] [LOOP_SECONDS] [MAP...]
+# usage: ROUNDS=4 SECS=10 ab_live.sh x x [MAP...]   (the first two arguments are ignored; the
+# header line of ab_live.txt printed the first map as the seconds: they were 10)
 P=$(pgrep -f "trainer_mmm2" | tr '\n' ' ')
 kill -STOP $P 2>/dev/null
 trap 'kill -CONT $P 2>/dev/null' EXIT
