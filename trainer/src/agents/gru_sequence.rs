@@ -67,7 +67,7 @@ pub struct GruGrads {
 ///
 /// `record` keeps the gates for [`backward`]; without it only `h` is filled (target networks).
 ///
-/// Only the live rows of every step run ([`StepRows`]; rounded up to whole [`ROW_BLOCK`]s):
+/// Only the live rows of every step run ([`StepRows`]; rounded up to whole 16-row blocks):
 /// the others keep `h = 0` and are never read by a live row, since a row that stops being live
 /// does not become live again.
 ///
