@@ -677,12 +677,24 @@ pub fn hidden_states(
         .into_data()
         .try_into_vec::<f32>()
         .expect("f32 tensor");
+    hidden_states_of(agent, &gi, step_rows, threads, &device)
+}
+
+/// [`hidden_states`] of input gates already on the host (`gi` `[S·R, 3H]` flattened), onto
+/// `device`.
+pub fn hidden_states_of(
+    agent: &RnnAgent,
+    gi: &[f32],
+    step_rows: &StepRows,
+    threads: usize,
+    device: &Device,
+) -> Tensor<2> {
     let (w_hh, b_hh) = hidden_weights(&agent.rnn.hh);
-    let tape = forward(&gi, &w_hh, &b_hh, step_rows, false, threads);
+    let tape = forward(gi, &w_hh, &b_hh, step_rows, false, threads);
     let rows = step_rows.steps() * step_rows.rows();
     Tensor::<2>::from_data(
         TensorData::new(tape.outputs().to_vec(), [rows, agent.hidden_dim]),
-        &device,
+        device,
     )
 }
 

@@ -548,14 +548,13 @@ impl QLearner {
         n: usize,
         threads: usize,
     ) -> Tensor<4> {
-        let (t1, rows) = (bt.steps, b * n);
+        let t1 = bt.steps;
         let (y_live, _) = agent.fc1_of_input(bt.inputs_live.clone()); // [L, H]
         let gi_live = agent.rnn.ih.forward(relu(y_live)); // [L, 3H]
         let three_h = gi_live.dims()[1];
         let device = gi_live.device();
-        let gi_all = bt.live.unpack(&plain_values(gi_live), three_h, t1);
-        let gi_all = Tensor::from_data(TensorData::new(gi_all, [t1 * rows, three_h]), &device); // [(T+1)·B·n, 3H]
-        let h_all = gru_sequence::hidden_states(agent, gi_all, &bt.live, threads); // [(T+1)·B·n, H], 0 where not live
+        let gi_all = bt.live.unpack(&plain_values(gi_live), three_h, t1); // [(T+1)·B·n, 3H]
+        let h_all = gru_sequence::hidden_states_of(agent, &gi_all, &bt.live, threads, &device); // [(T+1)·B·n, H], 0 where not live
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
