@@ -34,7 +34,9 @@ pub struct GruTape {
     pub steps: usize,
     /// The rows that ran at each step.
     pub live: StepRows,
-    /// `[S + 1, R, H]`: `h_0` (the initial state) then the output of every step.
+    /// `[R, H]`: the initial state.
+    pub h0: Vec<f32>,
+    /// `[S, R, H]`: the output of every step (`h_1 … h_S`).
     pub h: Vec<f32>,
     /// Reset gate, update gate, candidate and `gh_n` per step, each `[S, R, H]` (empty when the
     /// forward ran without recording).
@@ -47,14 +49,29 @@ pub struct GruTape {
 impl GruTape {
     /// The outputs of every step, `[S, R, H]` flattened (`h_1 … h_S`).
     pub fn outputs(&self) -> &[f32] {
-        &self.h[self.rows * self.hidden..]
+        &self.h
+    }
+
+    /// [`outputs`](Self::outputs), moved out.
+    pub fn into_outputs(self) -> Vec<f32> {
+        self.h
+    }
+
+    /// The state step `s` starts from, `[R, H]`: `h_0` at 0, else the output of step `s − 1`.
+    fn h_prev(&self, s: usize) -> &[f32] {
+        let step_len = self.rows * self.hidden;
+        match s {
+            0 => &self.h0,
+            _ => &self.h[(s - 1) * step_len..s * step_len],
+        }
     }
 }
 
 /// Gradients of a sequence loss with respect to the GRU's inputs and recurrent weights.
 #[derive(Debug, Clone)]
 pub struct GruGrads {
-    /// `dL/dgi`, `[S, R, 3H]` flattened (feed it back into the input projection's graph).
+    /// `dL/dgi` of the live rows, `[L, 3H]` flattened in the packed layout of the forward's
+    /// `gi` (feed it back into the input projection's graph).
     pub gi: Vec<f32>,
     /// `dL/dW_hh`, `[H, 3H]`.
     pub w_hh: Tensor<2>,
@@ -67,12 +84,15 @@ pub struct GruGrads {
 ///
 /// `record` keeps the gates for [`backward`]; without it only `h` is filled (target networks).
 ///
-/// Only the live rows of every step run ([`StepRows`]; rounded up to whole 16-row blocks):
-/// the others keep `h = 0` and are never read by a live row, since a row that stops being live
-/// does not become live again.
+/// Only the live rows of every step run ([`StepRows`]; the matmul rounded up to whole 16-row
+/// blocks): the others keep `h = 0` and are never read by a live row, since a row that stops
+/// being live does not become live again. `gi` holds the live rows only, in the packed layout
+/// ([`StepRows::pack`]; with [`StepRows::full`] that is the plain `[S, R, 3H]`); `h` and the
+/// recorded gates are padded, `[S, R, H]`.
 ///
 /// # Shapes
-/// - `gi`: `[S, R, 3H]` flattened, `w_hh`: `[H, 3H]` (plain device), `b_hh`: `[3H]`
+/// - `gi`: `[L, 3H]` flattened (L = `step_rows.total_live()`), `w_hh`: `[H, 3H]` (plain
+///   device), `b_hh`: `[3H]`
 pub fn forward(
     gi: &[f32],
     w_hh: &Tensor<2>,
@@ -99,14 +119,21 @@ pub fn forward_from(
     let (rows, steps) = (step_rows.rows(), step_rows.steps());
     let [hidden, three_h] = w_hh.dims();
     assert_eq!(three_h, 3 * hidden, "W_hh must be [H, 3H]");
-    assert_eq!(gi.len(), steps * rows * three_h, "gi must be [S, R, 3H]");
+    assert_eq!(
+        gi.len(),
+        step_rows.total_live() * three_h,
+        "gi must be the live rows, [L, 3H]"
+    );
     assert_eq!(b_hh.len(), three_h, "b_hh must be [3H]");
     let step_len = rows * hidden;
-    let mut h = vec![0.0f32; (steps + 1) * step_len];
-    if let Some(h0) = h0 {
-        assert_eq!(h0.len(), step_len, "h0 must be [R, H]");
-        h[..step_len].copy_from_slice(h0);
-    }
+    let mut h0 = match h0 {
+        Some(h0) => {
+            assert_eq!(h0.len(), step_len, "h0 must be [R, H]");
+            h0.to_vec()
+        }
+        None => vec![0.0f32; step_len],
+    };
+    let mut h = vec![0.0f32; steps * step_len];
     let cap = if record { steps * step_len } else { 0 };
     let (mut r, mut z, mut n, mut gh_n) = (
         vec![0.0f32; cap],
@@ -123,8 +150,10 @@ pub fn forward_from(
             gates: Vec::new(),
         })
         .collect();
-    for (job, slices) in jobs.iter_mut().zip(split_steps(&mut h, &parts, hidden)) {
-        job.h = slices;
+    let h0_parts = split_steps(&mut h0, &parts, hidden);
+    let h_parts = split_steps(&mut h, &parts, hidden);
+    for ((job, first), outputs) in jobs.iter_mut().zip(h0_parts).zip(h_parts) {
+        job.h = first.into_iter().chain(outputs).collect();
     }
     if record {
         let mut gate_parts: Vec<Vec<[&mut [f32]; 4]>> = parts.iter().map(|_| Vec::new()).collect();
@@ -149,12 +178,14 @@ pub fn forward_from(
         .try_into_vec::<f32>()
         .expect("f32 tensor"); // [H, 3H]
     let w = HostMatrix::row_major(&w_host, hidden, three_h);
-    run_parts(jobs, |job| job.run(gi, w, b_hh, step_rows));
+    let offsets = step_rows.offsets();
+    run_parts(jobs, |job| job.run(gi, &offsets, w, b_hh, step_rows));
     GruTape {
         rows,
         hidden,
         steps,
         live: step_rows.clone(),
+        h0,
         h,
         r,
         z,
@@ -181,6 +212,12 @@ fn rows_to_run(range: &std::ops::Range<usize>, live: usize) -> usize {
         .next_multiple_of(ROW_BLOCK)
         .max(2 * ROW_BLOCK)
         .min(range.len())
+}
+
+/// How many of the part `range`'s rows are live at a step whose first `live` rows are: the
+/// rows whose gates run (the matmul runs [`rows_to_run`]).
+fn live_in_part(range: &std::ops::Range<usize>, live: usize) -> usize {
+    live.clamp(range.start, range.end) - range.start
 }
 
 /// Runs `run` on every job: the first on this thread, the others on scoped threads, all joined
@@ -249,9 +286,16 @@ struct ForwardRows<'a> {
 }
 
 impl ForwardRows<'_> {
-    fn run(mut self, gi: &[f32], w_hh: HostMatrix<'_>, b_hh: &[f32], step_rows: &StepRows) {
+    /// `gi` packed (`[L, 3H]`), `offsets` its steps' first rows ([`StepRows::offsets`]).
+    fn run(
+        mut self,
+        gi: &[f32],
+        offsets: &[usize],
+        w_hh: HostMatrix<'_>,
+        b_hh: &[f32],
+        step_rows: &StepRows,
+    ) {
         let (hidden, three_h) = (w_hh.rows, w_hh.cols);
-        let rows = step_rows.rows();
         let mut scratch = [(); 4].map(|_| vec![0.0f32; hidden]);
         let mut gh = vec![0.0f32; self.range.len() * three_h]; // [m, 3H], rewritten every step
         let arch = pulp::Arch::new();
@@ -260,13 +304,17 @@ impl ForwardRows<'_> {
             if m == 0 {
                 continue;
             }
+            // The matmul over whole blocks (the same tiles, so the same bits, for any split),
+            // the gates over the live rows only: the others keep h = 0.
+            let k = live_in_part(&self.range, step_rows.live(s));
             let (done, rest) = self.h.split_at_mut(s + 1);
             let h_prev: &[f32] = &done[s][..m * hidden]; // [m, H]
-            let h_next = &mut rest[0][..m * hidden]; // [m, H]
+            let h_next = &mut rest[0][..k * hidden]; // [k, H]
             let gh = &mut gh[..m * three_h]; // [m, 3H]
             w_hh.left_multiply(h_prev, m, gh);
-            let first = s * rows + self.range.start;
-            let gi_s = &gi[first * three_h..(first + m) * three_h]; // [m, 3H]
+            let first = offsets[s] + self.range.start;
+            let gi_s = &gi[first * three_h..(first + k) * three_h]; // [k, 3H]
+            let (gh, h_prev) = (&gh[..k * three_h], &h_prev[..k * hidden]);
             arch.dispatch(ForwardGates {
                 gi: gi_s,
                 gh,
@@ -397,25 +445,25 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
         .try_into_vec::<f32>()
         .expect("f32 tensor"); // [H, 3H]
     let w_t = HostMatrix::row_major(&w_host, hd, three_h).transposed(); // [3H, H]
-    let mut dgi = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
-    let mut dgh = vec![0.0f32; steps * rows * three_h]; // [S, R, 3H]
+    let live = tape.live.total_live();
+    let mut dgi = vec![0.0f32; live * three_h]; // [L, 3H], packed
+    let mut dgh = vec![0.0f32; live * three_h]; // [L, 3H], packed
     let parts = row_parts(rows, threads);
     let jobs: Vec<BackwardRows<'_>> = parts
         .iter()
         .cloned()
-        .zip(split_steps(&mut dgi, &parts, three_h))
-        .zip(split_steps(&mut dgh, &parts, three_h))
+        .zip(split_packed(&mut dgi, &parts, &tape.live, three_h))
+        .zip(split_packed(&mut dgh, &parts, &tape.live, three_h))
         .map(|((range, dgi), dgh)| BackwardRows { range, dgi, dgh })
         .collect();
     run_parts(jobs, |job| job.run(tape, dh_out, w_t));
-    // dW_hh = Σ_s h_{s}ᵀ dgh_s over the live rows: one [H, L]·[L, 3H] matmul (L = Σ live_s:
-    // the other rows' dgh is zero); db_hh = Σ rows of dgh.
-    let live = tape.live.total_live();
-    let h_prev_all = Tensor::<2>::from_data(
-        TensorData::new(tape.live.pack(&tape.h[..steps * step_len], hd), [live, hd]),
-        &device,
-    ); // [L, H]
-    let dgh = tape.live.pack(&dgh, three_h);
+    // dW_hh = Σ_s h_{s}ᵀ dgh_s over the live rows: one [H, L]·[L, 3H] matmul (the other
+    // rows' dgh is zero); db_hh = Σ rows of dgh.
+    let mut h_prev_live = Vec::with_capacity(live * hd); // [L, H]: h_0 … h_{S−1}, packed
+    for s in 0..steps {
+        h_prev_live.extend_from_slice(&tape.h_prev(s)[..tape.live.live(s) * hd]);
+    }
+    let h_prev_all = Tensor::<2>::from_data(TensorData::new(h_prev_live, [live, hd]), &device);
     let dgh_t = Tensor::<2>::from_data(TensorData::new(dgh, [live, three_h]), &device); // [L, 3H]
     let w_grad = h_prev_all.transpose().matmul(dgh_t.clone()); // [H, 3H]
     let b_grad = dgh_t.sum_dim(0).reshape([three_h]); // [3H]
@@ -426,12 +474,35 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
     }
 }
 
+/// For each row range, the per-step slices of a packed `[L, width]` buffer ([`StepRows::pack`])
+/// that hold its live rows (disjoint, so each range can be written by its own thread; empty
+/// where none of its rows is live).
+fn split_packed<'a>(
+    buf: &'a mut [f32],
+    parts: &[std::ops::Range<usize>],
+    step_rows: &StepRows,
+    width: usize,
+) -> Vec<Vec<&'a mut [f32]>> {
+    let mut out: Vec<Vec<&'a mut [f32]>> = parts.iter().map(|_| Vec::new()).collect();
+    let mut rest = buf;
+    for s in 0..step_rows.steps() {
+        for (p, range) in parts.iter().enumerate() {
+            let k = live_in_part(range, step_rows.live(s));
+            let (mine, tail) = std::mem::take(&mut rest).split_at_mut(k * width);
+            out[p].push(mine);
+            rest = tail;
+        }
+    }
+    debug_assert!(rest.is_empty(), "the parts cover every live row");
+    out
+}
+
 /// One thread's rows of the backward recurrence.
 struct BackwardRows<'a> {
     range: std::ops::Range<usize>,
-    /// `[S]` slices of `[rows, 3H]`.
+    /// `[S]` slices of this part's live rows of the packed `dgi`, `[k_s, 3H]`.
     dgi: Vec<&'a mut [f32]>,
-    /// `[S]` slices of `[rows, 3H]`.
+    /// `[S]` slices of this part's live rows of the packed `dgh`, `[k_s, 3H]`.
     dgh: Vec<&'a mut [f32]>,
 }
 
@@ -442,16 +513,20 @@ impl BackwardRows<'_> {
         let three_h = 3 * hd;
         let mut carry = vec![0.0f32; self.range.len() * hd]; // dL/dh_{s+1} via the recurrence, [m, H]
         let mut via_w = vec![0.0f32; self.range.len() * hd]; // dgh_s · W_hhᵀ, [m, H]
+                                                             // This step's dgh, [m, 3H]: rows past the live ones are never written (they stay zero,
+                                                             // as a row not live at s is not live at any later step).
+        let mut dgh = vec![0.0f32; self.range.len() * three_h];
         let arch = pulp::Arch::new();
         for s in (0..steps).rev() {
-            // The rows the forward ran (a row not live at s is not live later either, so its
-            // carry is still zero when it first runs here).
+            // The rows the forward's matmul ran (a row not live at s is not live later either,
+            // so its carry is still zero when it first runs here), the gates of the live ones.
             let m = rows_to_run(&self.range, tape.live.live(s));
             if m == 0 {
                 continue;
             }
+            let k = live_in_part(&self.range, tape.live.live(s));
             let at = s * step_len;
-            let h_prev = &tape.h[at..at + step_len]; // [R, H]
+            let h_prev = tape.h_prev(s); // [R, H]
             arch.dispatch(BackwardGates {
                 hidden: hd,
                 first_row: self.range.start,
@@ -461,13 +536,14 @@ impl BackwardRows<'_> {
                 gh_n: &tape.gh_n[at..at + step_len],
                 h_prev,
                 dh_out: &dh_out[at..at + step_len],
-                carry: &mut carry[..m * hd],
-                dgi: &mut self.dgi[s][..m * three_h],
-                dgh: &mut self.dgh[s][..m * three_h],
+                carry: &mut carry[..k * hd],
+                dgi: &mut self.dgi[s][..],
+                dgh: &mut dgh[..k * three_h],
             });
+            self.dgh[s].copy_from_slice(&dgh[..k * three_h]);
             if s > 0 {
                 let via_w = &mut via_w[..m * hd];
-                w_t.left_multiply(&self.dgh[s][..m * three_h], m, via_w); // [m, H]
+                w_t.left_multiply(&dgh[..m * three_h], m, via_w); // [m, H]
                 for (c, v) in carry.iter_mut().zip(via_w.iter()) {
                     *c += v;
                 }
@@ -482,6 +558,7 @@ impl BackwardRows<'_> {
 /// # Shapes (`m` rows from `first_row`, `R` rows in all)
 /// - `r`, `z`, `n`, `gh_n`, `h_prev`, `dh_out`: `[R, H]` of this step
 /// - `carry`: `[m, H]`, dL/dh of the block's next step in, its direct path to h_prev out
+///   (`m`: the block's live rows)
 /// - `dgi`, `dgh`: `[m, 3H]`, written
 struct BackwardGates<'a> {
     hidden: usize,
@@ -665,7 +742,7 @@ pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
 
 /// The hidden states of `agent`'s GRU over the steps of `step_rows` (their live rows; the
 /// others are 0), without gradient, the rows split over `threads` threads: `gi_all`
-/// `[S·R, 3H]` (plain device) → `[S·R, H]`.
+/// `[L, 3H]` (the live rows, packed as [`forward`] reads them; plain device) → `[S·R, H]`.
 pub fn hidden_states(
     agent: &RnnAgent,
     gi_all: Tensor<2>,
@@ -680,7 +757,7 @@ pub fn hidden_states(
     hidden_states_of(agent, &gi, step_rows, threads, &device)
 }
 
-/// [`hidden_states`] of input gates already on the host (`gi` `[S·R, 3H]` flattened), onto
+/// [`hidden_states`] of input gates already on the host (`gi` `[L, 3H]` flattened), onto
 /// `device`.
 pub fn hidden_states_of(
     agent: &RnnAgent,
@@ -693,7 +770,7 @@ pub fn hidden_states_of(
     let tape = forward(gi, &w_hh, &b_hh, step_rows, false, threads);
     let rows = step_rows.steps() * step_rows.rows();
     Tensor::<2>::from_data(
-        TensorData::new(tape.outputs().to_vec(), [rows, agent.hidden_dim]),
+        TensorData::new(tape.into_outputs(), [rows, agent.hidden_dim]),
         device,
     )
 }
@@ -702,7 +779,7 @@ pub fn hidden_states_of(
 /// the GRU input gates stay in the input graph, the hidden states are the head graph's leaf.
 #[derive(Debug)]
 pub struct Recurrence {
-    /// GRU input gates of every row, in the input graph, `[steps·rows, 3H]` (`None` when the
+    /// GRU input gates of the live rows, in the input graph, `[L, 3H]` (`None` when the
     /// caller back-propagates the input side itself: [`forward_plain`](Self::forward_plain)).
     gi_all: Option<Tensor<2>>,
     /// Hidden states as the head graph's leaf, `[steps·rows, H]` on `ad`, made on the first
@@ -727,7 +804,8 @@ pub struct RecurrenceGrads {
 }
 
 impl Recurrence {
-    /// Runs `agent`'s GRU over `gi_all` `[steps·rows, 3H]` (autodiff device) on plain buffers,
+    /// Runs `agent`'s GRU over `gi_all` `[L, 3H]` (the live rows of `step_rows`, packed as
+    /// [`forward`] reads them; autodiff device) on plain buffers,
     /// forward and (later) backward on `threads` threads; the hidden states become a new leaf
     /// on `ad` ([`hidden`](Self::hidden)).
     pub fn forward(
@@ -757,7 +835,7 @@ impl Recurrence {
         recurrence
     }
 
-    /// [`forward_from`](Self::forward_from) for input gates `gi` `[steps·rows, 3H]` (flattened,
+    /// [`forward_from`](Self::forward_from) for input gates `gi` `[L, 3H]` (flattened,
     /// plain): [`backward_to_gates`](Self::backward_to_gates) or
     /// [`backward_from_hidden`](Self::backward_from_hidden) then hands back `dL/dgi` for the
     /// caller's own input-side backward.
@@ -834,7 +912,7 @@ impl Recurrence {
 
     /// The gradient of `head_loss` over `module`'s parameters through the head graph and the
     /// hand-written BPTT (`W_hh`, `b_hh` included; `hh` is the GRU's hidden linear inside
-    /// `module`), and `dL/dgi` `[steps·rows, 3H]` flattened for the input side.
+    /// `module`), and `dL/dgi` `[L, 3H]` flattened (packed as `gi`) for the input side.
     pub fn backward_to_gates<M: Module>(
         self,
         head_loss: &Tensor<1>,
@@ -855,7 +933,7 @@ impl Recurrence {
 
     /// The BPTT from `dL/dh` `[steps·rows, H]` (flattened, the layout of
     /// [`tape_hidden`](Self::tape_hidden)) given by the caller's own head backward: `W_hh`'s and
-    /// `b_hh`'s gradients are added to `grads` under `hh`'s ids, and `dL/dgi` `[steps·rows, 3H]`
+    /// `b_hh`'s gradients are added to `grads` under `hh`'s ids, and `dL/dgi` `[L, 3H]` (packed)
     /// comes back.
     pub fn backward_from_hidden(
         self,
@@ -1036,7 +1114,7 @@ mod tests {
         let lean = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), false, 1);
         assert_eq!(full.h, lean.h);
         assert!(lean.r.is_empty() && !full.r.is_empty());
-        assert!(full.h[..c.rows * c.hidden].iter().all(|&x| x == 0.0));
+        assert!(full.h0.iter().all(|&x| x == 0.0));
     }
 
     /// Splitting the rows over threads changes nothing, to the bit: hidden states, gates and
@@ -1113,17 +1191,16 @@ mod tests {
             let (w, b) = plain_weights(&c.cell);
             let full = forward(&c.gi, &w, &b, &StepRows::full(rows, steps), true, 1);
             let g_full = backward(&full, &c.readout, &w, 1);
+            let gi_live = live.pack(&c.gi, 3 * c.hidden); // the live rows only, packed
             for threads in [1, 2, 3] {
-                let tape = forward(&c.gi, &w, &b, &live, true, threads);
+                let tape = forward(&gi_live, &w, &b, &live, true, threads);
                 let g = backward(&tape, &c.readout, &w, threads);
-                let (mut h_full, mut h) = (full.outputs().to_vec(), tape.outputs().to_vec());
+                // h is padded, and exactly 0 on the rows that are not live.
+                let mut h_full = full.outputs().to_vec();
                 zero_after(&mut h_full, &live, c.hidden);
-                zero_after(&mut h, &live, c.hidden);
-                assert_eq!(h, h_full, "{rows} rows, {threads} threads: h");
-                let (mut dgi_full, mut dgi) = (g_full.gi.clone(), g.gi.clone());
-                zero_after(&mut dgi_full, &live, 3 * c.hidden);
-                zero_after(&mut dgi, &live, 3 * c.hidden);
-                assert_eq!(dgi, dgi_full, "{rows} rows, {threads} threads: dgi");
+                assert_eq!(tape.outputs(), h_full, "{rows} rows, {threads} threads: h");
+                let dgi_full = live.pack(&g_full.gi, 3 * c.hidden);
+                assert_eq!(g.gi, dgi_full, "{rows} rows, {threads} threads: dgi");
                 let want = to_vec(g_full.w_hh.clone());
                 let scale = want.iter().fold(0.0f32, |m, x| m.max(x.abs()));
                 let err = max_abs_diff(&to_vec(g.w_hh), &want);

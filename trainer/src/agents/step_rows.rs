@@ -30,11 +30,16 @@ impl StepRows {
     /// The first `live[s]` of `rows` rows live at step `s`.
     ///
     /// # Panics
-    /// If a step has more live rows than rows.
+    /// If a step has more live rows than rows, or more than the step before (a row that
+    /// stops being live does not become live again: the GRU relies on it).
     pub fn new(rows: usize, live: Vec<usize>) -> Self {
         assert!(
             live.iter().all(|&l| l <= rows),
             "a step cannot have more live rows than rows"
+        );
+        assert!(
+            live.windows(2).all(|w| w[1] <= w[0]),
+            "a step cannot have more live rows than the step before"
         );
         Self { rows, live }
     }
@@ -74,6 +79,17 @@ impl StepRows {
         self.live.iter().sum()
     }
 
+    /// Where each step's rows start in the packed layout, and its height: `[S + 1]`
+    /// (`offsets[s] = Σ_{s' < s} live_s'`).
+    pub fn offsets(&self) -> Vec<usize> {
+        std::iter::once(0)
+            .chain(self.live.iter().scan(0, |at, &l| {
+                *at += l;
+                Some(*at)
+            }))
+            .collect()
+    }
+
     /// The same steps cut to the first `steps`.
     pub fn first_steps(&self, steps: usize) -> Self {
         Self::new(self.rows, self.live[..steps.min(self.live.len())].to_vec())
@@ -93,6 +109,77 @@ impl StepRows {
         let mut out = Vec::with_capacity(self.live[..steps].iter().sum::<usize>() * width);
         for (s, &live) in self.live[..steps].iter().enumerate() {
             out.extend_from_slice(&padded[s * step_len..s * step_len + live * width]);
+        }
+        out
+    }
+
+    /// The first `counts[s]` rows (≤ `live(s)`) of each of the first `counts.len()` steps of
+    /// `packed` `[L, width]`, step after step: `[Σ counts, width]`.
+    pub fn prefix_of_packed<T: Copy>(
+        &self,
+        packed: &[T],
+        width: usize,
+        counts: &[usize],
+    ) -> Vec<T> {
+        assert!(
+            counts.len() <= self.steps(),
+            "more steps than the batch has"
+        );
+        assert_eq!(
+            packed.len(),
+            self.total_live() * width,
+            "packed must be [L, width]"
+        );
+        let offsets = self.offsets();
+        let mut out = Vec::with_capacity(counts.iter().sum::<usize>() * width);
+        for (s, &k) in counts.iter().enumerate() {
+            assert!(k <= self.live[s], "a prefix of the live rows");
+            out.extend_from_slice(&packed[offsets[s] * width..(offsets[s] + k) * width]);
+        }
+        out
+    }
+
+    /// [`prefix_of_packed`](Self::prefix_of_packed) of a padded `[S', R, width]` buffer
+    /// (S' ≥ `counts.len()`).
+    pub fn prefix_of_padded<T: Copy>(
+        &self,
+        padded: &[T],
+        width: usize,
+        counts: &[usize],
+    ) -> Vec<T> {
+        let step_len = self.rows * width;
+        assert!(
+            padded.len() >= counts.len() * step_len,
+            "padded must be [S', R, width]"
+        );
+        let mut out = Vec::with_capacity(counts.iter().sum::<usize>() * width);
+        for (s, &k) in counts.iter().enumerate() {
+            assert!(k <= self.live[s], "a prefix of the live rows");
+            out.extend_from_slice(&padded[s * step_len..s * step_len + k * width]);
+        }
+        out
+    }
+
+    /// The packed layout `[L, width]` of `prefix` (as
+    /// [`prefix_of_packed`](Self::prefix_of_packed) gives it), zeros in the other rows.
+    pub fn packed_of_prefix(&self, prefix: &[f32], width: usize, counts: &[usize]) -> Vec<f32> {
+        assert!(
+            counts.len() <= self.steps(),
+            "more steps than the batch has"
+        );
+        assert_eq!(
+            prefix.len(),
+            counts.iter().sum::<usize>() * width,
+            "prefix must hold Σ counts rows"
+        );
+        let offsets = self.offsets();
+        let mut out = vec![0.0f32; self.total_live() * width];
+        let mut at = 0;
+        for (s, &k) in counts.iter().enumerate() {
+            assert!(k <= self.live[s], "a prefix of the live rows");
+            out[offsets[s] * width..(offsets[s] + k) * width]
+                .copy_from_slice(&prefix[at..at + k * width]);
+            at += k * width;
         }
         out
     }
@@ -151,6 +238,45 @@ mod tests {
         assert_eq!(rows.pack(&padded[..12], 2), packed);
         assert_eq!(rows.unpack(&packed[..6], 2, 1), padded[..6].to_vec());
         assert_eq!(rows.first_steps(2), StepRows::new(3, vec![3, 2]));
+    }
+
+    #[test]
+    fn prefixes_of_the_live_rows_round_trip() {
+        let rows = StepRows::new(3, vec![3, 2, 1]);
+        let padded: Vec<f32> = (0..9).map(|v| v as f32).collect(); // [3, 3, 1]
+        let packed = rows.pack(&padded, 1); // [0, 1, 2, 3, 4, 6]
+        let counts = [2, 2, 0];
+        let prefix = rows.prefix_of_packed(&packed, 1, &counts);
+        assert_eq!(prefix, vec![0., 1., 3., 4.]);
+        assert_eq!(rows.prefix_of_padded(&padded, 1, &counts), prefix);
+        assert_eq!(
+            rows.prefix_of_padded(&padded, 1, &counts[..1]),
+            vec![0., 1.]
+        );
+        assert_eq!(
+            rows.packed_of_prefix(&prefix, 1, &counts),
+            vec![0., 1., 0., 3., 4., 0.]
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "a prefix of the live rows")]
+    fn a_prefix_stays_inside_the_live_rows() {
+        let rows = StepRows::new(3, vec![3, 1]);
+        rows.prefix_of_padded(&[0.0f32; 6], 1, &[3, 2]);
+    }
+
+    #[test]
+    fn offsets_start_each_step_in_the_packed_layout() {
+        assert_eq!(StepRows::new(3, vec![3, 2, 0]).offsets(), vec![0, 3, 5, 5]);
+        assert_eq!(StepRows::full(4, 2).offsets(), vec![0, 4, 8]);
+        assert_eq!(StepRows::new(4, vec![]).offsets(), vec![0]);
+    }
+
+    #[test]
+    #[should_panic(expected = "more live rows than the step before")]
+    fn live_rows_never_grow() {
+        StepRows::new(3, vec![2, 3]);
     }
 
     #[test]

@@ -472,6 +472,9 @@ pub fn run(
         info.map_or(0.0, |v| v * cfg.lambda_info) + contra.map_or(0.0, |v| v * cfg.lambda_contra);
     // Back to every group's rows (zero in the padded ones).
     let scatter = |v: Vec<f32>| {
+        if groups * n == all_rows {
+            return v; // every group was filled
+        }
         let mut all = vec![0.0f32; all_rows * de];
         for (&g, d) in kept.iter().zip(v.chunks_exact(n * de)) {
             all[g * n * de..(g + 1) * n * de].copy_from_slice(d);

@@ -5,10 +5,21 @@ use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use crate::agents::{AgentInputSpec, StepRows};
 use crate::components::{EpisodeBatch, StateNorm};
 
+/// Which layouts of the agent inputs [`BatchTensors::new`] builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum InputLayout {
+    /// The live rows only (`inputs_live`): what the learner's fast path reads.
+    Live,
+    /// The live rows and the padded `[(T+1)·B·n, d_in]` layout (`inputs_all`) for the paths
+    /// that compute every row (the per-op autodiff unroll, the PPO learners, the teacher's
+    /// dead-agent mask).
+    LiveAndPadded,
+}
+
 /// A sampled batch as time-major tensors.
 pub(crate) struct BatchTensors {
-    /// `[(T+1)·B·n, d_in]` plain.
-    pub(crate) inputs_all: Tensor<2>,
+    /// `[(T+1)·B·n, d_in]` plain; built only for [`InputLayout::LiveAndPadded`].
+    inputs_all: Option<Tensor<2>>,
     /// The live rows of every unroll step ([`StepRows`]: the episodes come longest first from
     /// the replay buffer).
     pub(crate) live: StepRows,
@@ -48,47 +59,58 @@ impl BatchTensors {
     /// The inputs of one step, `[B·n, d_in]` on the autodiff device (a constant; only the
     /// per-op autodiff unroll asks, so the fast path never copies the inputs twice).
     pub(crate) fn input_step(&self, step: usize) -> Tensor<2> {
-        let rows = self.inputs_all.dims()[0] / self.steps;
-        let x = self.inputs_all.clone().narrow(0, step * rows, rows);
+        let inputs_all = self.inputs_all();
+        let rows = inputs_all.dims()[0] / self.steps;
+        let x = inputs_all.narrow(0, step * rows, rows);
         Tensor::from_data(x.into_data(), &self.ad)
+    }
+
+    /// The inputs of every row, padded: `[(T+1)·B·n, d_in]` plain.
+    ///
+    /// # Panics
+    /// If the batch was built with [`InputLayout::Live`].
+    pub(crate) fn inputs_all(&self) -> Tensor<2> {
+        self.inputs_all
+            .clone()
+            .expect("the padded inputs are built with InputLayout::LiveAndPadded")
     }
 
     pub(crate) fn new(
         batch: &EpisodeBatch,
         spec: &AgentInputSpec,
         norm: Option<&StateNorm>,
+        layout: InputLayout,
         plain: &Device,
         ad: &Device,
     ) -> Self {
         let (b, t) = (batch.b, batch.t);
         let s = batch.shape;
-        let (n, o, a, sd) = (s.n_agents, s.obs_dim, s.n_actions, s.state_dim);
+        let (n, a, sd) = (s.n_agents, s.n_actions, s.state_dim);
         let d = spec.dim();
         let rows = b * n;
-        // [T+1, B, n, d_in]
-        let mut inputs = vec![0.0f32; (t + 1) * rows * d];
-        for step in 0..=t {
-            for e in 0..b {
-                for i in 0..n {
-                    let obs_at = ((e * (t + 1) + step) * n + i) * o;
-                    let last =
-                        (step > 0).then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
-                    let out_at = ((step * b + e) * n + i) * d;
-                    spec.write(
-                        &batch.obs[obs_at..obs_at + o],
-                        last,
-                        i,
-                        &mut inputs[out_at..out_at + d],
-                    );
-                }
-            }
-        }
         let live = StepRows::of_episodes(&batch.lens, n, t + 1);
-        let inputs_live = Tensor::from_data(
-            TensorData::new(live.pack(&inputs, d), [live.total_live(), d]),
-            plain,
-        );
-        let inputs_all = Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain);
+        // [L, d_in]: each step's live rows (its first episodes), step after step.
+        let mut packed = vec![0.0f32; live.total_live() * d];
+        let mut at = 0;
+        for step in 0..=t {
+            let rows_live = live.live(step);
+            write_inputs(
+                batch,
+                spec,
+                step,
+                rows_live,
+                &mut packed[at..at + rows_live * d],
+            );
+            at += rows_live * d;
+        }
+        let inputs_live = Tensor::from_data(TensorData::new(packed, [live.total_live(), d]), plain);
+        let inputs_all = (layout == InputLayout::LiveAndPadded).then(|| {
+            let mut inputs = vec![0.0f32; (t + 1) * rows * d]; // [T+1, B, n, d_in]
+            for (step, step_inputs) in inputs.chunks_exact_mut(rows * d).enumerate() {
+                write_inputs(batch, spec, step, rows, step_inputs);
+            }
+            Tensor::from_data(TensorData::new(inputs, [(t + 1) * rows, d]), plain)
+        });
         let mut actions = vec![0i64; t * b * n]; // [T, B, n]
         let mut mask = vec![0.0f32; t * b]; // [T, B]
         for step in 0..t {
@@ -139,6 +161,26 @@ impl BatchTensors {
     }
 }
 
+/// Writes the agent inputs of the first `rows` rows (episode-major, `rows / n` episodes) of
+/// `step` into `out` (`[rows, d_in]`).
+fn write_inputs(
+    batch: &EpisodeBatch,
+    spec: &AgentInputSpec,
+    step: usize,
+    rows: usize,
+    out: &mut [f32],
+) {
+    let (t, n, o) = (batch.t, batch.shape.n_agents, batch.shape.obs_dim);
+    let d = spec.dim();
+    debug_assert_eq!(out.len(), rows * d);
+    for (row, x) in out.chunks_exact_mut(d).enumerate() {
+        let (e, i) = (row / n, row % n);
+        let obs_at = ((e * (t + 1) + step) * n + i) * o;
+        let last = (step > 0).then(|| batch.actions[(e * t + step - 1) * n + i] as usize);
+        spec.write(&batch.obs[obs_at..obs_at + o], last, i, x);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -174,7 +216,14 @@ mod tests {
             agent_id: true,
         };
         let device = Device::flex();
-        let bt = BatchTensors::new(&batch, &spec, None, &device, &device.clone().autodiff());
+        let bt = BatchTensors::new(
+            &batch,
+            &spec,
+            None,
+            InputLayout::LiveAndPadded,
+            &device,
+            &device.clone().autodiff(),
+        );
         // Q[t, b, i, a] = 10 t + 3 i + a, so the gathered value names its index.
         let q: Vec<f32> = (0..3 * 2 * 3)
             .map(|k| (10 * (k / 6) + (k % 6)) as f32)
@@ -196,6 +245,48 @@ mod tests {
         assert_eq!(
             bt.mask.into_data().try_into_vec::<f32>().unwrap(),
             vec![1.0, 1.0]
+        );
+    }
+
+    #[test]
+    fn live_inputs_are_the_padded_inputs_live_rows() {
+        use crate::test_support::{synthetic_batch_of_lengths, BenchConfig};
+        let c = BenchConfig {
+            batch: 4,
+            steps: 6,
+            n_agents: 3,
+            obs_dim: 5,
+            n_actions: 4,
+            state_dim: 7,
+            ..BenchConfig::default()
+        };
+        let batch = synthetic_batch_of_lengths(&c, 3, &[6, 6, 4, 1]);
+        let spec = AgentInputSpec {
+            obs_dim: 5,
+            n_agents: 3,
+            n_actions: 4,
+            last_action: true,
+            agent_id: true,
+        };
+        let device = Device::flex();
+        let layout = InputLayout::LiveAndPadded;
+        let bt = BatchTensors::new(&batch, &spec, None, layout, &device, &device);
+        let padded = bt.inputs_all().into_data().try_into_vec::<f32>().unwrap();
+        let live = bt.inputs_live.clone().into_data().try_into_vec::<f32>();
+        assert!(
+            bt.live.total_live() < 7 * 4 * 3,
+            "the batch has padding to skip"
+        );
+        assert_eq!(live.unwrap(), bt.live.pack(&padded, spec.dim()));
+        let only_live = BatchTensors::new(&batch, &spec, None, InputLayout::Live, &device, &device);
+        assert!(only_live.inputs_all.is_none());
+        assert_eq!(
+            only_live
+                .inputs_live
+                .into_data()
+                .try_into_vec::<f32>()
+                .unwrap(),
+            bt.live.pack(&padded, spec.dim())
         );
     }
 }

@@ -43,7 +43,7 @@ use crate::agents::{AgentInputSpec, RnnAgent, StepRows};
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeBatch};
 
-use super::batch::BatchTensors;
+use super::batch::{BatchTensors, InputLayout};
 use super::gae::{gae, ValueNorm};
 use super::grad::{clip_global_grad_norm, merge_grads};
 use super::learner::{Learner, LearnerCounters, ParameterCounts};
@@ -507,10 +507,10 @@ impl PpoLearner {
     fn prepare_rollout(&mut self, batch: &EpisodeBatch) -> (Rollout, UpdateStats) {
         let (b, t) = (batch.b, batch.t);
         let (n, a) = (batch.shape.n_agents, batch.shape.n_actions);
-        let bt = BatchTensors::new(batch, &self.spec, None, &self.plain, &self.plain);
+        let layout = InputLayout::LiveAndPadded;
+        let bt = BatchTensors::new(batch, &self.spec, None, layout, &self.plain, &self.plain);
         let actor_x = bt
-            .inputs_all
-            .clone()
+            .inputs_all()
             .into_data()
             .try_into_vec::<f32>()
             .expect("f32 tensor"); // [(T+1)·B·n, d]
@@ -519,14 +519,8 @@ impl PpoLearner {
         let (actor, critic) = (nets.actor.valid(), nets.critic.valid());
         let rows = b * n;
         let chunked = self.cfg.chunk_length > 0; // chunks start from the rollout's hidden states
-        let (actor_h, logits) = unroll_plain(
-            &actor,
-            bt.inputs_all.clone(),
-            rows,
-            t + 1,
-            self.threads,
-            chunked,
-        ); // [(T+1)·B·n, H], [(T+1)·B·n, A]
+        let (actor_h, logits) =
+            unroll_plain(&actor, bt.inputs_all(), rows, t + 1, self.threads, chunked); // [(T+1)·B·n, H], [(T+1)·B·n, A]
         let critic_in = Tensor::<2>::from_data(
             TensorData::new(critic_x.clone(), [(t + 1) * rows, d_critic]),
             &self.plain,
@@ -955,8 +949,9 @@ mod tests {
             let refs: Vec<&Episode> = eps.iter().collect();
             let batch = EpisodeBatch::from_episodes(shape, &refs);
             let (b, t, n, a) = (batch.b, batch.t, info.n_agents, info.n_actions);
-            let bt = BatchTensors::new(&batch, &spec, None, &device, &device);
-            let (_, logits) = unroll_plain(&actor, bt.inputs_all, b * n, t + 1, 1, false); // [(T+1)·B·n, A]
+            let layout = InputLayout::LiveAndPadded;
+            let bt = BatchTensors::new(&batch, &spec, None, layout, &device, &device);
+            let (_, logits) = unroll_plain(&actor, bt.inputs_all(), b * n, t + 1, 1, false); // [(T+1)·B·n, A]
             let mut checked = 0;
             for e in 0..b {
                 for step in 0..batch.lens[e] {

@@ -36,7 +36,7 @@ use crate::aps::fused::{self, AuxBatch, AuxOutput, AuxWeights};
 use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
 use crate::components::{Episode, EpisodeBatch, StateNorm};
 
-use super::batch::BatchTensors;
+use super::batch::{BatchTensors, InputLayout};
 use super::head::{self, HeadBatch, HeadSettings, HeadUpdate, HeadWeights, PlainMixer};
 use super::td_lambda::td_lambda_targets_time_major;
 use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
@@ -93,6 +93,19 @@ impl AuxJob {
     ) -> AuxOutput {
         fused::run(&cfg, &weights, batch, &plain, threads)
     }
+}
+
+/// The rows the APS aux head reads at each decision step `s < T`: the agents of the episodes
+/// up to the last one filled at `s` (episodes come longest first, so the filled ones are a
+/// prefix of the step's live rows; a group left in unfilled is masked by its flag).
+fn filled_rows_per_step(bt: &BatchTensors, b: usize, n: usize) -> Vec<usize> {
+    let t = bt.steps - 1;
+    (0..t)
+        .map(|s| {
+            let mask = &bt.host.mask[s * b..(s + 1) * b];
+            mask.iter().rposition(|&m| m != 0.0).map_or(0, |e| e + 1) * n
+        })
+        .collect()
 }
 
 /// What the online unroll of the fast path keeps for the backward: the recurrence's tape and
@@ -486,38 +499,43 @@ impl QLearner {
     ) -> (OnlineBackward, Option<AuxJob>) {
         let (t1, rows, hd) = (bt.steps, b * n, agent.hidden_dim);
         let live = &bt.live;
-        // The input side over the live rows only (L of them), the GRU over their padded layout.
+        // The input side and the GRU's gates over the live rows only (L of them, packed); the
+        // hidden states come out padded, [(T+1)·B·n, H].
         let (input_side, gi_live) = InputSide::forward(agent, bt.inputs_live.clone()); // [L, 3H]
-        let gi_all = live.unpack(&plain_values(gi_live), 3 * hd, t1); // [(T+1)·B·n, 3H]
         let intention = input_side.intention(); // [L, d_e] each
-        let recurrence = Recurrence::forward_plain(agent, &gi_all, live, threads, ad, None);
+        let gi_live = plain_values(gi_live);
+        let recurrence = Recurrence::forward_plain(agent, &gi_live, live, threads, ad, None);
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
         let job = match (teacher, intention) {
             (Some((modules, cfg)), Some((obs_embedding, l))) => {
-                // The teacher reads the decision steps 0..T (the last observation is not one),
-                // padded: `[T·B·n, d_e]` each.
-                let decisions = live.first_steps(t1 - 1);
-                let first_t = |x: Tensor<2>| {
-                    let d_e = x.dims()[1];
-                    let packed = x.narrow(0, 0, decisions.total_live());
-                    live.unpack(&plain_values(packed), d_e, t1 - 1)
-                };
-                let (obs_embedding, l) = (first_t(obs_embedding), first_t(l));
+                // The teacher and the aux losses read the filled decision steps only (the last
+                // observation is not one): a prefix of each step's live rows, gathered into
+                // `[F·n, d_e]` (F filled groups).
+                let counts = filled_rows_per_step(bt, b, n);
+                let d_e = obs_embedding.dims()[1];
+                let of_live = |x: Tensor<2>| live.prefix_of_packed(&plain_values(x), d_e, &counts);
+                let (obs_embedding, l) = (of_live(obs_embedding), of_live(l));
                 let dead = cfg.teacher_mask_dead.then(|| {
-                    let d_in = bt.inputs_all.dims()[1];
-                    let inputs = plain_values(bt.inputs_all.clone());
-                    inputs
+                    let inputs_all = bt.inputs_all();
+                    let d_in = inputs_all.dims()[1];
+                    let inputs = plain_values(inputs_all);
+                    let dead: Vec<bool> = inputs
                         .chunks_exact(d_in)
                         .take((t1 - 1) * rows)
                         .map(|x| x[..agent.obs_dim].iter().all(|v| *v == 0.0))
-                        .collect()
-                }); // [T·B·n]
+                        .collect(); // [T·B·n]
+                    live.prefix_of_padded(&dead, 1, &counts)
+                }); // [F·n]
+                let filled = (0..t1 - 1)
+                    .flat_map(|s| &bt.host.mask[s * b..s * b + counts[s] / n])
+                    .copied()
+                    .collect(); // [F]
                 let batch = AuxBatch {
-                    hidden: recurrence.tape_hidden()[..(t1 - 1) * rows * hd].to_vec(),
+                    hidden: live.prefix_of_padded(recurrence.tape_hidden(), hd, &counts),
                     obs_embedding,
                     intention: l,
-                    filled: plain_values(bt.mask.clone()),
+                    filled,
                     dead,
                     filled_steps: bt.mask_sum,
                     n_agents: n,
@@ -551,10 +569,9 @@ impl QLearner {
         let t1 = bt.steps;
         let (y_live, _) = agent.fc1_of_input(bt.inputs_live.clone()); // [L, H]
         let gi_live = agent.rnn.ih.forward(relu(y_live)); // [L, 3H]
-        let three_h = gi_live.dims()[1];
         let device = gi_live.device();
-        let gi_all = bt.live.unpack(&plain_values(gi_live), three_h, t1); // [(T+1)·B·n, 3H]
-        let h_all = gru_sequence::hidden_states_of(agent, &gi_all, &bt.live, threads, &device); // [(T+1)·B·n, H], 0 where not live
+        let gi_live = plain_values(gi_live);
+        let h_all = gru_sequence::hidden_states_of(agent, &gi_live, &bt.live, threads, &device); // [(T+1)·B·n, H], 0 where not live
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
     }
@@ -563,10 +580,19 @@ impl QLearner {
     pub fn train(&mut self, batch: &EpisodeBatch, episode_num: u64) -> UpdateStats {
         let (b, t) = (batch.b, batch.t);
         let n = batch.shape.n_agents;
+        let bptt = self.bptt && self.aps.as_ref().is_none_or(|c| c.teacher_detach_hidden);
+        // The fast path reads the live rows only; the per-op unroll and the teacher's
+        // dead-agent mask read every row.
+        let layout = if !bptt || self.aps.as_ref().is_some_and(|c| c.teacher_mask_dead) {
+            InputLayout::LiveAndPadded
+        } else {
+            InputLayout::Live
+        };
         let bt = BatchTensors::new(
             batch,
             &self.spec,
             self.state_norm.as_ref(),
+            layout,
             &self.plain,
             &self.ad,
         );
@@ -576,7 +602,6 @@ impl QLearner {
         // unroll (plain tensors, independent of the online pass) on a second one. Same values
         // either way.
         let aps = online.aps.as_ref().zip(self.aps.as_ref());
-        let bptt = self.bptt && self.aps.as_ref().is_none_or(|c| c.teacher_detach_hidden);
         // The head on plain buffers needs the BPTT's plain hidden states and a QMIX / VDN mixer.
         let plain_head = bptt
             .then(|| {
@@ -715,16 +740,16 @@ impl QLearner {
                     .zip(self.aps.as_ref())
                     .map_or(0, |(_, c)| c.embed_dim);
                 let aux_live = aux_out.as_ref().map(|out| {
+                    let counts = filled_rows_per_step(&bt, b, n);
                     (
-                        bt.live.pack(&out.d_obs_embedding, d_e),
-                        bt.live.pack(&out.d_intention, d_e),
+                        bt.live.packed_of_prefix(&out.d_obs_embedding, d_e, &counts),
+                        bt.live.packed_of_prefix(&out.d_intention, d_e, &counts),
                     )
                 });
                 let aux_grads = aux_live.as_ref().map(|(o, l)| AuxInputGrads {
                     d_obs_embedding: o,
                     d_intention: l,
                 });
-                let d_gates = bt.live.pack(&d_gates, 3 * online.agent.hidden_dim);
                 input_side
                     .backward(d_gates, aux_grads, threads)
                     .register(&online.agent, &mut grads);
@@ -989,7 +1014,15 @@ mod tests {
         let device = Device::flex();
         let cfg = small_aps_config();
         let learner = bench_learner(&c, (16, 8, 16), &device).with_aps(cfg, &mut rng_for(4, 1));
-        let bt = BatchTensors::new(&batch, &learner.spec, None, &learner.plain, &learner.ad);
+        let layout = InputLayout::LiveAndPadded;
+        let bt = BatchTensors::new(
+            &batch,
+            &learner.spec,
+            None,
+            layout,
+            &learner.plain,
+            &learner.ad,
+        );
         let online = learner.online();
         let modules = online.aps.as_ref().unwrap();
         let (b, n) = (c.batch, c.n_agents);
