@@ -9,7 +9,8 @@
 //! Floors, bottom up (a module imports only from its own floor or below):
 //! 1. [`config`] (and the per-map [`presets`]), [`init`], [`components`] (episode buffer and on-policy rollout behind one
 //!    `Experience`, ε schedule, masked ε-greedy, mixer-state standardisation, RNG snapshots),
-//!    [`row_pieces`] (the fixed row pieces the update's hand-written backward passes share).
+//!    [`row_pieces`] (the fixed row pieces the update's hand-written backward passes share),
+//!    `host_gemm` (matrix products on host buffers with burn-flex's bits).
 //! 2. [`agents`] (input layout, fc1 → ReLU → GRU → fc2, the GRU's hand-written BPTT),
 //!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
 //! 3. [`learners`]: the [`learners::Learner`] seam, the Q-learning update and the PPO update.
@@ -34,6 +35,7 @@ pub mod checkpoint;
 pub mod components;
 pub mod config;
 pub mod deploy;
+mod host_gemm;
 pub mod init;
 pub mod learners;
 pub mod metrics;

@@ -22,6 +22,7 @@ use super::RnnAgent;
 
 use super::fast_math::{sigmoid, tanh};
 use super::step_rows::StepRows;
+use crate::host_gemm::HostMatrix;
 
 /// Everything the backward pass needs from the forward pass.
 #[derive(Debug, Clone)]
@@ -629,100 +630,6 @@ impl pulp::WithSimd for BackwardGates<'_> {
     }
 }
 
-/// A `[rows, cols]` f32 matrix on the host as the strides gemm reads it with: row-major, or
-/// the transpose of a row-major one (a view, no copy).
-#[derive(Debug, Clone, Copy)]
-struct HostMatrix<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
-}
-
-impl<'a> HostMatrix<'a> {
-    /// `data` as a row-major `[rows, cols]` matrix.
-    fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        assert_eq!(data.len(), rows * cols, "matrix data must be [rows, cols]");
-        HostMatrix {
-            data,
-            rows,
-            cols,
-            row_stride: cols,
-            col_stride: 1,
-        }
-    }
-
-    /// The transpose, `[cols, rows]`, reading the same data.
-    fn transposed(self) -> Self {
-        HostMatrix {
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-            ..self
-        }
-    }
-
-    /// `out = x · self` for a row-major `x` of `m` rows, through the `gemm` crate with the
-    /// arguments burn-flex's `matmul` passes it for these operands (the same strides, and
-    /// its parallelism rule: rayon from 192³ multiply-adds), so the sums are the ones the
-    /// burn matmul gave, bit for bit — without its per-call tensor round trip (an input
-    /// copy, a zeroed output that flex copies again to realign it, and an output copy).
-    ///
-    /// # Shapes
-    /// - `x`: `[m, rows]` flattened; `out`: `[m, cols]` flattened, overwritten
-    fn left_multiply(&self, x: &[f32], m: usize, out: &mut [f32]) {
-        let (k, n) = (self.rows, self.cols);
-        assert_eq!(x.len(), m * k, "x must be [m, K]");
-        assert_eq!(out.len(), m * n, "out must be [m, N]");
-        if m == 0 || n == 0 {
-            return;
-        }
-        if k == 0 {
-            out.fill(0.0);
-            return;
-        }
-        let last = (k - 1) * self.row_stride + (n - 1) * self.col_stride;
-        assert!(last < self.data.len(), "matrix strides run past its data");
-        let parallelism = if m.saturating_mul(n).saturating_mul(k) >= 192 * 192 * 192 {
-            gemm::Parallelism::Rayon(0)
-        } else {
-            gemm::Parallelism::None
-        };
-        let stride = |v: usize| isize::try_from(v).expect("stride fits isize");
-        // SAFETY: gemm reads `x` as `[m, k]` with strides (k, 1) — inside `x`, whose length is
-        // `m·k` (asserted) — and `self.data` at `i·row_stride + j·col_stride` for `i < k`,
-        // `j < n`, whose largest offset `last` is inside it (asserted); it writes `out` as
-        // `[m, n]` with strides (n, 1), inside `out` (`m·n`, asserted), which no other
-        // reference aliases (`&mut`). `read_dst = false`: `out`'s old values are not read.
-        #[allow(unsafe_code)]
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                out.as_mut_ptr(),
-                1,
-                stride(n),
-                false,
-                x.as_ptr(),
-                1,
-                stride(k),
-                self.data.as_ptr(),
-                stride(self.col_stride),
-                stride(self.row_stride),
-                0.0f32,
-                1.0f32,
-                false,
-                false,
-                false,
-                parallelism,
-            );
-        }
-    }
-}
-
 /// The plain-device recurrent weights of a GRU's hidden linear: `W_hh` `[H, 3H]` and `b_hh`
 /// `[3H]` (zeros without a bias).
 pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
@@ -996,47 +903,6 @@ mod tests {
         let w = cell.hh.weight.val().without_autodiff();
         let b = to_vec(cell.hh.bias.as_ref().unwrap().val().without_autodiff());
         (w, b)
-    }
-
-    /// The recurrence's direct gemm calls give burn's `matmul` bits: `x · W` and `x · Wᵀ`
-    /// (the transposed view), at the recurrence's shapes and above flex's parallel threshold.
-    #[test]
-    fn host_products_equal_burn_matmul_bit_for_bit() {
-        let mut rng = rng_for(11, 0);
-        let device = Device::flex();
-        for (m, k, n) in [(1, 1, 1), (7, 5, 3), (160, 64, 192), (640, 64, 192)] {
-            let mut random = |len: usize| -> Vec<f32> {
-                (0..len).map(|_| rng.random_range(-2.0..2.0)).collect()
-            };
-            let (x, w) = (random(m * k), random(k * n));
-            let w_t_x = random(m * n); // left operand of the transposed product, [m, n]
-            let w_tensor = Tensor::<2>::from_data(TensorData::new(w.clone(), [k, n]), &device);
-            let burn = |x: &[f32], rows: usize, w: Tensor<2>| {
-                let cols = w.dims()[0];
-                let x = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [rows, cols]), &device);
-                to_vec(x.matmul(w))
-            };
-            let host = HostMatrix::row_major(&w, k, n);
-            let mut out = vec![f32::NAN; m * n];
-            host.left_multiply(&x, m, &mut out);
-            let want = burn(&x, m, w_tensor.clone());
-            assert!(
-                out.iter()
-                    .zip(&want)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "x·W {m}x{k}x{n}"
-            );
-            let mut out_t = vec![f32::NAN; m * k];
-            host.transposed().left_multiply(&w_t_x, m, &mut out_t);
-            let want_t = burn(&w_t_x, m, w_tensor.transpose());
-            assert!(
-                out_t
-                    .iter()
-                    .zip(&want_t)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "x·Wᵀ {m}x{n}x{k}"
-            );
-        }
     }
 
     #[test]

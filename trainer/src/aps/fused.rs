@@ -32,6 +32,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::losses::InfoKl;
 use super::{ApsConfig, ApsModules};
 use crate::agents::fast_math;
+use crate::host_gemm::{product, HostMatrix};
 use crate::row_pieces::{add_into, on_pieces, row_pieces};
 
 /// Plain copies of the training-only weights (burn layout `[d_in, d_out]`).
@@ -135,30 +136,6 @@ struct AuxGrads {
     w_k: Vec<f32>,
     w_v: Option<Vec<f32>>,
     identity: Option<[Vec<f32>; 4]>,
-}
-
-/// A `[r, c]` plain-device matrix that takes `v` without copying it.
-fn mat(v: Vec<f32>, dims: [usize; 2], dev: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v, dims), dev)
-}
-
-/// The values of `a · b` (a `[r, k]`, b `[k, c]`).
-fn prod(a: &Tensor<2>, b: Tensor<2>) -> Vec<f32> {
-    a.clone()
-        .matmul(b)
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor")
-}
-
-/// The values of `aᵀ · b` (a `[k, r]`, b `[k, c]`).
-fn prod_tn(a: &Tensor<2>, b: &Tensor<2>) -> Vec<f32> {
-    a.clone()
-        .transpose()
-        .matmul(b.clone())
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor")
 }
 
 /// Small dense product on slices: `out[r, c] = Σ_k a[r, k] b[k, c]`, with either operand read
@@ -368,13 +345,7 @@ impl Partial {
 
 /// Runs the head forward and backward (see the module docs), the groups in two fixed
 /// pieces on up to `threads` threads (the same bits for any count).
-pub fn run(
-    cfg: &ApsConfig,
-    w: &AuxWeights,
-    batch: AuxBatch,
-    dev: &Device,
-    threads: usize,
-) -> AuxOutput {
+pub fn run(cfg: &ApsConfig, w: &AuxWeights, batch: AuxBatch, threads: usize) -> AuxOutput {
     let (dh, de, n) = (w.hidden_dim, w.embed_dim, batch.n_agents);
     let all_rows = batch.hidden.len() / dh;
     assert_eq!(
@@ -424,7 +395,6 @@ pub fn run(
             scores: &scores,
             weights,
             batch: batch.groups(gr, dh, de),
-            dev,
         })
     });
     let Partial {
@@ -507,7 +477,6 @@ struct Piece<'a> {
     scores: &'a Scores,
     weights: LossWeights,
     batch: Rows<'a>,
-    dev: &'a Device,
 }
 
 impl pulp::WithSimd for Piece<'_> {
@@ -515,14 +484,7 @@ impl pulp::WithSimd for Piece<'_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) -> Partial {
-        piece(
-            self.cfg,
-            self.w,
-            self.scores,
-            self.weights,
-            self.batch,
-            self.dev,
-        )
+        piece(self.cfg, self.w, self.scores, self.weights, self.batch)
     }
 }
 
@@ -534,19 +496,18 @@ fn piece(
     scores: &Scores,
     weights: LossWeights,
     batch: Rows<'_>,
-    dev: &Device,
 ) -> Partial {
     let (dh, de, n) = (w.hidden_dim, w.embed_dim, batch.n_agents);
     let rows = batch.hidden.len() / dh;
     let groups = rows / n;
     let (w_info, w_contra) = (weights.info, weights.contra);
     let h = batch.hidden;
-    let h_t = mat(h.to_vec(), [rows, dh], dev); // [R, d_h]
-    let obs_embedding = mat(batch.obs_embedding.to_vec(), [rows, de], dev); // [R, d_e]
-    let small = |v: &[f32], dims: [usize; 2]| mat(v.to_vec(), dims, dev);
+    let h_t = HostMatrix::row_major(h, rows, dh); // [R, d_h]
+    let obs_embedding = HostMatrix::row_major(batch.obs_embedding, rows, de); // [R, d_e]
+    let small = |v, [r, c]: [usize; 2]| HostMatrix::row_major(v, r, c);
 
     // Pu = h G + u.
-    let mut pu = prod(&h_t, small(&scores.g, [dh, dh])); // [R, d_h]
+    let mut pu = product(h_t, small(&scores.g, [dh, dh])); // [R, d_h]
     for row in pu.chunks_exact_mut(dh) {
         row.iter_mut().zip(&scores.u).for_each(|(x, b)| *x += b);
     }
@@ -594,7 +555,7 @@ fn piece(
 
     // L_info: z = e V, V = ō W_v.
     if w_info > 0.0 {
-        let v = prod(&obs_embedding, small(&w.w_v, [de, de])); // [R, d_e]
+        let v = product(obs_embedding, small(&w.w_v, [de, de])); // [R, d_e]
         let mut dv = vec![0.0f32; rows * de];
         let (mut z, mut dz) = (vec![0.0; de], vec![0.0; de]);
         let (mut ls, mut lq, mut p, mut q) =
@@ -637,9 +598,9 @@ fn piece(
                 dvj.iter_mut().zip(&dz).for_each(|(x, y)| *x += er[j] * y);
             }
         }
-        let dv = mat(dv, [rows, de], dev); // [R, d_e]
-        w_v_grad = Some(prod_tn(&obs_embedding, &dv)); // [d_e, d_e]
-        d_obs = prod(&dv, small(&w.w_v, [de, de]).transpose()); // [R, d_e]
+        let dv = HostMatrix::row_major(&dv, rows, de); // [R, d_e]
+        w_v_grad = Some(product(obs_embedding.transposed(), dv)); // [d_e, d_e]
+        d_obs = product(dv, small(&w.w_v, [de, de]).transposed()); // [R, d_e]
     }
 
     // L_contra: c = f_ψ(rows of e), S' = c cᵀ, −log_softmax(S')_ii.
@@ -661,13 +622,14 @@ fn piece(
         } else {
             e.clone()
         }; // [R, m]
-        let x = mat(x, [rows, m], dev);
-        let mut y1 = prod(&x, small(w1, [m, de])); // [R, d_e]
+        let x = HostMatrix::row_major(&x, rows, m); // [R, m]
+        let mut y1 = product(x, small(w1, [m, de])); // [R, d_e]
         for row in y1.chunks_exact_mut(de) {
             row.iter_mut().zip(b1).for_each(|(x, b)| *x += b);
         }
-        let a1 = mat(y1.iter().map(|v| v.max(0.0)).collect(), [rows, de], dev); // [R, d_e]
-        let mut c = prod(&a1, small(w2, [de, de])); // [R, d_e]
+        let a1: Vec<f32> = y1.iter().map(|v| v.max(0.0)).collect(); // [R, d_e]
+        let a1 = HostMatrix::row_major(&a1, rows, de);
+        let mut c = product(a1, small(w2, [de, de])); // [R, d_e]
         for row in c.chunks_exact_mut(de) {
             row.iter_mut().zip(b2).for_each(|(x, b)| *x += b);
         }
@@ -703,16 +665,16 @@ fn piece(
             }
         }
         let db2 = col_sums(&dc, de);
-        let dc = mat(dc, [rows, de], dev); // [R, d_e]
-        let dw2 = prod_tn(&a1, &dc); // [d_e, d_e]
-        let mut dy1 = prod(&dc, small(w2, [de, de]).transpose()); // [R, d_e]
+        let dc = HostMatrix::row_major(&dc, rows, de); // [R, d_e]
+        let dw2 = product(a1.transposed(), dc); // [d_e, d_e]
+        let mut dy1 = product(dc, small(w2, [de, de]).transposed()); // [R, d_e]
         dy1.iter_mut().zip(&y1).for_each(|(d, y)| {
             *d = if *y > 0.0 { *d } else { 0.0 };
         });
         let db1 = col_sums(&dy1, de);
-        let dy1 = mat(dy1, [rows, de], dev); // [R, d_e]
-        let dw1 = prod_tn(&x, &dy1); // [m, d_e]
-        let dx = prod(&dy1, small(w1, [m, de]).transpose()); // [R, m]
+        let dy1 = HostMatrix::row_major(&dy1, rows, de); // [R, d_e]
+        let dw1 = product(x.transposed(), dy1); // [m, d_e]
+        let dx = product(dy1, small(w1, [m, de]).transposed()); // [R, m]
         for r in 0..rows {
             let i = r % n;
             let dxr = &dx[r * m..(r + 1) * m];
@@ -749,7 +711,7 @@ fn piece(
         }
     }
     let du = col_sums(&dpu, dh); // [d_h]
-    let dg = prod_tn(&h_t, &mat(dpu, [rows, dh], dev)); // [d_h, d_h]
+    let dg = product(h_t.transposed(), HostMatrix::row_major(&dpu, rows, dh)); // [d_h, d_h]
     Partial {
         d_obs,
         d_int,
@@ -902,9 +864,9 @@ mod tests {
             2,
             "the test covers both pieces"
         );
-        let out = run(&cfg, &weights, batch.clone(), &plain, 2);
+        let out = run(&cfg, &weights, batch.clone(), 2);
         // The pieces' sums do not depend on how many threads ran them.
-        let one = run(&cfg, &weights, batch, &plain, 1);
+        let one = run(&cfg, &weights, batch, 1);
         assert_eq!(
             (out.info, out.contra, &out.d_intention, &out.d_obs_embedding),
             (one.info, one.contra, &one.d_intention, &one.d_obs_embedding)

@@ -84,14 +84,8 @@ struct AuxJob {
 
 impl AuxJob {
     /// Runs the head: the aux losses, their gradients at ō and l, and the APS modules'.
-    fn run(
-        cfg: ApsConfig,
-        weights: AuxWeights,
-        batch: AuxBatch,
-        plain: Device,
-        threads: usize,
-    ) -> AuxOutput {
-        fused::run(&cfg, &weights, batch, &plain, threads)
+    fn run(cfg: ApsConfig, weights: AuxWeights, batch: AuxBatch, threads: usize) -> AuxOutput {
+        fused::run(&cfg, &weights, batch, threads)
     }
 }
 
@@ -164,7 +158,7 @@ impl HeadSums {
 /// The aux head of one update: running on a helper thread, or to be run when asked for.
 enum PendingAux {
     Running(std::thread::JoinHandle<AuxOutput>),
-    Deferred(Box<(ApsConfig, AuxWeights, AuxBatch, Device)>),
+    Deferred(Box<(ApsConfig, AuxWeights, AuxBatch)>),
 }
 
 impl PendingAux {
@@ -172,8 +166,8 @@ impl PendingAux {
         match self {
             PendingAux::Running(handle) => handle.join().expect("the APS aux head does not panic"),
             PendingAux::Deferred(job) => {
-                let (cfg, weights, batch, plain) = *job;
-                AuxJob::run(cfg, weights, batch, plain, 1)
+                let (cfg, weights, batch) = *job;
+                AuxJob::run(cfg, weights, batch, 1)
             }
         }
     }
@@ -645,15 +639,14 @@ impl QLearner {
         let (fast, aux) = match fast {
             Some((fast, job)) => {
                 let aux = job.map(|job| {
-                    let plain = self.plain.clone();
                     let (cfg, weights, batch) = (job.cfg, job.weights, job.batch);
                     if threads > 1 {
                         // Its group pieces share the cores with the head's.
                         PendingAux::Running(std::thread::spawn(move || {
-                            AuxJob::run(cfg, weights, batch, plain, threads)
+                            AuxJob::run(cfg, weights, batch, threads)
                         }))
                     } else {
-                        PendingAux::Deferred(Box::new((cfg, weights, batch, plain)))
+                        PendingAux::Deferred(Box::new((cfg, weights, batch)))
                     }
                 });
                 (Some(fast), aux)
