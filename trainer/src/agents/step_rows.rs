@@ -6,9 +6,9 @@
 //! `padded_share`). The replay buffer hands the learner its episodes longest first, so the rows
 //! still running at step `s` are a prefix of the step's rows: [`StepRows`] records that prefix
 //! per step, and the GRU ([`super::gru_sequence`]), the input side and the target unroll
-//! compute only it. [`StepRows::pack`] and [`StepRows::unpack`] convert between the padded
-//! layout `[S, R, width]` and the packed one (every step's live rows, step after step — what
-//! PyTorch calls a packed sequence).
+//! compute only it, in the packed layout (every step's live rows, step after step — what
+//! PyTorch calls a packed sequence); [`StepRows::pack`] defines it from the padded layout
+//! `[S, R, width]`.
 
 /// The live rows of every step of a `[S, R, …]` time-major batch: the first `live[s]` of the
 /// step's `R` rows.
@@ -88,11 +88,6 @@ impl StepRows {
                 Some(*at)
             }))
             .collect()
-    }
-
-    /// The same steps cut to the first `steps`.
-    pub fn first_steps(&self, steps: usize) -> Self {
-        Self::new(self.rows, self.live[..steps.min(self.live.len())].to_vec())
     }
 
     /// The live rows of `padded` `[S', R, width]` (S' ≤ S steps), step after step:
@@ -183,27 +178,6 @@ impl StepRows {
         }
         out
     }
-
-    /// The padded layout `[S', R, width]` of `packed` `[Σ_{s<S'} live_s, width]` (the first S'
-    /// steps), zeros in the rows that are not live.
-    pub fn unpack(&self, packed: &[f32], width: usize, steps: usize) -> Vec<f32> {
-        assert!(steps <= self.steps(), "more steps than the batch has");
-        let live = &self.live[..steps];
-        assert_eq!(
-            packed.len(),
-            live.iter().sum::<usize>() * width,
-            "packed must hold the live rows of the first {steps} steps"
-        );
-        let step_len = self.rows * width;
-        let mut out = vec![0.0f32; steps * step_len];
-        let mut at = 0;
-        for (s, &l) in live.iter().enumerate() {
-            out[s * step_len..s * step_len + l * width]
-                .copy_from_slice(&packed[at..at + l * width]);
-            at += l * width;
-        }
-        out
-    }
 }
 
 #[cfg(test)]
@@ -225,19 +199,14 @@ mod tests {
     }
 
     #[test]
-    fn pack_and_unpack_are_inverse_on_the_live_rows() {
+    fn pack_keeps_each_steps_live_rows_in_order() {
         let rows = StepRows::new(3, vec![3, 2, 0]);
         let padded: Vec<f32> = (0..9 * 2).map(|v| v as f32).collect(); // [3, 3, 2]
         let packed = rows.pack(&padded, 2);
         assert_eq!(packed, vec![0., 1., 2., 3., 4., 5., 6., 7., 8., 9.]);
-        let back = rows.unpack(&packed, 2, 3);
-        let mut expected = padded.clone();
-        expected[10..].fill(0.0); // step 1's last row and step 2
-        assert_eq!(back, expected);
         // The first steps only.
         assert_eq!(rows.pack(&padded[..12], 2), packed);
-        assert_eq!(rows.unpack(&packed[..6], 2, 1), padded[..6].to_vec());
-        assert_eq!(rows.first_steps(2), StepRows::new(3, vec![3, 2]));
+        assert_eq!(rows.pack(&padded[..6], 2), padded[..6].to_vec());
     }
 
     #[test]
