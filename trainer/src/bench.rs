@@ -8,10 +8,11 @@
 
 use std::time::Instant;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use serde::Serialize;
 
+use crate::agents::ActingNet;
 use crate::aps::ApsConfig;
 use crate::components::rng_state::rng_for;
 use crate::components::select_actions;
@@ -74,14 +75,14 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
     let inputs: Vec<f32> = (0..rows * d).map(|_| rng.random()).collect();
     let avail = vec![true; rows * c.n_actions];
     let mut actions = vec![0usize; rows];
-    let mut h = agent.init_hidden(rows, device);
+    // The runner's acting step: the agent's forward on host buffers.
+    let net = ActingNet::of(&agent);
+    let mut state = net.init_state(rows);
+    let mut q = vec![0.0f32; rows * c.n_actions];
     let mut act_times = Vec::with_capacity(500);
     for i in 0..550 {
         let start = Instant::now();
-        let x = Tensor::<2>::from_data(TensorData::new(inputs.clone(), [rows, d]), device);
-        let (q, h_next) = agent.forward(x, h);
-        h = h_next;
-        let q = q.into_data().try_into_vec::<f32>().expect("f32");
+        net.step(&inputs, &mut state, &mut q);
         select_actions(&q, &avail, c.n_actions, 0.05, &mut rng, &mut actions).expect("valid mask");
         if i >= 50 {
             act_times.push(start.elapsed().as_secs_f64() * 1e6);

@@ -10,6 +10,7 @@
 //! 1. [`config`] (and the per-map [`presets`]), [`init`], [`components`] (episode buffer and on-policy rollout behind one
 //!    `Experience`, ε schedule, masked ε-greedy, mixer-state standardisation, RNG snapshots),
 //!    [`row_pieces`] (the fixed row pieces the update's hand-written backward passes share),
+//!    [`helper_threads`] (the kept threads the actor, the target unroll and the pieces run on),
 //!    `host_gemm` (matrix products on host buffers with burn-flex's bits).
 //! 2. [`agents`] (input layout, fc1 → ReLU → GRU → fc2, the GRU's hand-written BPTT),
 //!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
@@ -35,6 +36,7 @@ pub mod checkpoint;
 pub mod components;
 pub mod config;
 pub mod deploy;
+pub mod helper_threads;
 mod host_gemm;
 pub mod init;
 pub mod learners;

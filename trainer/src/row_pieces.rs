@@ -22,8 +22,9 @@ pub fn row_pieces(rows: usize, block: usize) -> Vec<Range<usize>> {
         .collect()
 }
 
-/// `job` on every piece, the first on this thread and the others on their own when
-/// `threads > 1`; the results in piece order either way.
+/// `job` on every piece, the first on this thread and the others on the kept helper threads
+/// ([`crate::helper_threads::on_pieces`]) when `threads > 1`; the results in piece order either
+/// way.
 pub fn on_pieces<T: Send>(
     parts: &[Range<usize>],
     threads: usize,
@@ -32,20 +33,7 @@ pub fn on_pieces<T: Send>(
     if threads < 2 || parts.len() < 2 {
         return parts.iter().map(|r| job(r.clone())).collect();
     }
-    let job = &job;
-    std::thread::scope(|scope| {
-        let others: Vec<_> = parts[1..]
-            .iter()
-            .map(|r| scope.spawn(move || job(r.clone())))
-            .collect();
-        let mut all = vec![job(parts[0].clone())];
-        all.extend(
-            others
-                .into_iter()
-                .map(|h| h.join().expect("a row-piece thread does not panic")),
-        );
-        all
-    })
+    crate::helper_threads::on_pieces(parts.to_vec(), job)
 }
 
 /// `sum += piece`, elementwise (one piece's sums added to the running total, in piece order).

@@ -13,13 +13,12 @@ use std::time::Instant;
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 
-use burn::tensor::Device;
-
 use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::checkpoint::{self, CheckpointError, TrainerState};
 use crate::components::rng_state::rng_for;
 use crate::components::{Episode, EpisodeShape, EpsilonSchedule, Experience, RngState};
 use crate::config::{Config, ConfigError};
+use crate::helper_threads::{self, Helper};
 use crate::learners::{Learner, LearnerCounters, UpdateStats};
 use crate::metrics::{LogAccum, TestStats, UpdateKeys};
 use crate::run_dir::{MetricsWriter, RunDir, RunDirError};
@@ -214,7 +213,6 @@ struct Trainer {
     state: TrainerState,
     metrics: MetricsWriter,
     spec: AgentInputSpec,
-    device: Device,
     source: EnvSource,
 }
 
@@ -298,17 +296,10 @@ impl Trainer {
                 })
             })
         };
-        let runner = ParallelRunner::new(
-            envs,
-            spec,
-            device.clone(),
-            cfg.seed,
-            restore(&state.rng_actor)?,
-        );
+        let runner = ParallelRunner::new(envs, spec, cfg.seed, restore(&state.rng_actor)?);
         let test_runner = ParallelRunner::new(
             source.make(&cfg, cfg.n_envs)?,
             spec,
-            device.clone(),
             cfg.seed,
             restore(&state.rng_test)?,
         );
@@ -331,7 +322,6 @@ impl Trainer {
             state,
             metrics,
             spec,
-            device,
             source,
         })
     }
@@ -361,18 +351,19 @@ impl Trainer {
             let experience = &mut self.experience;
             let sample_rng = &mut self.sample_rng;
             let episode_num = self.state.episode;
-            let (acted, stats, learn_s) = std::thread::scope(|s| {
-                let actor = s.spawn(move || {
-                    let t = Instant::now();
-                    (runner.run(&acting, mode, first), t.elapsed().as_secs_f64())
-                });
+            let act = move || {
+                let t = Instant::now();
+                (runner.run(&acting, mode, first), t.elapsed().as_secs_f64())
+            };
+            let learn = || {
                 let t = Instant::now();
                 let stats = can_train.then(|| {
                     let batch = experience.next_batch(sample_rng);
                     locked_update(learner.as_mut(), &batch, episode_num)
                 });
-                (actor.join(), stats, t.elapsed().as_secs_f64())
-            });
+                (stats, t.elapsed().as_secs_f64())
+            };
+            let (acted, (stats, learn_s)) = helper_threads::join(Helper::Actor, act, learn);
             let (episodes, act_s) = acted.map_err(|_| TrainError::ActorPanic)?;
             let episodes = episodes?;
             self.add_episodes(&episodes);
@@ -434,14 +425,7 @@ impl Trainer {
             return Ok(None);
         }
         let agent = self.learner.acting_agent();
-        let played = play_evaluation(
-            &self.source,
-            &self.cfg,
-            self.spec,
-            &agent,
-            &self.device,
-            episodes,
-        )?;
+        let played = play_evaluation(&self.source, &self.cfg, self.spec, &agent, episodes)?;
         let stats = TestStats::of(&played);
         let mut line = Map::new();
         line.insert("t_env".into(), json!(self.state.t_env));
@@ -746,18 +730,11 @@ fn play_evaluation(
     cfg: &Config,
     spec: AgentInputSpec,
     agent: &RnnAgent,
-    device: &Device,
     episodes: usize,
 ) -> Result<Vec<Episode>, TrainError> {
     let envs = source.make(cfg, cfg.n_envs.min(episodes.max(1)))?;
     let eval_seed = cfg.seed ^ 0x0E7A_1000_0000_0000;
-    let mut runner = ParallelRunner::new(
-        envs,
-        spec,
-        device.clone(),
-        eval_seed,
-        rng_for(cfg.seed, stream::EVAL),
-    );
+    let mut runner = ParallelRunner::new(envs, spec, eval_seed, rng_for(cfg.seed, stream::EVAL));
     let mut played = Vec::with_capacity(episodes);
     while played.len() < episodes {
         let eps = runner.run(agent, RunMode::Test, played.len() as u64)?;
@@ -779,7 +756,6 @@ pub fn evaluate(
         &run.config,
         run.spec,
         &agent,
-        &run.device,
         episodes,
     )?;
     let stats = TestStats::of(&played);

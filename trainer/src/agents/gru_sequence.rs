@@ -221,21 +221,10 @@ fn live_in_part(range: &std::ops::Range<usize>, live: usize) -> usize {
     live.clamp(range.start, range.end) - range.start
 }
 
-/// Runs `run` on every job: the first on this thread, the others on scoped threads, all joined
-/// before returning.
+/// Runs `run` on every job: the first on this thread, the others on the kept helper threads
+/// ([`crate::helper_threads::on_pieces`]), all finished before returning.
 fn run_parts<J: Send>(jobs: Vec<J>, run: impl Fn(J) + Sync) {
-    std::thread::scope(|scope| {
-        let run = &run;
-        let mut jobs = jobs.into_iter();
-        let first = jobs.next();
-        let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
-        if let Some(job) = first {
-            run(job);
-        }
-        for other in others {
-            other.join().expect("a GRU thread does not panic");
-        }
-    });
+    crate::helper_threads::on_pieces(jobs, run);
 }
 
 /// Contiguous row ranges, at most one per thread, each at least two [`ROW_BLOCK`]s and a whole
@@ -383,6 +372,39 @@ impl pulp::WithSimd for ForwardGates<'_, '_> {
             }
         }
     }
+}
+
+/// One GRU step for `m` rows from their input gates and products, with the learner's gates
+/// (the vector unit's [`fast_math`](super::fast_math), as every step of [`forward`]): the
+/// runner's acting step ([`super::acting_net`]) runs the learner's arithmetic through it.
+///
+/// # Shapes
+/// - `gi` (with `b_ih`), `gh` (`h_prev · W_hh`, without `b_hh`): `[m, 3H]`; `b_hh`: `[3H]`;
+///   `h_prev`, `h_next`: `[m, H]`
+pub(crate) fn step_gates(
+    gi: &[f32],
+    gh: &[f32],
+    b_hh: &[f32],
+    h_prev: &[f32],
+    h_next: &mut [f32],
+    scratch: &mut [Vec<f32>; 4],
+) {
+    let hidden = b_hh.len() / 3;
+    assert_eq!(gi.len(), gh.len(), "gi and gh must both be [m, 3H]");
+    assert_eq!(gi.len() / 3, h_prev.len(), "h_prev must be [m, H]");
+    assert_eq!(h_prev.len(), h_next.len(), "h_next must be [m, H]");
+    for buf in scratch.iter_mut() {
+        buf.resize(hidden, 0.0);
+    }
+    pulp::Arch::new().dispatch(ForwardGates {
+        gi,
+        gh,
+        b_hh,
+        h_prev,
+        h_next,
+        gates: None,
+        scratch,
+    });
 }
 
 /// One row of gates (written so that the loops vectorise).

@@ -9,9 +9,12 @@
 //!   vectorisable gate functions of [`fast_math`].
 //! - [`input_side`]: the same for everything before the recurrence (the intention encoder,
 //!   `fc1`, the GRU's input gates), its backward on both cores.
+//! - [`acting_net`]: the runner's acting step (the agent's forward for N environments) on host
+//!   buffers, bit for bit what [`RnnAgent::forward`] gives.
 //! - [`step_rows`]: which rows of each step are live (not padding after an episode's end), so
 //!   that the fast path computes only those.
 
+pub mod acting_net;
 pub mod fast_math;
 pub mod gru_sequence;
 pub mod input;
@@ -19,6 +22,7 @@ pub mod input_side;
 pub mod rnn_agent;
 pub mod step_rows;
 
+pub use acting_net::{ActingNet, ActingState};
 pub use input::AgentInputSpec;
 pub use rnn_agent::{GruCell, RnnAgent};
 pub use step_rows::StepRows;

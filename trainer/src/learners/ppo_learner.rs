@@ -935,7 +935,6 @@ mod tests {
             let mut runner = ParallelRunner::new(
                 envs.iter().map(|_| envs::make("3m").unwrap()).collect(),
                 spec,
-                device.clone(),
                 seed,
                 rng_for(seed, 1),
             );

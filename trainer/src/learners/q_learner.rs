@@ -35,6 +35,7 @@ use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::fused::{self, AuxBatch, AuxOutput, AuxWeights};
 use crate::aps::{dead_agents, ApsConfig, ApsLossAccumulator, ApsLosses, ApsModules};
 use crate::components::{Episode, EpisodeBatch, StateNorm};
+use crate::helper_threads::{self, Helper};
 
 use super::batch::{BatchTensors, InputLayout};
 use super::head::{self, HeadBatch, HeadSettings, HeadUpdate, HeadWeights, PlainMixer};
@@ -157,7 +158,7 @@ impl HeadSums {
 
 /// The aux head of one update: running on a helper thread, or to be run when asked for.
 enum PendingAux {
-    Running(std::thread::JoinHandle<AuxOutput>),
+    Running(helper_threads::Pending<AuxOutput>),
     Deferred(Box<(ApsConfig, AuxWeights, AuxBatch)>),
 }
 
@@ -623,14 +624,9 @@ impl QLearner {
         };
         let target_pass = || Self::unroll_target(target_agent, &bt, b, n, 1); // [T+1, B, n, A]
         let ((q_all, aps_losses, fast), tq_all) = if threads > 1 {
-            std::thread::scope(|scope| {
-                let target = scope.spawn(target_pass);
-                let online = online_pass();
-                (
-                    online,
-                    target.join().expect("the target unroll does not panic"),
-                )
-            })
+            let (target, online) = helper_threads::join(Helper::Target, target_pass, online_pass);
+            let target = target.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (online, target)
         } else {
             (online_pass(), target_pass())
         };
@@ -642,7 +638,7 @@ impl QLearner {
                     let (cfg, weights, batch) = (job.cfg, job.weights, job.batch);
                     if threads > 1 {
                         // Its group pieces share the cores with the head's.
-                        PendingAux::Running(std::thread::spawn(move || {
+                        PendingAux::Running(helper_threads::spawn(Helper::Aux, move || {
                             AuxJob::run(cfg, weights, batch, threads)
                         }))
                     } else {

@@ -6,11 +6,10 @@
 //! from `(run seed, mode, episode index)` only, so collection is a pure function of the seed, the
 //! parameters and the episode counter — whatever thread it runs on.
 
-use burn::tensor::{Device, Tensor, TensorData};
 use envs::{EnvError, EnvInfo, MultiAgentEnv};
 use rand_chacha::ChaCha8Rng;
 
-use crate::agents::{AgentInputSpec, RnnAgent};
+use crate::agents::{ActingNet, AgentInputSpec, RnnAgent};
 use crate::components::{sample_actions, select_actions, Episode, SelectError};
 
 /// Training (ε-greedy over Q-values, or sampling from policy logits) or testing (greedy).
@@ -77,7 +76,6 @@ pub struct ParallelRunner {
     envs: Vec<Box<dyn MultiAgentEnv>>,
     info: EnvInfo,
     spec: AgentInputSpec,
-    device: Device,
     run_seed: u64,
     /// Action-selection RNG (part of the checkpoint).
     pub rng: ChaCha8Rng,
@@ -101,7 +99,6 @@ impl ParallelRunner {
     pub fn new(
         envs: Vec<Box<dyn MultiAgentEnv>>,
         spec: AgentInputSpec,
-        device: Device,
         run_seed: u64,
         rng: ChaCha8Rng,
     ) -> Self {
@@ -115,7 +112,6 @@ impl ParallelRunner {
             envs,
             info,
             spec,
-            device,
             run_seed,
             rng,
         }
@@ -181,7 +177,9 @@ impl ParallelRunner {
             self.envs[k].reset(seed);
             self.record(k, ep, 0)?;
         }
-        let mut h = agent.init_hidden(rows, &self.device); // [E·n, H]
+        let net = ActingNet::of(agent);
+        let mut state = net.init_state(rows); // h: [E·n, H]
+        let mut q = vec![0.0f32; rows * a]; // [E·n, A]
         let mut last: Vec<Option<usize>> = vec![None; rows];
         for step in 0.. {
             if !active.iter().any(|&x| x) {
@@ -212,13 +210,7 @@ impl ParallelRunner {
                     }
                 }
             }
-            let x = Tensor::<2>::from_data(
-                TensorData::new(self.inputs.clone(), [rows, d]),
-                &self.device,
-            );
-            let (q, h_next) = agent.forward(x, h); // [E·n, A], [E·n, H]
-            h = h_next;
-            let q = q.into_data().try_into_vec::<f32>().expect("f32 Q-values");
+            net.step(&self.inputs, &mut state, &mut q); // [E·n, A], h advanced
             match mode {
                 RunMode::Sample => {
                     sample_actions(&q, &self.avail, a, &mut self.rng, &mut self.actions)
@@ -265,6 +257,7 @@ impl ParallelRunner {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use burn::tensor::Device;
 
     fn runner(n_envs: usize, seed: u64) -> (ParallelRunner, RnnAgent) {
         let envs: Vec<_> = (0..n_envs)
@@ -282,7 +275,7 @@ mod tests {
             &device,
         );
         (
-            ParallelRunner::new(envs, spec, device, seed, rng_for(seed, 1)),
+            ParallelRunner::new(envs, spec, seed, rng_for(seed, 1)),
             agent,
         )
     }

@@ -1,0 +1,265 @@
+//! Helper threads started once and kept for the whole process: the actor, the target unroll,
+//! APS's aux head and the update's row pieces run on them instead of on threads spawned for
+//! each update (≈ 7 per update, each with a fresh stack and allocator heap whose pages the
+//! kernel zeroes: 10 % of a 5m_vs_6m QMIX loop's profile in session 25).
+//!
+//! Each helper is a one-thread rayon pool. A job's own rayon calls (burn-flex's reductions,
+//! gemm's large products) therefore see one thread, as they did on the global pool of one thread
+//! the binary sets (`main.rs`), so they split their work, and add their sums, the same way: a job
+//! gives the same bits on a helper as on any other thread. Jobs for one helper run one after
+//! another in the order they were given; none waits on a job queued behind it, so none deadlocks.
+//! A helper that splits its own work gets piece helpers of its own (APS's aux head beside the
+//! Q head), so the threads run as many at once as the spawned ones did.
+
+use std::panic::{self, AssertUnwindSafe};
+use std::sync::{mpsc, Mutex};
+
+/// Which helper a job runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Helper {
+    /// The actor, beside the learner (`training`'s overlap).
+    Actor,
+    /// The target network's unroll, beside the online one.
+    Target,
+    /// APS's teacher and aux losses, beside the rest of the update.
+    Aux,
+    /// Row piece `k ≥ 1` of split work that a thread of role `owner` gave out ([`on_pieces`];
+    /// piece 0 runs on that thread itself). Each role has its own piece helpers, so the aux
+    /// head's pieces never queue behind the Q head's (they share the cores as the OS schedules
+    /// them, as spawned threads did).
+    Piece {
+        /// The role of the thread that split the work.
+        owner: Role,
+        /// The piece's index.
+        k: usize,
+    },
+}
+
+/// What a thread is for, as far as the pieces it gives out go.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Role {
+    /// Any thread that is not a helper (the learner's).
+    Learner,
+    /// The [`Helper::Actor`] thread.
+    Actor,
+    /// The [`Helper::Target`] thread.
+    Target,
+    /// The [`Helper::Aux`] thread.
+    Aux,
+}
+
+thread_local! {
+    /// This thread's role, set when a helper's thread starts (a piece helper takes its owner's,
+    /// so work it splits again queues on its own pool, whose waiting thread runs it).
+    static THIS_ROLE: std::cell::Cell<Role> = const { std::cell::Cell::new(Role::Learner) };
+}
+
+impl Helper {
+    fn role(self) -> Role {
+        match self {
+            Helper::Actor => Role::Actor,
+            Helper::Target => Role::Target,
+            Helper::Aux => Role::Aux,
+            Helper::Piece { owner, .. } => owner,
+        }
+    }
+
+    fn thread_name(self) -> String {
+        match self {
+            Helper::Actor | Helper::Target | Helper::Aux => self.role().name().into(),
+            Helper::Piece { owner, k } => format!("{}-piece-{k}", owner.name()),
+        }
+    }
+}
+
+impl Role {
+    fn name(self) -> &'static str {
+        match self {
+            Role::Learner => "aps",
+            Role::Actor => "aps-actor",
+            Role::Target => "aps-target",
+            Role::Aux => "aps-aux",
+        }
+    }
+}
+
+/// The helpers started so far; each pool lives as long as the process (there are a handful).
+static POOLS: Mutex<Vec<(Helper, &'static rayon::ThreadPool)>> = Mutex::new(Vec::new());
+
+/// `helper`'s pool, started on first use.
+fn pool(helper: Helper) -> &'static rayon::ThreadPool {
+    let mut pools = POOLS
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some((_, pool)) = pools.iter().find(|(h, _)| *h == helper) {
+        return pool;
+    }
+    let name = helper.thread_name();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .thread_name(move |_| name.clone())
+        .start_handler(move |_| THIS_ROLE.with(|r| r.set(helper.role())))
+        .build()
+        .unwrap_or_else(|e| panic!("cannot start the {helper:?} helper thread: {e}"));
+    let pool: &'static rayon::ThreadPool = Box::leak(Box::new(pool));
+    pools.push((helper, pool));
+    pool
+}
+
+/// Runs `on_helper` on `helper` and `here` on this thread at the same time; both have finished
+/// when it returns. A panic in `on_helper` comes back as its `Err` (as `JoinHandle::join`'s).
+pub fn join<A: Send, B>(
+    helper: Helper,
+    on_helper: impl FnOnce() -> A + Send,
+    here: impl FnOnce() -> B,
+) -> (std::thread::Result<A>, B) {
+    let mut helped = None;
+    let slot = &mut helped;
+    let b = pool(helper).in_place_scope(|scope| {
+        scope.spawn(move |_| *slot = Some(panic::catch_unwind(AssertUnwindSafe(on_helper))));
+        here()
+    });
+    (helped.expect("the scope ran its job"), b)
+}
+
+/// A job handed to a helper with [`spawn`]; [`Pending::join`] waits for its result.
+#[derive(Debug)]
+pub struct Pending<T>(mpsc::Receiver<std::thread::Result<T>>);
+
+impl<T> Pending<T> {
+    /// The job's result once it has finished; a panic in it comes back as `Err`.
+    pub fn join(self) -> std::thread::Result<T> {
+        self.0
+            .recv()
+            .expect("a helper finishes every job it is given")
+    }
+}
+
+/// Starts `job` on `helper` and returns at once (a kept thread's `std::thread::spawn`).
+pub fn spawn<T: Send + 'static>(
+    helper: Helper,
+    job: impl FnOnce() -> T + Send + 'static,
+) -> Pending<T> {
+    let (tx, rx) = mpsc::sync_channel(1);
+    pool(helper).spawn(move || {
+        // The receiver may be gone (its update panicked); the result is then not wanted.
+        let _ = tx.send(panic::catch_unwind(AssertUnwindSafe(job)));
+    });
+    Pending(rx)
+}
+
+/// `run` on every job, the first on this thread and job `k` on this thread's [`Helper::Piece`]
+/// `k`, all at once; the results in job order. A panic in any job is raised here once all have
+/// finished.
+pub fn on_pieces<J: Send, T: Send>(jobs: Vec<J>, run: impl Fn(J) -> T + Sync) -> Vec<T> {
+    let mut slots: Vec<(Option<J>, Option<T>)> =
+        jobs.into_iter().map(|j| (Some(j), None)).collect();
+    if let Some((first, rest)) = slots.split_first_mut() {
+        let owner = THIS_ROLE.with(std::cell::Cell::get);
+        spread(owner, 1, rest.iter_mut(), &run, first);
+    }
+    slots
+        .into_iter()
+        .map(|(_, out)| out.expect("every piece ran"))
+        .collect()
+}
+
+/// One nested scope per helper: the next slot's job on `owner`'s piece `k`, then the rest, then
+/// (in the innermost scope) `first` on this thread; each scope waits for its job before it
+/// closes.
+fn spread<J: Send, T: Send, F: Fn(J) -> T + Sync>(
+    owner: Role,
+    k: usize,
+    mut rest: std::slice::IterMut<'_, (Option<J>, Option<T>)>,
+    run: &F,
+    first: &mut (Option<J>, Option<T>),
+) {
+    let run_slot = |slot: &mut (Option<J>, Option<T>)| {
+        let job = slot.0.take().expect("each piece runs once");
+        slot.1 = Some(run(job));
+    };
+    match rest.next() {
+        None => run_slot(first),
+        Some(slot) => pool(Helper::Piece { owner, k }).in_place_scope(|scope| {
+            scope.spawn(move |_| run_slot(slot));
+            spread(owner, k + 1, rest, run, first);
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn thread_name() -> String {
+        std::thread::current().name().unwrap_or("").to_owned()
+    }
+
+    #[test]
+    fn pieces_run_on_their_helpers_and_come_back_in_order() {
+        let out = on_pieces(vec![10, 20, 30], |j| (j + 1, thread_name()));
+        assert_eq!(out[0].0, 11);
+        assert_eq!(out[1], (21, "aps-piece-1".to_owned()));
+        assert_eq!(out[2], (31, "aps-piece-2".to_owned()));
+        assert_ne!(out[0].1, "aps-piece-1");
+        assert!(on_pieces(Vec::<u8>::new(), |j| j).is_empty());
+    }
+
+    #[test]
+    fn pieces_may_borrow_and_run_at_once() {
+        // Piece 1 waits for piece 0 (on this thread) to count: only possible if both run at once.
+        let counter = std::sync::atomic::AtomicUsize::new(0);
+        let data = [1.0f32, 2.0, 3.0, 4.0];
+        let sums = on_pieces(vec![0..2, 2..4], |r| {
+            use std::sync::atomic::Ordering::SeqCst;
+            if r.start == 0 {
+                counter.fetch_add(1, SeqCst);
+            } else {
+                while counter.load(SeqCst) == 0 {
+                    std::hint::spin_loop();
+                }
+            }
+            data[r].iter().sum::<f32>()
+        });
+        assert_eq!(sums, vec![3.0, 7.0]);
+    }
+
+    #[test]
+    fn join_runs_both_and_returns_a_helper_panic_as_err() {
+        let (a, b) = join(Helper::Target, thread_name, || 2);
+        assert_eq!((a.unwrap(), b), ("aps-target".to_owned(), 2));
+        let (a, b) = join(Helper::Actor, || -> u8 { panic!("actor down") }, || 3);
+        assert!(a.is_err());
+        assert_eq!(b, 3);
+        // The helper survives its job's panic.
+        let (a, _) = join(Helper::Actor, || 5, || ());
+        assert_eq!(a.unwrap(), 5);
+    }
+
+    #[test]
+    fn spawned_jobs_finish_later_and_keep_their_panics() {
+        let pending = spawn(Helper::Aux, || (0..100u64).sum::<u64>());
+        assert_eq!(pending.join().unwrap(), 4950);
+        assert!(spawn(Helper::Aux, || -> u8 { panic!("aux down") })
+            .join()
+            .is_err());
+    }
+
+    #[test]
+    fn nested_rayon_calls_on_a_helper_see_one_thread() {
+        let (n, _) = join(Helper::Target, rayon::current_num_threads, || ());
+        assert_eq!(n.unwrap(), 1);
+        let n = on_pieces(vec![(), ()], |()| rayon::current_num_threads());
+        assert_eq!(n[1], 1);
+    }
+
+    #[test]
+    fn a_helper_splits_work_onto_pieces_of_its_own() {
+        let pending = spawn(Helper::Aux, || on_pieces(vec![0, 1], |_| thread_name()));
+        let names = pending.join().unwrap();
+        assert_eq!(
+            names,
+            vec!["aps-aux".to_owned(), "aps-aux-piece-1".to_owned()]
+        );
+    }
+}
