@@ -6,7 +6,7 @@
 //! libm's scalar `exp` / `tanh` 3·H times per row: together ≈ 105 µs a step at the bench shapes,
 //! most of it in those calls. Here the products run through `host_gemm` (burn-flex's matmul
 //! arguments, so its sums, then `+ b` as flex's `linear`) and the gates through
-//! [`gru_sequence::step_gates`] — the vectorised [`fast_math`](super::fast_math) functions the
+//! `gru_sequence::step_gates` — the vectorised [`fast_math`](super::fast_math) functions the
 //! learner's unrolls use — so the policy that acts computes what the learner evaluates. Against
 //! the tensor path the Q-values differ by rounding only (≤ 1e-5, tested).
 
