@@ -17,7 +17,10 @@ use std::sync::{mpsc, Mutex};
 /// Which helper a job runs on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Helper {
-    /// The actor, beside the learner (`training`'s overlap).
+    /// The actor, beside the learner (`training`'s overlap). Each thread that asks for it gets
+    /// an actor of its own, so runs trained side by side in one process (`sweep --jobs N` on
+    /// threads, Python threads) still act at the same time; their updates take turns anyway
+    /// (`training::UPDATE_LOCK`), so they share the other helpers.
     Actor,
     /// The target network's unroll, beside the online one.
     Target,
@@ -83,15 +86,23 @@ impl Role {
     }
 }
 
-/// The helpers started so far; each pool lives as long as the process (there are a handful).
-static POOLS: Mutex<Vec<(Helper, &'static rayon::ThreadPool)>> = Mutex::new(Vec::new());
+/// A started helper: which one, and for [`Helper::Actor`] the thread it acts for.
+type PoolKey = (Helper, Option<std::thread::ThreadId>);
 
-/// `helper`'s pool, started on first use.
+/// The helpers started so far; each pool lives as long as the process (a handful, plus one
+/// actor per thread that trained).
+static POOLS: Mutex<Vec<(PoolKey, &'static rayon::ThreadPool)>> = Mutex::new(Vec::new());
+
+/// `helper`'s pool (for the calling thread, when it is the actor), started on first use.
 fn pool(helper: Helper) -> &'static rayon::ThreadPool {
+    let key = (
+        helper,
+        (helper == Helper::Actor).then(|| std::thread::current().id()),
+    );
     let mut pools = POOLS
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner());
-    if let Some((_, pool)) = pools.iter().find(|(h, _)| *h == helper) {
+    if let Some((_, pool)) = pools.iter().find(|(k, _)| *k == key) {
         return pool;
     }
     let name = helper.thread_name();
@@ -102,7 +113,7 @@ fn pool(helper: Helper) -> &'static rayon::ThreadPool {
         .build()
         .unwrap_or_else(|e| panic!("cannot start the {helper:?} helper thread: {e}"));
     let pool: &'static rayon::ThreadPool = Box::leak(Box::new(pool));
-    pools.push((helper, pool));
+    pools.push((key, pool));
     pool
 }
 
@@ -234,6 +245,29 @@ mod tests {
         // The helper survives its job's panic.
         let (a, _) = join(Helper::Actor, || 5, || ());
         assert_eq!(a.unwrap(), 5);
+    }
+
+    #[test]
+    fn threads_get_actors_of_their_own_that_act_at_once() {
+        // Two threads' actor jobs each wait for the other's to start: both must run at once.
+        let started = std::sync::Barrier::new(2);
+        std::thread::scope(|scope| {
+            let act = || {
+                join(
+                    Helper::Actor,
+                    || {
+                        started.wait();
+                        std::thread::current().id()
+                    },
+                    || (),
+                )
+                .0
+                .unwrap()
+            };
+            let a = scope.spawn(act);
+            let b = scope.spawn(act);
+            assert_ne!(a.join().unwrap(), b.join().unwrap());
+        });
     }
 
     #[test]
