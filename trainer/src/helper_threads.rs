@@ -1,7 +1,7 @@
 //! Helper threads started once and kept for the whole process: the actor, the target unroll,
 //! APS's aux head and the update's row pieces run on them instead of on threads spawned for
-//! each update (≈ 7 per update, each with a fresh stack and allocator heap whose pages the
-//! kernel zeroes: 10 % of a 5m_vs_6m QMIX loop's profile in session 25).
+//! each update (≈ 7 per update before session 25: each a `clone3`, a stack mapped and unmapped
+//! and a new allocator heap; a 10 s 5m_vs_6m loop made 2 371 of them, it now makes 4).
 //!
 //! Each helper is a one-thread rayon pool. A job's own rayon calls (burn-flex's reductions,
 //! gemm's large products) therefore see one thread, as they did on the global pool of one thread
