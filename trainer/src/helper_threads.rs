@@ -4,10 +4,12 @@
 //! and a new allocator heap; a 10 s 5m_vs_6m loop made 2 371 of them, it now makes 4).
 //!
 //! Each helper is a one-thread rayon pool. A job's own rayon calls (burn-flex's reductions,
-//! gemm's large products) therefore see one thread, as they did on the global pool of one thread
+//! gemm's large products) therefore see one thread, as they do on the global pool of one thread
 //! the binary sets (`main.rs`), so they split their work, and add their sums, the same way: a job
-//! gives the same bits on a helper as on any other thread. Jobs for one helper run one after
-//! another in the order they were given; none waits on a job queued behind it, so none deadlocks.
+//! gives the same bits on a helper as on the binary's other threads. (The Python extension leaves
+//! rayon's global pool at its default size, as it always did; there the learner thread's own
+//! rayon calls may split over more threads.) A helper runs one job at a time; a job that waits
+//! (APS's aux head for its pieces) waits on other helpers, never on its own, so none deadlocks.
 //! A helper that splits its own work gets piece helpers of its own (APS's aux head beside the
 //! Q head), so the threads run as many at once as the spawned ones did.
 
@@ -18,9 +20,9 @@ use std::sync::{mpsc, Mutex};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Helper {
     /// The actor, beside the learner (`training`'s overlap). Each thread that asks for it gets
-    /// an actor of its own, so runs trained side by side in one process (`sweep --jobs N` on
-    /// threads, Python threads) still act at the same time; their updates take turns anyway
-    /// (`training::UPDATE_LOCK`), so they share the other helpers.
+    /// an actor of its own, stopped when that thread ends, so runs trained side by side in one
+    /// process (`sweep --jobs N` on threads, Python threads) still act at the same time; their
+    /// updates take turns anyway (`training::UPDATE_LOCK`), so they share the other helpers.
     Actor,
     /// The target network's unroll, beside the online one.
     Target,
@@ -52,8 +54,9 @@ pub enum Role {
 }
 
 thread_local! {
-    /// This thread's role, set when a helper's thread starts (a piece helper takes its owner's,
-    /// so work it splits again queues on its own pool, whose waiting thread runs it).
+    /// This thread's role, set when a helper's thread starts (a piece helper takes its owner's;
+    /// no piece splits its work again today, and if one did, a rayon worker that waits runs the
+    /// jobs queued on its own pool, so that could not deadlock either).
     static THIS_ROLE: std::cell::Cell<Role> = const { std::cell::Cell::new(Role::Learner) };
 }
 
@@ -86,35 +89,45 @@ impl Role {
     }
 }
 
-/// A started helper: which one, and for [`Helper::Actor`] the thread it acts for.
-type PoolKey = (Helper, Option<std::thread::ThreadId>);
+/// The shared helpers started so far; each pool lives as long as the process (a handful).
+static POOLS: Mutex<Vec<(Helper, &'static rayon::ThreadPool)>> = Mutex::new(Vec::new());
 
-/// The helpers started so far; each pool lives as long as the process (a handful, plus one
-/// actor per thread that trained).
-static POOLS: Mutex<Vec<(PoolKey, &'static rayon::ThreadPool)>> = Mutex::new(Vec::new());
+thread_local! {
+    /// This thread's actor, started on first use and stopped when the thread ends (a Python
+    /// or sweep thread that trained leaves no thread behind).
+    static ACTOR: std::cell::OnceCell<rayon::ThreadPool> = const { std::cell::OnceCell::new() };
+}
 
-/// `helper`'s pool (for the calling thread, when it is the actor), started on first use.
-fn pool(helper: Helper) -> &'static rayon::ThreadPool {
-    let key = (
-        helper,
-        (helper == Helper::Actor).then(|| std::thread::current().id()),
-    );
-    let mut pools = POOLS
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
-    if let Some((_, pool)) = pools.iter().find(|(k, _)| *k == key) {
-        return pool;
-    }
+/// A one-thread pool for `helper`.
+fn start(helper: Helper) -> rayon::ThreadPool {
     let name = helper.thread_name();
-    let pool = rayon::ThreadPoolBuilder::new()
+    rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .thread_name(move |_| name.clone())
         .start_handler(move |_| THIS_ROLE.with(|r| r.set(helper.role())))
         .build()
-        .unwrap_or_else(|e| panic!("cannot start the {helper:?} helper thread: {e}"));
-    let pool: &'static rayon::ThreadPool = Box::leak(Box::new(pool));
-    pools.push((key, pool));
-    pool
+        .unwrap_or_else(|e| panic!("cannot start the {helper:?} helper thread: {e}"))
+}
+
+/// `f` on `helper`'s pool (the calling thread's own, for the actor), started on first use.
+fn with_pool<R>(helper: Helper, f: impl FnOnce(&rayon::ThreadPool) -> R) -> R {
+    if helper == Helper::Actor {
+        return ACTOR.with(|actor| f(actor.get_or_init(|| start(helper))));
+    }
+    let pool = {
+        let mut pools = POOLS
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        match pools.iter().find(|(h, _)| *h == helper) {
+            Some((_, pool)) => *pool,
+            None => {
+                let pool: &'static rayon::ThreadPool = Box::leak(Box::new(start(helper)));
+                pools.push((helper, pool));
+                pool
+            }
+        }
+    };
+    f(pool)
 }
 
 /// Runs `on_helper` on `helper` and `here` on this thread at the same time; both have finished
@@ -126,9 +139,11 @@ pub fn join<A: Send, B>(
 ) -> (std::thread::Result<A>, B) {
     let mut helped = None;
     let slot = &mut helped;
-    let b = pool(helper).in_place_scope(|scope| {
-        scope.spawn(move |_| *slot = Some(panic::catch_unwind(AssertUnwindSafe(on_helper))));
-        here()
+    let b = with_pool(helper, |pool| {
+        pool.in_place_scope(|scope| {
+            scope.spawn(move |_| *slot = Some(panic::catch_unwind(AssertUnwindSafe(on_helper))));
+            here()
+        })
     });
     (helped.expect("the scope ran its job"), b)
 }
@@ -152,9 +167,11 @@ pub fn spawn<T: Send + 'static>(
     job: impl FnOnce() -> T + Send + 'static,
 ) -> Pending<T> {
     let (tx, rx) = mpsc::sync_channel(1);
-    pool(helper).spawn(move || {
-        // The receiver may be gone (its update panicked); the result is then not wanted.
-        let _ = tx.send(panic::catch_unwind(AssertUnwindSafe(job)));
+    with_pool(helper, |pool| {
+        pool.spawn(move || {
+            // The receiver may be gone (its update panicked); the result is then not wanted.
+            let _ = tx.send(panic::catch_unwind(AssertUnwindSafe(job)));
+        })
     });
     Pending(rx)
 }
@@ -191,9 +208,11 @@ fn spread<J: Send, T: Send, F: Fn(J) -> T + Sync>(
     };
     match rest.next() {
         None => run_slot(first),
-        Some(slot) => pool(Helper::Piece { owner, k }).in_place_scope(|scope| {
-            scope.spawn(move |_| run_slot(slot));
-            spread(owner, k + 1, rest, run, first);
+        Some(slot) => with_pool(Helper::Piece { owner, k }, |pool| {
+            pool.in_place_scope(|scope| {
+                scope.spawn(move |_| run_slot(slot));
+                spread(owner, k + 1, rest, run, first);
+            })
         }),
     }
 }

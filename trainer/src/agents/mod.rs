@@ -10,7 +10,7 @@
 //! - [`input_side`]: the same for everything before the recurrence (the intention encoder,
 //!   `fc1`, the GRU's input gates), its backward on both cores.
 //! - [`acting_net`]: the runner's acting step (the agent's forward for N environments) on host
-//!   buffers, bit for bit what [`RnnAgent::forward`] gives.
+//!   buffers with the learner's GRU gates: [`RnnAgent::forward`] up to the gates' rounding.
 //! - [`step_rows`]: which rows of each step are live (not padding after an episode's end), so
 //!   that the fast path computes only those.
 

@@ -165,7 +165,9 @@ enum PendingAux {
 impl PendingAux {
     fn finish(self) -> AuxOutput {
         match self {
-            PendingAux::Running(handle) => handle.join().expect("the APS aux head does not panic"),
+            PendingAux::Running(handle) => handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
             PendingAux::Deferred(job) => {
                 let (cfg, weights, batch) = *job;
                 AuxJob::run(cfg, weights, batch, 1)
