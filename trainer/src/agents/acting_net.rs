@@ -34,17 +34,9 @@ fn host_values(t: Tensor<2>) -> Vec<f32> {
 
 impl HostLinear {
     fn of(layer: &Linear) -> Self {
-        let weight = layer.weight.val(); // [d_in, d_out]
+        // `hidden_weights` reads any linear layer: `[d_in, d_out]` and its bias (zeros if none).
+        let (weight, bias) = gru_sequence::hidden_weights(layer);
         let [d_in, d_out] = weight.dims();
-        let bias = layer.bias.as_ref().map_or_else(
-            || vec![0.0; d_out],
-            |b| {
-                b.val()
-                    .into_data()
-                    .try_into_vec::<f32>()
-                    .expect("f32 parameters")
-            },
-        );
         HostLinear {
             weight: host_values(weight),
             bias,
