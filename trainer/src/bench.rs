@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use rand::Rng;
 use serde::Serialize;
 
@@ -16,6 +16,7 @@ use crate::agents::ActingNet;
 use crate::aps::ApsConfig;
 use crate::components::rng_state::rng_for;
 use crate::components::select_actions;
+use crate::host_values::HostValues;
 pub use crate::test_support::{
     bench_learner, qplex_shape, synthetic_batch, BenchConfig, PARITY_NETS, PARITY_QPLEX,
     PARITY_SHAPES,
@@ -97,18 +98,11 @@ pub fn run(c: BenchConfig, device: &Device, backend: &str) -> BenchReport {
     }
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default()
-}
-
 /// A `Linear` as PyTorch stores it: `weight [out][in]` row-major, `bias [out]`.
 fn linear_json(l: &burn::nn::Linear) -> serde_json::Value {
     serde_json::json!({
-        "weight": values(l.weight.val().transpose()),
-        "bias": l.bias.as_ref().map(|b| values(b.val())),
+        "weight": l.weight.val().transpose().host_values(),
+        "bias": l.bias.as_ref().map(|b| b.val().host_values()),
     })
 }
 

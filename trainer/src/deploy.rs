@@ -13,6 +13,7 @@ use runtime::format::{self, F32Weights, InputFeatures, ModelSpec, NumericKind, T
 
 use crate::agents::{AgentInputSpec, RnnAgent};
 use crate::aps::{dead_agents, Teacher};
+use crate::host_values::HostValues;
 use crate::recording::{AttentionStep, RecordLine};
 use crate::setup::{load_run, EnvSource, SetupError};
 
@@ -68,22 +69,14 @@ pub struct DeployModel {
 
 /// `[in, out]` burn weights → row-major `[out][in]`.
 fn weight_rows(weight: Tensor<2>) -> Vec<f32> {
-    weight
-        .transpose()
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default()
+    weight.transpose().host_values()
 }
 
 fn bias(linear: &Linear) -> Vec<f32> {
-    linear.bias.as_ref().map_or_else(Vec::new, |b| {
-        b.val()
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .unwrap_or_default()
-    })
+    linear
+        .bias
+        .as_ref()
+        .map_or_else(Vec::new, |b| b.val().host_values())
 }
 
 fn push_linear(out: &mut Vec<(TensorId, Vec<f32>)>, w: TensorId, b: TensorId, linear: &Linear) {
@@ -311,7 +304,7 @@ pub fn record(
                 intention_matrix(probe, &obs, obs_embedding, h_next.clone(), n, o)
             });
             h = h_next;
-            let q = to_vec(q);
+            let q = q.host_values();
             let mut actions = vec![0; n];
             for i in 0..n {
                 let q_i = &q[i * a..(i + 1) * a];
@@ -352,13 +345,6 @@ pub fn record(
     Ok(out)
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default()
-}
-
 /// The teacher's `e` for one step of one environment, row-major `[n·n]`.
 ///
 /// # Shapes
@@ -385,7 +371,7 @@ fn intention_matrix(
     let (e, _) = probe
         .teacher
         .forward(hidden.reshape([1, n, hidden_dim]), obs_embedding, dead); // [1, n, n]
-    to_vec(e)
+    e.host_values()
 }
 
 /// What [`export_run`] wrote.
@@ -549,7 +535,7 @@ mod tests {
                 h,
             );
             h = h_next;
-            let q = q.into_data().try_into_vec::<f32>().unwrap();
+            let q = q.host_values();
             let mut q_rt = vec![0.0; 4];
             let avail = [true; 4];
             let d = policy

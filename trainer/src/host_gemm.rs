@@ -118,7 +118,7 @@ pub(crate) fn product_into(lhs: HostMatrix<'_>, rhs: HostMatrix<'_>, out: &mut [
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
-    use crate::test_support::values as to_vec;
+    use crate::host_values::HostValues;
     use burn::tensor::{Device, Tensor, TensorData};
     use rand::Rng;
 
@@ -150,13 +150,14 @@ mod tests {
             let host = HostMatrix::row_major(&w, k, n);
             let mut out = vec![f32::NAN; m * n];
             host.left_multiply(&x, m, &mut out);
-            let want = to_vec(tensor(&x, [m, k]).matmul(tensor(&w, [k, n])));
+            let want = (tensor(&x, [m, k]).matmul(tensor(&w, [k, n]))).host_values();
             assert!(bits_equal(&out, &want), "x·W {m}x{k}x{n}");
 
             let x_t = random(m * n); // left operand of the transposed product, [m, n]
             let mut out_t = vec![f32::NAN; m * k];
             host.transposed().left_multiply(&x_t, m, &mut out_t);
-            let want_t = to_vec(tensor(&x_t, [m, n]).matmul(tensor(&w, [k, n]).transpose()));
+            let want_t =
+                (tensor(&x_t, [m, n]).matmul(tensor(&w, [k, n]).transpose())).host_values();
             assert!(bits_equal(&out_t, &want_t), "x·Wᵀ {m}x{n}x{k}");
 
             // Aᵀ · B with A [m, k] and B [m, n] (a weight gradient: a sum over the m rows).
@@ -165,7 +166,7 @@ mod tests {
                 HostMatrix::row_major(&x, m, k).transposed(),
                 HostMatrix::row_major(&b, m, n),
             );
-            let want = to_vec(tensor(&x, [m, k]).transpose().matmul(tensor(&b, [m, n])));
+            let want = (tensor(&x, [m, k]).transpose().matmul(tensor(&b, [m, n]))).host_values();
             assert!(bits_equal(&got, &want), "Aᵀ·B {k}x{m}x{n}");
         }
     }

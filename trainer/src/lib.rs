@@ -11,7 +11,8 @@
 //!    `Experience`, ε schedule, masked ε-greedy, mixer-state standardisation, RNG snapshots),
 //!    [`row_pieces`] (the fixed row pieces the update's hand-written backward passes share),
 //!    [`helper_threads`] (the kept threads the actor, the target unroll and the pieces run on),
-//!    `host_gemm` (matrix products on host buffers with burn-flex's bits).
+//!    `host_gemm` (matrix products on host buffers with burn-flex's bits), [`host_values`] (a
+//!    tensor's values read back to the host, the one way the trainer does it).
 //! 2. [`agents`] (input layout, fc1 → ReLU → GRU → fc2, the GRU's hand-written BPTT),
 //!    [`aps`] (intention encoder, teacher, identity encoder, auxiliary losses), [`mixers`].
 //! 3. [`learners`]: the [`learners::Learner`] seam, the Q-learning update and the PPO update.
@@ -38,6 +39,7 @@ pub mod config;
 pub mod deploy;
 pub mod helper_threads;
 mod host_gemm;
+pub mod host_values;
 pub mod init;
 pub mod learners;
 pub mod metrics;

@@ -2,7 +2,7 @@
 //! PyTorch update-parity dump and of the learner and checkpoint unit tests. Deterministic
 //! (seeded ChaCha8), no environment needed.
 
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use rand::Rng;
 use serde::Serialize;
 
@@ -286,11 +286,6 @@ pub fn qplex_shape(c: &BenchConfig, hypernet: usize, heads: usize, adv: usize) -
         adv_hypernet_embed: adv,
         heads,
     }
-}
-
-/// A tensor's values, flattened (for tests that compare them).
-pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
 }
 
 /// The largest absolute difference of two equally long slices.

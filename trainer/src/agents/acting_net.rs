@@ -11,11 +11,11 @@
 //! the tensor path the Q-values differ by rounding only (≤ 1e-5, tested).
 
 use burn::nn::Linear;
-use burn::tensor::Tensor;
 
 use crate::host_gemm::HostMatrix;
 
 use super::{gru_sequence, RnnAgent};
+use crate::host_values::HostValues;
 
 /// A linear layer's parameters on the host: `y = x · W + b`.
 #[derive(Debug, Clone)]
@@ -28,17 +28,13 @@ struct HostLinear {
     d_out: usize,
 }
 
-fn host_values(t: Tensor<2>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32 parameters")
-}
-
 impl HostLinear {
     fn of(layer: &Linear) -> Self {
         // `hidden_weights` reads any linear layer: `[d_in, d_out]` and its bias (zeros if none).
         let (weight, bias) = gru_sequence::hidden_weights(layer);
         let [d_in, d_out] = weight.dims();
         HostLinear {
-            weight: host_values(weight),
+            weight: weight.host_values(),
             bias,
             d_in,
             d_out,
@@ -216,15 +212,8 @@ impl ActingNet {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
-    use burn::tensor::{Device, Distribution};
-
-    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
-    }
+    use crate::test_support::max_abs_diff;
+    use burn::tensor::{Device, Distribution, Tensor};
 
     /// Several steps of the host path against `RnnAgent::forward` on the same inputs: equal up
     /// to the gates' rounding, and the products flex's (the same bits where the gates agree).
@@ -239,17 +228,17 @@ mod tests {
         let mut q = vec![0.0; rows * net.n_actions()];
         for _ in 0..steps {
             let x = Tensor::<2>::random([rows, d_in], Distribution::Normal(0.0, 2.0), &device);
-            let x_host = host_values(x.clone());
+            let x_host = x.clone().host_values();
             let (q_ref, h_next) = agent.forward(x, h);
             h = h_next;
             net.step(&x_host, &mut state, &mut q);
-            let q_ref = host_values(q_ref);
+            let q_ref = q_ref.host_values();
             assert!(
                 max_abs_diff(&q, &q_ref) < 1e-5,
                 "{}",
                 max_abs_diff(&q, &q_ref)
             );
-            let h_ref = host_values(h.clone());
+            let h_ref = h.clone().host_values();
             assert!(max_abs_diff(state.hidden(), &h_ref) < 1e-5);
             assert!(q
                 .iter()
@@ -268,14 +257,14 @@ mod tests {
         let x = Tensor::<2>::random([rows, 6], Distribution::Normal(0.0, 1.0), &device);
         let mut state = net.init_state(rows);
         let mut q = vec![0.0; rows * 4];
-        net.step(&host_values(x.clone()), &mut state, &mut q);
+        net.step(&x.clone().host_values(), &mut state, &mut q);
         let gi = agent
             .rnn
             .ih
             .forward(burn::tensor::activation::relu(agent.fc1.forward(x)));
         let live = crate::agents::StepRows::new(rows, vec![rows]);
         let h = gru_sequence::hidden_states(&agent, gi, &live, 1);
-        let h = host_values(h);
+        let h = h.host_values();
         assert_eq!(state.hidden(), &h[..]);
     }
 

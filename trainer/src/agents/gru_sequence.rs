@@ -23,6 +23,7 @@ use super::RnnAgent;
 use super::fast_math::{sigmoid, tanh};
 use super::step_rows::StepRows;
 use crate::host_gemm::HostMatrix;
+use crate::host_values::HostValues;
 
 /// Everything the backward pass needs from the forward pass.
 #[derive(Debug, Clone)]
@@ -173,11 +174,7 @@ pub fn forward_from(
             job.gates = gates;
         }
     }
-    let w_host = w_hh
-        .clone()
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor"); // [H, 3H]
+    let w_host = w_hh.clone().host_values(); // [H, 3H]
     let w = HostMatrix::row_major(&w_host, hidden, three_h);
     let offsets = step_rows.offsets();
     run_parts(jobs, |job| job.run(gi, &offsets, w, b_hh, step_rows));
@@ -462,11 +459,7 @@ pub fn backward(tape: &GruTape, dh_out: &[f32], w_hh: &Tensor<2>, threads: usize
     );
     assert_eq!(dh_out.len(), steps * step_len, "dh_out must be [S, R, H]");
     let device = w_hh.device();
-    let w_host = w_hh
-        .clone()
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor"); // [H, 3H]
+    let w_host = w_hh.clone().host_values(); // [H, 3H]
     let w_t = HostMatrix::row_major(&w_host, hd, three_h).transposed(); // [3H, H]
     let live = tape.live.total_live();
     let mut dgi = vec![0.0f32; live * three_h]; // [L, 3H], packed
@@ -657,13 +650,7 @@ impl pulp::WithSimd for BackwardGates<'_> {
 pub fn hidden_weights(hh: &Linear) -> (Tensor<2>, Vec<f32>) {
     let w = hh.weight.val().detach().without_autodiff(); // [H, 3H]
     let b = match &hh.bias {
-        Some(b) => b
-            .val()
-            .detach()
-            .without_autodiff()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor"),
+        Some(b) => b.val().detach().without_autodiff().host_values(),
         None => vec![0.0; w.dims()[1]],
     };
     (w, b)
@@ -679,10 +666,7 @@ pub fn hidden_states(
     threads: usize,
 ) -> Tensor<2> {
     let device = gi_all.device();
-    let gi = gi_all
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor");
+    let gi = gi_all.host_values();
     hidden_states_of(agent, &gi, step_rows, threads, &device)
 }
 
@@ -758,7 +742,7 @@ impl Recurrence {
         h0: Option<&[f32]>,
     ) -> Self {
         let gi = gi_all.clone().detach().without_autodiff();
-        let gi = gi.into_data().try_into_vec::<f32>().expect("f32 tensor");
+        let gi = gi.host_values();
         let mut recurrence = Self::forward_plain(agent, &gi, step_rows, threads, ad, h0);
         recurrence.gi_all = Some(gi_all);
         recurrence
@@ -853,7 +837,7 @@ impl Recurrence {
             .h_leaf
             .get()
             .and_then(|leaf| leaf.grad_remove(&mut head))
-            .map(|g| g.into_data().try_into_vec::<f32>().expect("f32 tensor"))
+            .map(|g| g.host_values())
             .unwrap_or_else(|| vec![0.0; self.tape.outputs().len()]); // [steps·rows, H]
         let mut head = GradientsParams::from_grads(head, module);
         let d_gates = self.backward_from_hidden(&dh, hh, &mut head);
@@ -886,7 +870,7 @@ mod tests {
     use crate::components::rng_state::rng_for;
     use rand::Rng;
 
-    use crate::test_support::{max_abs_diff, values as to_vec};
+    use crate::test_support::max_abs_diff;
 
     /// A cell, random inputs gi `[S, R, 3H]` and a random linear read-out of every h.
     struct Case {
@@ -923,7 +907,14 @@ mod tests {
 
     fn plain_weights(cell: &GruCell) -> (Tensor<2>, Vec<f32>) {
         let w = cell.hh.weight.val().without_autodiff();
-        let b = to_vec(cell.hh.bias.as_ref().unwrap().val().without_autodiff());
+        let b = cell
+            .hh
+            .bias
+            .as_ref()
+            .unwrap()
+            .val()
+            .without_autodiff()
+            .host_values();
         (w, b)
     }
 
@@ -940,7 +931,7 @@ mod tests {
             let gi = c.gi[s * c.rows * three_h..(s + 1) * c.rows * three_h].to_vec();
             let gi = Tensor::from_data(TensorData::new(gi, [c.rows, three_h]), &device);
             h = c.cell.forward_from_input_gates(gi, h);
-            expected.extend(to_vec(h.clone()));
+            expected.extend(h.clone().host_values());
         }
         let err = max_abs_diff(tape.outputs(), &expected);
         assert!(expected.iter().any(|&x| x.abs() > 0.1), "degenerate case");
@@ -971,17 +962,25 @@ mod tests {
                 loss = loss + (h.clone() * w).sum();
             }
             let grads = loss.backward();
-            let want_gi = to_vec(gi_leaf.grad(&grads).unwrap());
-            let want_w = to_vec(cell.hh.weight.val().grad(&grads).unwrap());
-            let want_b = to_vec(cell.hh.bias.as_ref().unwrap().val().grad(&grads).unwrap());
+            let want_gi = gi_leaf.grad(&grads).unwrap().host_values();
+            let want_w = cell.hh.weight.val().grad(&grads).unwrap().host_values();
+            let want_b = cell
+                .hh
+                .bias
+                .as_ref()
+                .unwrap()
+                .val()
+                .grad(&grads)
+                .unwrap()
+                .host_values();
 
             let (w, b) = plain_weights(&c.cell);
             let tape = forward(&c.gi, &w, &b, &StepRows::full(c.rows, c.steps), true, 1);
             let got = backward(&tape, &c.readout, &w, 1);
             for (name, got, want) in [
                 ("gi", got.gi.clone(), want_gi),
-                ("W_hh", to_vec(got.w_hh.clone()), want_w),
-                ("b_hh", to_vec(got.b_hh.clone()), want_b),
+                ("W_hh", got.w_hh.clone().host_values(), want_w),
+                ("b_hh", got.b_hh.clone().host_values(), want_b),
             ] {
                 let scale = want.iter().fold(0.0f32, |m, x| m.max(x.abs()));
                 let err = max_abs_diff(&got, &want);
@@ -1047,8 +1046,16 @@ mod tests {
                 same(&many.gh_n, &one.gh_n, &what("gh_n"));
                 let g = backward(&many, &c.readout, &w, threads);
                 same(&g.gi, &g1.gi, &what("dgi"));
-                same(&to_vec(g.w_hh), &to_vec(g1.w_hh.clone()), &what("dW_hh"));
-                same(&to_vec(g.b_hh), &to_vec(g1.b_hh.clone()), &what("db_hh"));
+                same(
+                    &g.w_hh.host_values(),
+                    &g1.w_hh.clone().host_values(),
+                    &what("dW_hh"),
+                );
+                same(
+                    &g.b_hh.host_values(),
+                    &g1.b_hh.clone().host_values(),
+                    &what("db_hh"),
+                );
             }
         }
     }
@@ -1089,11 +1096,11 @@ mod tests {
                 assert_eq!(tape.outputs(), h_full, "{rows} rows, {threads} threads: h");
                 let dgi_full = live.pack(&g_full.gi, 3 * c.hidden);
                 assert_eq!(g.gi, dgi_full, "{rows} rows, {threads} threads: dgi");
-                let want = to_vec(g_full.w_hh.clone());
+                let want = g_full.w_hh.clone().host_values();
                 let scale = want.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-                let err = max_abs_diff(&to_vec(g.w_hh), &want);
+                let err = max_abs_diff(&g.w_hh.host_values(), &want);
                 assert!(scale > 1e-3 && err <= 1e-5 * scale, "dW_hh: max |Δ| {err}");
-                let err = max_abs_diff(&to_vec(g.b_hh), &to_vec(g_full.b_hh.clone()));
+                let err = max_abs_diff(&g.b_hh.host_values(), &g_full.b_hh.clone().host_values());
                 assert!(err <= 1e-5 * scale, "db_hh: max |Δ| {err}");
             }
         }

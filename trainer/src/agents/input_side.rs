@@ -20,6 +20,7 @@ use burn::tensor::module::linear;
 use burn::tensor::{Tensor, TensorData};
 
 use super::RnnAgent;
+use crate::host_values::HostValues;
 use crate::row_pieces::{on_pieces, row_pieces};
 
 /// Pieces start on multiples of this (gemm's 16-row f32 tiles), as the GRU's row split does.
@@ -115,7 +116,7 @@ pub struct AuxInputGrads<'a> {
 /// host: flex's `lower_equal_elem` + `mask_fill` cost ≈ 4 % of a QMIX update.
 fn relu_backward(v: Tensor<2>, mask_source: Tensor<2>) -> Tensor<2> {
     let (dims, device) = (v.dims(), v.device());
-    let mut v = v.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    let mut v = v.host_values();
     let source = mask_source.into_data();
     let source = source.as_slice::<f32>().expect("f32 tensor");
     for (x, s) in v.iter_mut().zip(source) {
@@ -289,7 +290,7 @@ mod tests {
     use burn::tensor::{Device, Distribution};
     use rand::Rng;
 
-    use crate::test_support::{max_abs_diff, values as to_vec};
+    use crate::test_support::max_abs_diff;
 
     /// How many parameters the input side's gradients cover.
     fn parameter_count(agent: &RnnAgent) -> usize {
@@ -345,7 +346,11 @@ mod tests {
 
         let x_plain = Tensor::<2>::from_data(TensorData::new(x, [rows, 14]), &plain_dev);
         let (side, gi_plain) = InputSide::forward(&agent, x_plain);
-        assert_eq!(to_vec(gi_plain), to_vec(plain(gi)), "forward values");
+        assert_eq!(
+            gi_plain.host_values(),
+            plain(gi).host_values(),
+            "forward values"
+        );
         let aux = AuxInputGrads {
             d_obs_embedding: &g_o,
             d_intention: &g_l,
@@ -360,12 +365,15 @@ mod tests {
         }
         let mut covered = 0;
         for l in linears {
-            let w = |g: &GradientsParams| to_vec(g.get::<2>(l.weight.id).expect("weight gradient"));
+            let w = |g: &GradientsParams| {
+                g.get::<2>(l.weight.id)
+                    .expect("weight gradient")
+                    .host_values()
+            };
             let b = |g: &GradientsParams| {
-                to_vec(
-                    g.get::<1>(l.bias.as_ref().unwrap().id)
-                        .expect("bias gradient"),
-                )
+                g.get::<1>(l.bias.as_ref().unwrap().id)
+                    .expect("bias gradient")
+                    .host_values()
             };
             let (we, wg) = (w(&expected), w(&got));
             assert!(
@@ -406,11 +414,8 @@ mod tests {
             let agent = agent(aps, 5);
             let dev = Device::flex();
             let x = Tensor::<2>::random([96, 14], Distribution::Uniform(-1.0, 1.0), &dev);
-            let d_gates = to_vec(Tensor::<2>::random(
-                [96, 24],
-                Distribution::Uniform(-1.0, 1.0),
-                &dev,
-            ));
+            let d_gates = (Tensor::<2>::random([96, 24], Distribution::Uniform(-1.0, 1.0), &dev))
+                .host_values();
             let g = vec![0.25f32; 90 * 6];
             let aux = AuxInputGrads {
                 d_obs_embedding: &g,
@@ -428,8 +433,11 @@ mod tests {
                 linears
                     .into_iter()
                     .flat_map(|l| {
-                        let w = to_vec(out.get::<2>(l.weight.id).unwrap());
-                        let b = to_vec(out.get::<1>(l.bias.as_ref().unwrap().id).unwrap());
+                        let w = out.get::<2>(l.weight.id).unwrap().host_values();
+                        let b = out
+                            .get::<1>(l.bias.as_ref().unwrap().id)
+                            .unwrap()
+                            .host_values();
                         w.into_iter().chain(b)
                     })
                     .collect::<Vec<f32>>()

@@ -212,11 +212,8 @@ impl RnnAgent {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::TensorData;
-
-    fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
-    }
 
     #[test]
     fn gru_cell_matches_scalar_reference() {
@@ -224,14 +221,15 @@ mod tests {
         let cell = GruCell::new(3, 2, &mut rng_for(0, 0), &device);
         let x = [0.3f32, -1.2, 0.7];
         let h = [0.5f32, -0.25];
-        let out = to_vec(cell.forward(
+        let out = (cell.forward(
             Tensor::from_data(TensorData::new(x.to_vec(), [1, 3]), &device),
             Tensor::from_data(TensorData::new(h.to_vec(), [1, 2]), &device),
-        ));
-        let wi = to_vec(cell.ih.weight.val()); // [3, 6]
-        let bi = to_vec(cell.ih.bias.as_ref().unwrap().val());
-        let wh = to_vec(cell.hh.weight.val()); // [2, 6]
-        let bh = to_vec(cell.hh.bias.as_ref().unwrap().val());
+        ))
+        .host_values();
+        let wi = cell.ih.weight.val().host_values(); // [3, 6]
+        let bi = cell.ih.bias.as_ref().unwrap().val().host_values();
+        let wh = cell.hh.weight.val().host_values(); // [2, 6]
+        let bh = cell.hh.bias.as_ref().unwrap().val().host_values();
         let gi: Vec<f32> = (0..6)
             .map(|j| bi[j] + (0..3).map(|k| x[k] * wi[k * 6 + j]).sum::<f32>())
             .collect();
@@ -262,16 +260,17 @@ mod tests {
             let (cat, cat_int) = agent.encode_input(x.clone());
             let reference = agent.fc1.forward(cat);
             assert_eq!(split.dims(), [9, h]);
-            let worst = to_vec(split)
+            let worst = split
+                .host_values()
                 .iter()
-                .zip(to_vec(reference))
+                .zip(reference.host_values())
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0f32, f32::max);
             assert!(worst < 1e-6, "differs by {worst}");
             assert_eq!(split_int.is_some(), agent.intention.is_some());
             if let (Some((o1, l1)), Some((o2, l2))) = (split_int, cat_int) {
-                assert_eq!(to_vec(o1), to_vec(o2));
-                assert_eq!(to_vec(l1), to_vec(l2));
+                assert_eq!(o1.host_values(), o2.host_values());
+                assert_eq!(l1.host_values(), l2.host_values());
             }
         }
     }
@@ -281,8 +280,14 @@ mod tests {
         let device = Device::flex();
         let a = RnnAgent::new(5, 8, 4, &mut rng_for(3, 0), &device);
         let b = RnnAgent::new(5, 8, 4, &mut rng_for(3, 0), &device);
-        assert_eq!(to_vec(a.fc1.weight.val()), to_vec(b.fc1.weight.val()));
-        assert_eq!(to_vec(a.rnn.hh.weight.val()), to_vec(b.rnn.hh.weight.val()));
+        assert_eq!(
+            a.fc1.weight.val().host_values(),
+            b.fc1.weight.val().host_values()
+        );
+        assert_eq!(
+            a.rnn.hh.weight.val().host_values(),
+            b.rnn.hh.weight.val().host_values()
+        );
         let x = Tensor::<2>::ones([2, 5], &device);
         let (q, h) = a.forward(x, a.init_hidden(2, &device));
         assert_eq!(q.dims(), [2, 4]);

@@ -33,6 +33,7 @@ use super::losses::InfoKl;
 use super::{ApsConfig, ApsModules};
 use crate::agents::fast_math;
 use crate::host_gemm::{product, HostMatrix};
+use crate::host_values::HostValues;
 use crate::row_pieces::{add_into, on_pieces, row_pieces};
 
 /// Plain copies of the training-only weights (burn layout `[d_in, d_out]`).
@@ -52,12 +53,7 @@ pub struct AuxWeights {
 }
 
 fn plain_vec<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f32> {
-    p.val()
-        .detach()
-        .without_autodiff()
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 parameter")
+    p.val().detach().without_autodiff().host_values()
 }
 
 fn linear_parts(l: &Linear) -> (Vec<f32>, Vec<f32>) {
@@ -771,10 +767,6 @@ mod tests {
     use burn::module::Module;
     use burn::tensor::Distribution;
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
-    }
-
     fn assert_close(name: &str, got: &[f32], want: &[f32]) {
         assert_eq!(got.len(), want.len(), "{name}: length");
         let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
@@ -800,11 +792,8 @@ mod tests {
         let mut rng = rng_for(seed, 3);
         let enc = IntentionEncoder::new(d_o, de, &mut rng, &device);
         let modules = ApsModules::new(&cfg, n, dh, &mut rng, &device);
-        let mut obs = values(Tensor::<2>::random(
-            [rows, d_o],
-            Distribution::Uniform(-1.0, 1.0),
-            &plain,
-        ));
+        let mut obs = (Tensor::<2>::random([rows, d_o], Distribution::Uniform(-1.0, 1.0), &plain))
+            .host_values();
         if dead {
             // Group 1: agent 2 dead; group 4: every agent but 0 dead.
             for r in [n + 2, 4 * n + 1, 4 * n + 2, 4 * n + 3] {
@@ -816,11 +805,8 @@ mod tests {
         let obs_t = Tensor::<2>::from_data(TensorData::new(obs.clone(), [rows, d_o]), &device);
         let (o_emb, l) = enc.forward(obs_t.clone());
         let (o_emb, l) = (o_emb.detach().require_grad(), l.detach().require_grad());
-        let hidden = values(Tensor::<2>::random(
-            [rows, dh],
-            Distribution::Uniform(-1.0, 1.0),
-            &plain,
-        ));
+        let hidden = (Tensor::<2>::random([rows, dh], Distribution::Uniform(-1.0, 1.0), &plain))
+            .host_values();
         let h = Tensor::<2>::from_data(TensorData::new(hidden.clone(), [rows, dh]), &device);
         let filled: Vec<f32> = (0..groups)
             .map(|g| if g == 5 { 0.0 } else { 1.0 })
@@ -841,14 +827,14 @@ mod tests {
         let losses = acc.finish(&cfg, filled_steps, n);
         let weighted = losses.weighted.clone().unwrap();
         let mut grads = weighted.backward();
-        let d_o_ref = o_emb.grad_remove(&mut grads).map(values);
-        let d_l_ref = l.grad_remove(&mut grads).map(values);
+        let d_o_ref = o_emb.grad_remove(&mut grads).map(HostValues::host_values);
+        let d_l_ref = l.grad_remove(&mut grads).map(HostValues::host_values);
         let ref_grads = GradientsParams::from_grads(grads, &modules);
 
         let batch = AuxBatch {
             hidden,
-            obs_embedding: values(o_emb.detach().without_autodiff()),
-            intention: values(l.detach().without_autodiff()),
+            obs_embedding: o_emb.detach().without_autodiff().host_values(),
+            intention: l.detach().without_autodiff().host_values(),
             filled,
             dead: cfg.teacher_mask_dead.then(|| {
                 obs.chunks_exact(d_o)
@@ -903,8 +889,8 @@ mod tests {
         }
         impl burn::module::ModuleVisitor for Compare<'_> {
             fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                let got = self.got.get::<D>(p.id).map(values);
-                let want = self.want.get::<D>(p.id).map(values);
+                let got = self.got.get::<D>(p.id).map(HostValues::host_values);
+                let want = self.want.get::<D>(p.id).map(HostValues::host_values);
                 assert_eq!(
                     got.is_some(),
                     want.is_some(),

@@ -8,6 +8,7 @@ use burn::tensor::{Device, Gradients, Tensor, TensorData};
 use serde_json::Value;
 
 use super::*;
+use crate::host_values::HostValues;
 
 const GOLDEN: &str = include_str!("../../tests/golden/aps_reference.json");
 
@@ -136,7 +137,7 @@ fn unroll(nets: &Nets, x: &Inputs, cfg: &ApsConfig) -> Outputs {
 fn max_abs_diff(got: Tensor<4>, expect: &Value) -> f32 {
     let (want, shape) = flat(expect);
     assert_eq!(got.dims().to_vec(), shape);
-    let got = got.into_data().try_into_vec::<f32>().unwrap();
+    let got = got.host_values();
     got.iter()
         .zip(&want)
         .map(|(a, b)| (a - b).abs())
@@ -205,9 +206,7 @@ fn golden_forward_and_losses() {
 /// L2 norm of a parameter's gradient, 0 when it has none.
 fn grad_norm<const D: usize>(p: &Param<Tensor<D>>, grads: &Gradients) -> f64 {
     p.val().grad(grads).map_or(0.0, |g| {
-        g.into_data()
-            .try_into_vec::<f32>()
-            .unwrap()
+        g.host_values()
             .iter()
             .map(|&x| (x as f64) * (x as f64))
             .sum::<f64>()

@@ -53,6 +53,7 @@ impl IntentionEncoder {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::Distribution;
 
     #[test]
@@ -66,7 +67,7 @@ mod tests {
         assert_eq!(oa.dims(), [6, 5]);
         assert_eq!(la.dims(), [6, 5]);
         assert_eq!(a.embed_dim(), 5);
-        let v = |t: Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
+        let v = |t: Tensor<2>| t.host_values();
         assert_eq!(v(oa), v(ob));
         assert_eq!(v(la.clone()), v(lb));
         // Rank-3 input gives the same rows.

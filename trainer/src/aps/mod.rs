@@ -330,6 +330,7 @@ impl ApsLosses {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::Distribution;
 
     #[test]
@@ -354,7 +355,7 @@ mod tests {
         let device = Device::flex();
         let e: Vec<f32> = (0..9).map(|k| k as f32).collect();
         let e = Tensor::<3>::from_data(TensorData::new(e, [1, 3, 3]), &device);
-        let rows = off_diagonal(e).into_data().try_into_vec::<f32>().unwrap();
+        let rows = off_diagonal(e).host_values();
         assert_eq!(rows, vec![1.0, 2.0, 3.0, 5.0, 6.0, 7.0]);
     }
 

@@ -137,10 +137,11 @@ pub fn dead_agents(obs: Tensor<3>) -> Tensor<2, Bool> {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::Distribution;
 
     fn vec3(t: Tensor<3>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
+        t.host_values()
     }
 
     fn check_rows(e: &[f32], b: usize, n: usize) {

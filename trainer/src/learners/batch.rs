@@ -185,6 +185,7 @@ fn write_inputs(
 mod tests {
     use super::*;
     use crate::components::{Episode, EpisodeShape};
+    use crate::host_values::HostValues;
 
     #[test]
     fn batch_tensors_index_the_right_actions_and_masks() {
@@ -230,7 +231,7 @@ mod tests {
             .collect();
         let q = Tensor::<4>::from_data(TensorData::new(q, [3, 1, 2, 3]), &device);
         let chosen = q.narrow(0, 0, 2).gather(3, bt.actions.clone());
-        let chosen = chosen.into_data().try_into_vec::<f32>().unwrap();
+        let chosen = chosen.host_values();
         assert_eq!(chosen, vec![2.0, 4.0, 10.0, 15.0]);
         let unavail = bt
             .unavail
@@ -240,12 +241,9 @@ mod tests {
             .collect::<Vec<_>>();
         assert!(unavail[6 + 1] && unavail.iter().filter(|&&u| u).count() == 1);
         // Inputs: step 1 of agent 1 carries last action 1 and id 1: [obs, 0,1,0, 0,1].
-        let x1 = bt.input_step(1).into_data().try_into_vec::<f32>().unwrap();
+        let x1 = bt.input_step(1).host_values();
         assert_eq!(&x1[6..12], &[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
-        assert_eq!(
-            bt.mask.into_data().try_into_vec::<f32>().unwrap(),
-            vec![1.0, 1.0]
-        );
+        assert_eq!(bt.mask.host_values(), vec![1.0, 1.0]);
     }
 
     #[test]
@@ -271,7 +269,7 @@ mod tests {
         let device = Device::flex();
         let layout = InputLayout::LiveAndPadded;
         let bt = BatchTensors::new(&batch, &spec, None, layout, &device, &device);
-        let padded = bt.inputs_all().into_data().try_into_vec::<f32>().unwrap();
+        let padded = bt.inputs_all().host_values();
         let live = bt.inputs_live.clone().into_data().try_into_vec::<f32>();
         assert!(
             bt.live.total_live() < 7 * 4 * 3,
@@ -281,11 +279,7 @@ mod tests {
         let only_live = BatchTensors::new(&batch, &spec, None, InputLayout::Live, &device, &device);
         assert!(only_live.inputs_all.is_none());
         assert_eq!(
-            only_live
-                .inputs_live
-                .into_data()
-                .try_into_vec::<f32>()
-                .unwrap(),
+            only_live.inputs_live.host_values(),
             bt.live.pack(&padded, spec.dim())
         );
     }

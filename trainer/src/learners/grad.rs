@@ -100,6 +100,7 @@ pub fn merge_grads<M: Module>(module: &M, into: &mut GradientsParams, from: Grad
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::host_values::HostValues;
     use burn::tensor::Device;
 
     #[test]
@@ -110,29 +111,14 @@ mod tests {
         let x = Tensor::<2>::ones([4, 3], &device) * 100.0;
         let loss = lin.forward(x).sum();
         let mut grads = GradientsParams::from_grads(loss.backward(), &lin);
-        let w_before = grads
-            .get::<2>(lin.weight.id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let w_before = grads.get::<2>(lin.weight.id).unwrap().host_values();
         let norm = clip_global_grad_norm(&lin, &mut grads, 1.0);
         // dL/dW = 400 everywhere (6 entries), dL/db = 4 (2 entries).
         let expect = (6.0f32 * 400.0 * 400.0 + 2.0 * 16.0).sqrt();
         assert!((norm - expect).abs() / expect < 1e-4, "{norm} vs {expect}");
-        let w = grads
-            .get::<2>(lin.weight.id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let w = grads.get::<2>(lin.weight.id).unwrap().host_values();
         let bias_id = lin.bias.as_ref().unwrap().id;
-        let bg = grads
-            .get::<1>(bias_id)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let bg = grads.get::<1>(bias_id).unwrap().host_values();
         let clipped: f32 = w.iter().chain(&bg).map(|v| v * v).sum::<f32>().sqrt();
         assert!((clipped - 1.0).abs() < 1e-3, "{clipped}");
         assert!((w[0] / w_before[0] - 1.0 / expect).abs() < 1e-6);

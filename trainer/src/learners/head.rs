@@ -25,6 +25,7 @@ use crate::components::EpisodeBatch;
 use crate::mixers::{Mixing, QMixer};
 
 use super::td_lambda::td_lambda_targets_time_major;
+use crate::host_values::HostValues;
 use crate::row_pieces::{add_into, on_pieces, row_pieces};
 
 /// Pieces start on multiples of this many mixer rows.
@@ -32,10 +33,6 @@ const ROW_BLOCK: usize = 16;
 
 /// What an unavailable action's Q becomes before a max (the autodiff head's `mask_fill`).
 const UNAVAILABLE_Q: f32 = -1e7;
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
-}
 
 /// `(W, b)` of a linear layer, plain: `[d_in, d_out]`, `[d_out]` (zeros without a bias).
 fn plain_linear(l: &Linear) -> (Tensor<2>, Tensor<1>) {
@@ -136,8 +133,8 @@ impl PlainQmix {
             b_w1,
             w_wf,
             b_wf,
-            w_v: values(w_v),
-            b_v: values(b_v)[0],
+            w_v: w_v.host_values(),
+            b_v: b_v.host_values()[0],
             n: m.n_agents,
             e: m.embed_dim,
         }
@@ -175,7 +172,7 @@ impl PlainQmix {
         let rows = states.len() / s_dim;
         let width = self.w_state.dims()[1];
         let s = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [rows, s_dim]), &device);
-        let mut first = values(linear(s, self.w_state.clone(), Some(self.b_state.clone()))); // [r, C]
+        let mut first = (linear(s, self.w_state.clone(), Some(self.b_state.clone()))).host_values(); // [r, C]
         let [c_z1, c_b1, c_zf, c_zv] = self.columns();
         for row in first.chunks_exact_mut(width) {
             for c in [c_z1.clone(), c_zf.clone(), c_zv.clone()] {
@@ -184,8 +181,8 @@ impl PlainQmix {
         }
         let z1 = Self::block(&first, width, c_z1, &device); // [r, Hy]
         let zf = Self::block(&first, width, c_zf, &device); // [r, Hy]
-        let u_w1 = values(linear(z1, self.w_w1.clone(), Some(self.b_w1.clone()))); // [r, n·E]
-        let u_wf = values(linear(zf, self.w_wf.clone(), Some(self.b_wf.clone()))); // [r, E]
+        let u_w1 = (linear(z1, self.w_w1.clone(), Some(self.b_w1.clone()))).host_values(); // [r, n·E]
+        let u_wf = (linear(zf, self.w_wf.clone(), Some(self.b_wf.clone()))).host_values(); // [r, E]
         let mut pre = vec![0.0f32; rows * e]; // [r, E]
         let mut y = vec![0.0f32; rows]; // [r]
         for r in 0..rows {
@@ -276,12 +273,12 @@ impl PlainQmix {
         let zf = Self::block(&pass.first, width, c_zf.clone(), &device); // [r, Hy]
         let d_u_w1 = tensor(d_u_w1, n * e); // [r, n·E]
         let d_u_wf = tensor(d_u_wf, e); // [r, E]
-        let w_w1 = values(z1.transpose().matmul(d_u_w1.clone())); // [Hy, n·E]
-        let w_wf = values(zf.transpose().matmul(d_u_wf.clone())); // [Hy, E]
-        let b_w1 = values(d_u_w1.clone().sum_dim(0)); // [n·E]
-        let b_wf = values(d_u_wf.clone().sum_dim(0)); // [E]
-        let d_z1 = values(d_u_w1.matmul(self.w_w1.clone().transpose())); // [r, Hy]
-        let d_zf = values(d_u_wf.matmul(self.w_wf.clone().transpose())); // [r, Hy]
+        let w_w1 = z1.transpose().matmul(d_u_w1.clone()).host_values(); // [Hy, n·E]
+        let w_wf = zf.transpose().matmul(d_u_wf.clone()).host_values(); // [Hy, E]
+        let b_w1 = d_u_w1.clone().sum_dim(0).host_values(); // [n·E]
+        let b_wf = d_u_wf.clone().sum_dim(0).host_values(); // [E]
+        let d_z1 = d_u_w1.matmul(self.w_w1.clone().transpose()).host_values(); // [r, Hy]
+        let d_zf = d_u_wf.matmul(self.w_wf.clone().transpose()).host_values(); // [r, Hy]
         for r in 0..rows {
             let row = &pass.first[r * width..(r + 1) * width];
             let d_row = &mut d_first[r * width..(r + 1) * width];
@@ -294,8 +291,8 @@ impl PlainQmix {
         let s = tensor(states.to_vec(), s_dim); // [r, S]
         let d_first = tensor(d_first, width); // [r, C]
         let grads = QmixGrads {
-            w_state: values(s.transpose().matmul(d_first.clone())), // [S, C]
-            b_state: values(d_first.sum_dim(0)),                    // [C]
+            w_state: s.transpose().matmul(d_first.clone()).host_values(), // [S, C]
+            b_state: d_first.sum_dim(0).host_values(),                    // [C]
             w_w1,
             b_w1,
             w_wf,
@@ -351,7 +348,7 @@ impl HeadWeights {
         let mixer = PlainMixer::of(mixing, n_agents)?;
         let (w_q, b_q) = plain_linear(fc2);
         Some(Self {
-            w_q_flat: values(w_q.clone()),
+            w_q_flat: w_q.clone().host_values(),
             w_q,
             b_q,
             mixer,
@@ -457,7 +454,7 @@ pub(crate) fn update(
         TensorData::new(batch.hidden.to_vec(), [all_rows, hd]),
         &device,
     );
-    let q_all = values(linear(h, online.w_q.clone(), Some(online.b_q.clone())));
+    let q_all = (linear(h, online.w_q.clone(), Some(online.b_q.clone()))).host_values();
 
     // Chosen Qs and the next step's bootstrap values, `[T·B, n]` each.
     let mut chosen = vec![0.0f32; mix_rows * n];

@@ -49,6 +49,7 @@ use super::grad::{clip_global_grad_norm, merge_grads};
 use super::learner::{Learner, LearnerCounters, ParameterCounts};
 use super::persist::{self, ModuleFileError};
 use super::UpdateStats;
+use crate::host_values::HostValues;
 
 /// What the critic reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -405,14 +406,9 @@ fn unroll_plain(
 ) -> (Vec<f32>, Vec<f32>) {
     let gi = net.rnn.ih.forward(relu(net.fc1.forward(x))); // [steps·rows, 3H]
     let h = gru_sequence::hidden_states(net, gi, &StepRows::full(rows, steps), threads); // [steps·rows, H]
-    let out = net
-        .fc2
-        .forward(h.clone())
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor");
+    let out = net.fc2.forward(h.clone()).host_values();
     let h = if keep_hidden {
-        h.into_data().try_into_vec::<f32>().expect("f32 tensor")
+        h.host_values()
     } else {
         Vec::new()
     };
@@ -509,11 +505,7 @@ impl PpoLearner {
         let (n, a) = (batch.shape.n_agents, batch.shape.n_actions);
         let layout = InputLayout::LiveAndPadded;
         let bt = BatchTensors::new(batch, &self.spec, None, layout, &self.plain, &self.plain);
-        let actor_x = bt
-            .inputs_all()
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor"); // [(T+1)·B·n, d]
+        let actor_x = bt.inputs_all().host_values(); // [(T+1)·B·n, d]
         let (critic_x, d_critic) = self.critic_inputs(batch, &actor_x);
         let nets = self.networks();
         let (actor, critic) = (nets.actor.valid(), nets.critic.valid());
@@ -560,9 +552,7 @@ impl PpoLearner {
                     &self.plain,
                 ),
             )
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("f32 tensor"); // [T·B·n]
+            .host_values(); // [T·B·n]
 
         // Values in env units for GAE; the critic predicts normalised ones with value norm.
         let norm = self.cfg.value_norm;
@@ -901,7 +891,7 @@ mod tests {
         struct Flat(Vec<f32>);
         impl ModuleVisitor for Flat {
             fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                let v = param.val().into_data().try_into_vec::<f32>().unwrap();
+                let v = param.val().host_values();
                 self.0.extend(v);
             }
         }
@@ -989,15 +979,8 @@ mod tests {
         let spec = base.spec;
         let small = PpoLearner::new(cfg, spec, c.state_dim, 16, &mut rng_for(0, 0), &device);
         let vals = |l: &Linear| -> (Vec<f32>, Vec<f32>) {
-            let w = l.weight.val().into_data().try_into_vec::<f32>().unwrap();
-            let b = l
-                .bias
-                .as_ref()
-                .unwrap()
-                .val()
-                .into_data()
-                .try_into_vec::<f32>()
-                .unwrap();
+            let w = l.weight.val().host_values();
+            let b = l.bias.as_ref().unwrap().val().host_values();
             (w, b)
         };
         let (a, b) = (base.networks(), small.networks());
@@ -1136,11 +1119,7 @@ mod tests {
             TensorData::new(vec![true, false, false, true], [1, 4]),
             &device,
         );
-        let p = masked_log_probs(logits, unavail)
-            .exp()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let p = masked_log_probs(logits, unavail).exp().host_values();
         assert_eq!((p[0], p[3]), (0.0, 0.0));
         assert!((p[1] + p[2] - 1.0).abs() < 1e-6 && p[2] > p[1]);
     }
@@ -1149,7 +1128,7 @@ mod tests {
     fn huber_is_quadratic_then_linear() {
         let device = Device::flex();
         let e = Tensor::<1>::from_data(TensorData::new(vec![0.5f32, -3.0, 12.0], [3]), &device);
-        let h = huber(e, 10.0).into_data().try_into_vec::<f32>().unwrap();
+        let h = huber(e, 10.0).host_values();
         assert_eq!(h, vec![0.125, 4.5, 10.0 * (12.0 - 5.0)]);
     }
 }

@@ -45,11 +45,7 @@ use crate::mixers::{mix, Dueling, Mixing, QMixer, QplexMixer, QplexShape};
 use super::grad::clip_global_grad_norm;
 use super::learner::{Learner, LearnerCounters, ParameterCounts};
 use super::persist::{self, ModuleFileError};
-
-/// The values of a plain tensor.
-fn plain_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-    x.into_data().try_into_vec::<f32>().expect("f32 tensor")
-}
+use crate::host_values::HostValues;
 
 /// A plain tensor copied onto `device` (e.g. into the autodiff graph as a constant).
 fn to_device(x: Tensor<2>, device: &Device) -> Tensor<2> {
@@ -500,7 +496,7 @@ impl QLearner {
         // hidden states come out padded, [(T+1)·B·n, H].
         let (input_side, gi_live) = InputSide::forward(agent, bt.inputs_live.clone()); // [L, 3H]
         let intention = input_side.intention(); // [L, d_e] each
-        let gi_live = plain_values(gi_live);
+        let gi_live = gi_live.host_values();
         let recurrence = Recurrence::forward_plain(agent, &gi_live, live, threads, ad, None);
 
         let teacher = aps.filter(|(_, cfg)| cfg.uses_teacher() && t1 > 1);
@@ -511,12 +507,12 @@ impl QLearner {
                 // `[F·n, d_e]` (F filled groups).
                 let counts = filled_rows_per_step(bt, b, n);
                 let d_e = obs_embedding.dims()[1];
-                let of_live = |x: Tensor<2>| live.prefix_of_packed(&plain_values(x), d_e, &counts);
+                let of_live = |x: Tensor<2>| live.prefix_of_packed(&x.host_values(), d_e, &counts);
                 let (obs_embedding, l) = (of_live(obs_embedding), of_live(l));
                 let dead = cfg.teacher_mask_dead.then(|| {
                     let inputs_all = bt.inputs_all();
                     let d_in = inputs_all.dims()[1];
-                    let inputs = plain_values(inputs_all);
+                    let inputs = inputs_all.host_values();
                     let dead: Vec<bool> = inputs
                         .chunks_exact(d_in)
                         .take((t1 - 1) * rows)
@@ -567,7 +563,7 @@ impl QLearner {
         let (y_live, _) = agent.fc1_of_input(bt.inputs_live.clone()); // [L, H]
         let gi_live = agent.rnn.ih.forward(relu(y_live)); // [L, 3H]
         let device = gi_live.device();
-        let gi_live = plain_values(gi_live);
+        let gi_live = gi_live.host_values();
         let h_all = gru_sequence::hidden_states_of(agent, &gi_live, &bt.live, threads, &device); // [(T+1)·B·n, H], 0 where not live
         let a = agent.fc2.weight.dims()[1];
         agent.q_values(h_all).reshape([t1, b, n, a]) // [T+1, B, n, A]
@@ -655,7 +651,7 @@ impl QLearner {
         let head = match (&plain_head, &fast) {
             (Some((online_head, target_mixer)), Some(fast)) => {
                 let host = &bt.host;
-                let target_q = plain_values(tq_all); // [(T+1)·B·n, A]
+                let target_q = tq_all.host_values(); // [(T+1)·B·n, A]
                 let head_batch = HeadBatch {
                     hidden: fast.recurrence.tape_hidden(),
                     target_q: &target_q,
@@ -854,7 +850,7 @@ impl QLearner {
             states_next,
             dueling_next,
         ); // [T·B]
-        let next_tot = plain_values(next_tot); // [T, B]
+        let next_tot = next_tot.host_values(); // [T, B]
         let targets_tm =
             td_lambda_targets_time_major(batch, &next_tot, self.cfg.gamma, self.cfg.td_lambda); // [T, B]
         let target_sum: f32 = targets_tm
@@ -1060,7 +1056,7 @@ mod tests {
         struct Flat(Vec<f32>);
         impl ModuleVisitor for Flat {
             fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                let v = param.val().into_data().try_into_vec::<f32>().unwrap();
+                let v = param.val().host_values();
                 self.0.extend(v);
             }
         }

@@ -90,6 +90,7 @@ impl QMixer {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::{Distribution, TensorData};
 
     #[test]
@@ -107,12 +108,7 @@ mod tests {
         let q_tot = mixer.forward(qs.clone(), states);
         assert_eq!(q_tot.dims(), [rows]);
         let grads = q_tot.sum().backward();
-        let dq = qs
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let dq = qs.grad(&grads).unwrap().host_values();
         assert!(dq.iter().all(|&g| g >= 0.0), "negative ∂Q_tot/∂Q_i: {dq:?}");
         assert!(dq.iter().any(|&g| g > 0.0));
     }
@@ -124,16 +120,8 @@ mod tests {
         let states = Tensor::<2>::random([32, 5], Distribution::Uniform(-2.0, 2.0), &device);
         let base = Tensor::<2>::random([32, 3], Distribution::Uniform(-5.0, 5.0), &device);
         let bumped = base.clone() + Tensor::<2>::ones([32, 3], &device);
-        let lo = mixer
-            .forward(base, states.clone())
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
-        let hi = mixer
-            .forward(bumped, states)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let lo = mixer.forward(base, states.clone()).host_values();
+        let hi = mixer.forward(bumped, states).host_values();
         assert!(lo.iter().zip(&hi).all(|(l, h)| h >= l));
     }
 
@@ -144,10 +132,7 @@ mod tests {
             TensorData::new(vec![1.0f32, 2.0, 3.0, -1.0], [2, 2]),
             &device,
         );
-        let out = crate::mixers::vdn::forward(qs)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let out = crate::mixers::vdn::forward(qs).host_values();
         assert_eq!(out, vec![3.0, 2.0]);
     }
 }

@@ -167,6 +167,7 @@ impl QplexMixer {
 mod tests {
     use super::*;
     use crate::components::rng_state::rng_for;
+    use crate::host_values::HostValues;
     use burn::tensor::{Distribution, TensorData};
 
     const SHAPE: QplexShape = QplexShape {
@@ -177,10 +178,6 @@ mod tests {
         adv_hypernet_embed: 8,
         heads: 4,
     };
-
-    fn values(x: Tensor<1>) -> Vec<f32> {
-        x.into_data().try_into_vec::<f32>().unwrap()
-    }
 
     /// Random Q-values `[R, n, A]`, the greedy and a random joint action.
     fn sample(rows: usize, seed: u64) -> (Vec<f32>, Vec<usize>, Vec<usize>) {
@@ -215,14 +212,15 @@ mod tests {
             onehot[k * a + u] = 1.0;
         }
         let t = |v: Vec<f32>, w: usize| Tensor::<2>::from_data(TensorData::new(v, [rows, w]), &dev);
-        values(m.forward(
+        m.forward(
             t(chosen, n),
             states.clone(),
             Dueling {
                 max_q: t(max_q, n),
                 actions_onehot: t(onehot, n * a),
             },
-        ))
+        )
+        .host_values()
     }
 
     #[test]
@@ -253,8 +251,8 @@ mod tests {
         let got = mix(&m, &q, &greedy, &states);
         let w = m.hyper_w.forward(states.clone()).abs().add_scalar(1e-10);
         let v = m.v.forward(states);
-        let w = w.into_data().try_into_vec::<f32>().unwrap();
-        let v = v.into_data().try_into_vec::<f32>().unwrap();
+        let w = w.host_values();
+        let v = v.host_values();
         let (n, a) = (SHAPE.n_agents, SHAPE.n_actions);
         for r in 0..rows {
             let want: f32 = (0..n)
@@ -301,31 +299,18 @@ mod tests {
             },
         );
         let grads = out.sum().backward();
-        let dq = qs
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+        let dq = qs.grad(&grads).unwrap().host_values();
         let w = m
             .hyper_w
             .forward(states)
             .abs()
             .add_scalar(1e-10)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+            .host_values();
         for (g, w) in dq.iter().zip(&w) {
             assert!((g - w).abs() < 1e-5, "∂Q_tot/∂Q_i = {g}, w_i = {w}");
         }
         let head_grad = m.heads[0].action.l1.weight.grad(&grads);
-        let zero = head_grad.is_none_or(|g| {
-            g.into_data()
-                .try_into_vec::<f32>()
-                .unwrap()
-                .iter()
-                .all(|&x| x == 0.0)
-        });
+        let zero = head_grad.is_none_or(|g| g.host_values().iter().all(|&x| x == 0.0));
         assert!(zero, "λ got gradient at the greedy action (A' = 0)");
     }
 }
