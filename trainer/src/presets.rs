@@ -109,6 +109,9 @@ mod tests {
         apply(&mut cfg, &for_map("6h_vs_8z").unwrap()).unwrap();
         assert_eq!((cfg.td_lambda, cfg.epsilon_anneal_time), (0.3, 500_000));
         let mut cfg = Config::default();
+        apply(&mut cfg, &for_map("5m_vs_6m").unwrap()).unwrap();
+        assert_eq!(cfg.td_lambda, 0.3, "the session-26 recipe screen's pick");
+        let mut cfg = Config::default();
         apply(&mut cfg, &for_map("3s5z_vs_3s6z").unwrap()).unwrap();
         assert_eq!(cfg.rnn_hidden_dim, 256);
         let mut cfg = Config::quickstart();
