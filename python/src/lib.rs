@@ -701,6 +701,9 @@ impl Policy {
 /// The extension module.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // As `trainer` does: burn-flex's own rayon calls on one thread (`RAYON_NUM_THREADS`
+    // overrides), the second core left to the actor and the update's helper threads.
+    trainer::helper_threads::pin_global_pool();
     m.add_function(wrap_pyfunction!(training::train, m)?)?;
     m.add_function(wrap_pyfunction!(training::resume, m)?)?;
     m.add_function(wrap_pyfunction!(training::export_weights, m)?)?;

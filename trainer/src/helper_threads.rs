@@ -6,9 +6,8 @@
 //! Each helper is a one-thread rayon pool. A job's own rayon calls (burn-flex's reductions,
 //! gemm's large products) therefore see one thread, as they do on the global pool of one thread
 //! the binary sets (`main.rs`), so they split their work, and add their sums, the same way: a job
-//! gives the same bits on a helper as on the binary's other threads. (The Python extension leaves
-//! rayon's global pool at its default size, as it always did; there the learner thread's own
-//! rayon calls may split over more threads.) A helper runs one job at a time; a job that waits
+//! gives the same bits on a helper as on the binary's other threads (the Python extension pins the
+//! global pool the same way when it is imported, [`pin_global_pool`]). A helper runs one job at a time; a job that waits
 //! (APS's aux head for its pieces) waits on other helpers, never on its own, so none deadlocks.
 //! A helper that splits its own work gets piece helpers of its own (APS's aux head beside the
 //! Q head), so the threads run as many at once as the spawned ones did.
@@ -86,6 +85,21 @@ impl Role {
             Role::Target => "aps-target",
             Role::Aux => "aps-aux",
         }
+    }
+}
+
+/// Pins rayon's global pool, which burn-flex's reductions and gemm's large products use, to one
+/// thread unless `RAYON_NUM_THREADS` says otherwise. flex gains nothing from a second thread at
+/// the learner's shapes (`trainer bench`: 80 ms per QMIX update with one, 135 ms with two) and
+/// the actor and the helpers already use the second core (APS on 3m, 60k steps: 23 s vs 41 s).
+/// `trainer` calls it first thing and the Python extension when it is imported; a pool that
+/// already exists stays as it is.
+pub fn pin_global_pool() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // Only fails when a pool already exists, which then stays as it is.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build_global();
     }
 }
 

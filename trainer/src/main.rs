@@ -375,22 +375,10 @@ fn run_plot(plot: PlotCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// One rayon thread unless `RAYON_NUM_THREADS` says otherwise: flex gains nothing from a second
-/// thread at the learner's shapes (`trainer bench`: 80 ms per QMIX update with one, 135 ms with
-/// two) and the actor thread already uses the second core (APS on 3m, 60k steps: 23 s vs 41 s).
-fn init_thread_pool() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // Only fails when a pool already exists, which then stays as it is.
-        let _ = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build_global();
-    }
-}
-
 fn main() -> anyhow::Result<()> {
     keep_freed_pages_between_updates();
     let cli = Cli::parse();
-    init_thread_pool();
+    trainer::helper_threads::pin_global_pool();
     match cli.command {
         Command::Run(args) => {
             let bar = if args.no_progress {

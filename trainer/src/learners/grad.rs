@@ -5,6 +5,8 @@ use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::tensor::Tensor;
 
+use crate::host_values::HostValues;
+
 /// Moves every gradient of `from` into `into`, adding where both have one.
 #[allow(missing_debug_implementations)] // burn's GradientsParams is not Debug
 pub struct MergeGrads<'a> {
@@ -26,16 +28,26 @@ impl ModuleVisitor for MergeGrads<'_> {
     }
 }
 
-/// Collects the squared norms of every parameter's gradient.
+/// Adds up the squares of every parameter's gradient on the host, in one fixed order
+/// (parameters as the module visits them, each one's values row-major) and in f64. burn-flex's
+/// own `square().sum()` splits its sum by the CPU's vector width, so an AVX2 and an AVX-512
+/// machine gave ‖g‖ different last bits (everything else in `metrics.jsonl` was the same), and a
+/// clipped update would have differed too; this sum is the same on every CPU.
 struct GradNormVisitor<'a> {
     grads: &'a GradientsParams,
-    squares: Vec<Tensor<1>>,
+    /// Σ g² over the parameters visited so far.
+    sum_squares: f64,
+    /// Whether any parameter had a gradient.
+    any: bool,
 }
 
 impl ModuleVisitor for GradNormVisitor<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
-            self.squares.push(g.without_autodiff().square().sum());
+            self.any = true;
+            for v in g.without_autodiff().host_values() {
+                self.sum_squares += f64::from(v) * f64::from(v);
+            }
         }
     }
 }
@@ -58,16 +70,14 @@ pub fn clip_global_grad_norm<M: Module>(
 ) -> f32 {
     let mut norms = GradNormVisitor {
         grads,
-        squares: Vec::new(),
+        sum_squares: 0.0,
+        any: false,
     };
     module.visit(&mut norms);
-    if norms.squares.is_empty() {
+    if !norms.any {
         return 0.0;
     }
-    let total = Tensor::cat(norms.squares, 0)
-        .sum()
-        .into_scalar::<f32>()
-        .sqrt();
+    let total = norms.sum_squares.sqrt() as f32;
     let coef = max_norm / (total + 1e-6);
     if coef < 1.0 {
         let mut ids = ParamIds(Vec::new());
@@ -100,7 +110,6 @@ pub fn merge_grads<M: Module>(module: &M, into: &mut GradientsParams, from: Grad
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::host_values::HostValues;
     use burn::tensor::Device;
 
     #[test]
@@ -122,5 +131,38 @@ mod tests {
         let clipped: f32 = w.iter().chain(&bg).map(|v| v * v).sum::<f32>().sqrt();
         assert!((clipped - 1.0).abs() < 1e-3, "{clipped}");
         assert!((w[0] / w_before[0] - 1.0 / expect).abs() < 1e-6);
+    }
+
+    /// ‖g‖ is Σ g² taken in f64 in the module's parameter order, to the last bit, whatever the
+    /// CPU's vector width; a norm under the limit leaves the gradients' bits alone.
+    #[test]
+    fn the_norm_is_a_fixed_order_f64_sum() {
+        let device = Device::flex().autodiff();
+        let mut rng = crate::components::rng_state::rng_for(3, 0);
+        let lin = crate::init::linear(64, 33, &mut rng, &device);
+        let x = Tensor::<2>::random(
+            [17, 64],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let loss = lin.forward(x).powf_scalar(2.0).sum();
+        let mut grads = GradientsParams::from_grads(loss.backward(), &lin);
+        let w = grads.get::<2>(lin.weight.id).unwrap().host_values();
+        let bias_id = lin.bias.as_ref().unwrap().id;
+        let b = grads.get::<1>(bias_id).unwrap().host_values();
+        let want = w
+            .iter()
+            .chain(&b)
+            .fold(0.0f64, |s, v| s + f64::from(*v) * f64::from(*v))
+            .sqrt() as f32;
+        let norm = clip_global_grad_norm(&lin, &mut grads, want * 2.0);
+        assert_eq!(norm.to_bits(), want.to_bits(), "{norm} vs {want}");
+        let after = grads.get::<2>(lin.weight.id).unwrap().host_values();
+        assert!(after
+            .iter()
+            .zip(&w)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+        let mut none = GradientsParams::new();
+        assert_eq!(clip_global_grad_norm(&lin, &mut none, 1.0), 0.0);
     }
 }

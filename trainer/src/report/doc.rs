@@ -10,15 +10,16 @@
 //!
 //! The marker's arguments are those of `trainer report`: a directory of runs (relative to the
 //! directory the command runs in, the repository root for `docs/results.md`), then `--auc`,
-//! `--at T`, `--paired` (with either: each arm against QMIX, seed by seed), or `--runs` (the
+//! `--at T`, `--paired` (with either: each arm against QMIX, seed by seed), `--against ARM`
+//! (P(> ·) or the pairs against the arm labelled ARM instead of QMIX), or `--runs` (the
 //! per-run table of `--out`'s `runs.md`). Text outside the blocks is
 //! left as it is, so a document is unchanged exactly when its tables are current.
 
 use std::path::{Path, PathBuf};
 
 use super::{
-    collect, markdown, paired_markdown, paired_rows, rows, runs_markdown, ReportError, Scoring,
-    BOOTSTRAP_REPS,
+    collect, markdown_against, paired_markdown, paired_rows, rows_against, runs_markdown,
+    ReportError, Scoring, BOOTSTRAP_REPS,
 };
 
 /// A block's first line starts with this.
@@ -33,6 +34,8 @@ pub struct Block {
     pub runs: PathBuf,
     /// Which table.
     pub table: Table,
+    /// The arm the others are compared with (`--against ARM`); QMIX when `None`.
+    pub against: Option<String>,
 }
 
 /// The tables a block can hold.
@@ -84,7 +87,7 @@ pub enum DocError {
 }
 
 impl Block {
-    /// Parses a marker's arguments: `RUNS [--auc] [--at T] [--paired] [--runs]`.
+    /// Parses a marker's arguments: `RUNS [--auc] [--at T] [--paired] [--against ARM] [--runs]`.
     pub fn parse(args: &str) -> Result<Self, String> {
         let mut words = args.split_whitespace();
         let runs = match words.next() {
@@ -92,11 +95,16 @@ impl Block {
             _ => return Err("names no runs (`<!-- trainer report DIR [--auc] -->`)".into()),
         };
         let (mut auc, mut at, mut per_run, mut paired) = (false, None, false, false);
+        let mut against = None;
         while let Some(word) = words.next() {
             match word {
                 "--auc" => auc = true,
                 "--runs" => per_run = true,
                 "--paired" => paired = true,
+                "--against" => {
+                    let arm = words.next().ok_or("`--against` needs an arm's label")?;
+                    against = Some(arm.to_string());
+                }
                 "--at" => {
                     let t = words.next().ok_or("`--at` needs a t_env")?;
                     at = Some(t.parse().map_err(|_| format!("`--at {t}`: not a t_env"))?);
@@ -109,13 +117,19 @@ impl Block {
             (false, Some(t)) => Scoring::At(t),
             (false, None) => Scoring::Final,
         };
-        let table = match (per_run, paired, auc || at.is_some()) {
+        let table = match (per_run, paired || against.is_some(), auc || at.is_some()) {
             (true, false, false) => Table::Runs,
-            (true, ..) => return Err("`--runs` takes no `--auc`, `--at` or `--paired`".into()),
-            (false, true, _) => Table::Paired(scoring),
-            (false, false, _) => Table::Scored(scoring),
+            (true, ..) => {
+                return Err("`--runs` takes no `--auc`, `--at`, `--paired` or `--against`".into())
+            }
+            (false, _, _) if paired => Table::Paired(scoring),
+            (false, _, _) => Table::Scored(scoring),
         };
-        Ok(Self { runs, table })
+        Ok(Self {
+            runs,
+            table,
+            against,
+        })
     }
 
     /// The table as `trainer report` writes it, the runs' path taken from `root`.
@@ -124,12 +138,17 @@ impl Block {
         Ok(match self.table {
             Table::Scored(scoring) => {
                 let scores = collect(&runs, scoring)?.scores;
-                markdown(&rows(&scores, BOOTSTRAP_REPS), &scoring.describe())
+                let against = self.against.as_deref();
+                markdown_against(
+                    &rows_against(&scores, BOOTSTRAP_REPS, against),
+                    &scoring.describe(),
+                    against.unwrap_or("QMIX"),
+                )
             }
             Table::Paired(scoring) => {
                 let scores = collect(&runs, scoring)?.scores;
                 paired_markdown(
-                    &paired_rows(&scores, BOOTSTRAP_REPS, None),
+                    &paired_rows(&scores, BOOTSTRAP_REPS, self.against.as_deref()),
                     &scoring.describe(),
                 )
             }
@@ -201,6 +220,7 @@ pub fn sync(text: &str, root: &Path) -> Result<(String, usize), DocError> {
 mod tests {
     use super::*;
     use crate::config::{Algo, Config};
+    use crate::report::{markdown, rows};
 
     /// `root/fam/<map>__<algo>__base__seed<S>` runs: tests every 100 steps, a final evaluation.
     fn family(root: &Path, runs: &[(&str, u64, &[f64], f64)]) {
@@ -209,6 +229,7 @@ mod tests {
             std::fs::create_dir_all(&dir).unwrap();
             let cfg = Config {
                 algo: Algo::parse(algo).unwrap(),
+                seed: *seed,
                 ..Config::default()
             };
             std::fs::write(dir.join("config.toml"), cfg.to_toml()).unwrap();
@@ -232,9 +253,18 @@ mod tests {
             b("docs/x").unwrap(),
             Block {
                 runs: "docs/x".into(),
-                table: Table::Scored(Scoring::Final)
+                table: Table::Scored(Scoring::Final),
+                against: None,
             }
         );
+        let vs = b("d --against qmix/default --auc").unwrap();
+        assert_eq!(vs.table, Table::Scored(Scoring::Auc { until: None }));
+        assert_eq!(vs.against.as_deref(), Some("qmix/default"));
+        let vs_paired = b("d --paired --against aps/ctl").unwrap();
+        assert_eq!(vs_paired.table, Table::Paired(Scoring::Final));
+        assert_eq!(vs_paired.against.as_deref(), Some("aps/ctl"));
+        assert!(b("d --against").unwrap_err().contains("needs an arm"));
+        assert!(b("d --runs --against x").unwrap_err().contains("--against"));
         assert_eq!(
             b("d --auc --at 5").unwrap().table,
             Table::Scored(Scoring::Auc { until: Some(5) })
@@ -306,6 +336,48 @@ mod tests {
             sync("no tables\n", tmp.path()).unwrap(),
             ("no tables\n".into(), 0)
         );
+    }
+
+    /// `--against ARM` writes what `trainer report --against ARM` prints: P(> ARM), and the
+    /// pairs against that arm.
+    #[test]
+    fn blocks_against_another_arm() {
+        let tmp = tempfile::tempdir().unwrap();
+        family(
+            tmp.path(),
+            &[
+                ("qmix", 0, &[0.0, 0.5], 0.5),
+                ("qmix", 1, &[0.0, 0.25], 0.25),
+                ("aps", 0, &[0.5, 1.0], 1.0),
+                ("aps", 1, &[0.25, 0.75], 0.75),
+            ],
+        );
+        let doc = "<!-- trainer report fam --against aps -->\n<!-- end trainer report -->\n\
+                   <!-- trainer report fam --paired --against aps -->\n<!-- end trainer report -->\n";
+        let (synced, n) = sync(doc, tmp.path()).unwrap();
+        assert_eq!(n, 2);
+        let scores = collect(&[tmp.path().join("fam")], Scoring::Final)
+            .unwrap()
+            .scores;
+        let unpaired = markdown_against(
+            &rows_against(&scores, BOOTSTRAP_REPS, Some("aps")),
+            "final win",
+            "aps",
+        );
+        assert!(unpaired.contains("| P(> aps) ["), "{unpaired}");
+        // QMIX's two runs both lose to APS's two: P(QMIX > APS) is 0.
+        assert!(unpaired.contains("| 3m | qmix | 2 |"), "{unpaired}");
+        assert!(unpaired.contains("| 0.00 [0.00, 0.00] |"), "{unpaired}");
+        let pairs = paired_markdown(
+            &paired_rows(&scores, BOOTSTRAP_REPS, Some("aps")),
+            "final win",
+        );
+        assert!(pairs.contains("| 3m | qmix | aps | 2 |"), "{pairs}");
+        let want = format!(
+            "<!-- trainer report fam --against aps -->\n{unpaired}<!-- end trainer report -->\n\
+             <!-- trainer report fam --paired --against aps -->\n{pairs}<!-- end trainer report -->\n"
+        );
+        assert_eq!(synced, want);
     }
 
     #[test]
